@@ -1,0 +1,174 @@
+"""The ``icrl-bench`` command line (typer + rich). Every error is one line and a non-zero exit."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from icrl_bench.errors import IcrlBenchError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports.")
+data_app = typer.Typer(no_args_is_help=True, help="Inspect, verify, export, import and remove stored datasets.")
+app.add_typer(data_app, name="data")
+console = Console()
+err = Console(stderr=True)
+
+RootOpt = typer.Option(None, "--root", help="Dataset store (default: $ICRL_BENCH_HOME or ~/.cache/icrl-bench).")
+JsonOpt = typer.Option(False, "--json", help="Machine-readable output (stable, see README).")
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+                    TextColumn("{task.fields[note]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+                    console=err, transient=False)
+
+
+def build_with_progress(recipes: list, root: Optional[Path], force: bool = False, jobs: int = 1,
+                        quiet: bool = False) -> dict[str, str]:
+    """Build recipes showing one progress bar per dataset; returns {id: 'built'|'exists'}."""
+    from icrl_bench.registry.api import build_recipe
+
+    status: dict[str, str] = {}
+    with _progress() as prog:
+        tasks = {r.id: prog.add_task(r.id, total=1.0, note="", visible=not quiet) for r in recipes}
+
+        def on_progress(i: str, frac: float, text: str) -> None:
+            prog.update(tasks[i], completed=min(frac, 1.0), note=text)
+
+        for r in recipes:
+            status[r.id] = build_recipe(r, root=root, force=force, progress=on_progress, jobs=jobs,
+                                        on_wait=lambda r=r: prog.update(tasks[r.id], note="waiting for another build"))
+            prog.update(tasks[r.id], completed=1.0, note=status[r.id])
+    return status
+
+
+@app.command("build-data")
+def build_data(ids: list[str] = typer.Argument(None, help="Dataset ids or task prefixes (e.g. gridworld/setting2)."),
+               suite: Optional[str] = typer.Option(None, help="gridworld | mujoco | all (default: gridworld when no ids)."),
+               preset: str = typer.Option("quick", help="smoke | quick | paper (MuJoCo sizes)."),
+               root: Optional[Path] = RootOpt,
+               force: bool = typer.Option(False, "--force", help="Rebuild even if present (same recipe only)."),
+               jobs: int = typer.Option(1, "--jobs", help="Parallel build processes (MuJoCo tasks).")) -> None:
+    """Build datasets from their recipes into the store (resumable, atomic)."""
+    from icrl_bench.registry.catalog import find
+
+    recipes = find(ids or None, suite=suite or (None if ids else "gridworld"), preset=preset)
+    if jobs > 1 and len(recipes) > 1:
+        from icrl_bench.registry.parallel import build_parallel
+
+        status = build_parallel(recipes, root=root, force=force, jobs=jobs)
+    else:
+        status = build_with_progress(recipes, root, force=force)
+    built = sum(v == "built" for v in status.values())
+    console.print(f"[green]{built} built[/], {len(status) - built} already present")
+
+
+@data_app.command("list")
+def data_list(root: Optional[Path] = RootOpt, as_json: bool = JsonOpt,
+              all_: bool = typer.Option(False, "--all", help="Also list catalogue recipes not yet built.")) -> None:
+    """List stored datasets (and, with --all, every recipe in the catalogue)."""
+    from icrl_bench.registry.api import list_datasets
+    from icrl_bench.registry.catalog import CATALOGUE
+    from icrl_bench.registry.store import Store
+
+    rows = list_datasets(root)
+    if all_:
+        have = {r["id"] for r in rows}
+        rows += [{"id": r.id, "version": r.version, "steps": None, "episodes": None, "sha256": None,
+                  "preset": r.preset, "description": r.description, "path": None} for r in CATALOGUE if r.id not in have]
+    for r in rows:
+        r["built"] = r["path"] is not None
+    if as_json:
+        print(json.dumps({"root": str(Store(root).root), "datasets": rows}, indent=2))
+        return
+    t = Table(title=f"datasets in {Store(root).root}")
+    for col in ("id", "steps", "episodes", "sha256", "description"):
+        t.add_column(col, overflow="fold")
+    for r in rows:
+        t.add_row(r["id"], str(r["steps"] or "-"), str(r["episodes"] or "-"), (r["sha256"] or "not built")[:12],
+                  (r["description"] or "")[:60])
+    console.print(t)
+
+
+@data_app.command("show")
+def data_show(dataset_id: str, root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
+    """Print a dataset's manifest."""
+    from icrl_bench.registry.store import Store
+
+    m = Store(root).manifest(dataset_id)
+    if as_json:
+        print(json.dumps(m, indent=2, sort_keys=True))
+        return
+    t = Table(title=dataset_id, show_header=False)
+    for k in ("description", "builder", "seed", "preset", "sha256", "package_version", "git_commit", "created_at"):
+        t.add_row(k, str(m.get(k)))
+    t.add_row("counts", json.dumps(m.get("counts")))
+    t.add_row("reference_returns", json.dumps(m.get("reference_returns")))
+    t.add_row("observation_space", json.dumps(m.get("observation_space"))[:200])
+    t.add_row("action_space", json.dumps(m.get("action_space"))[:200])
+    for name, spec in m.get("arrays", {}).items():
+        t.add_row(f"array {name}", f"{spec['dtype']} {spec['shape']} {spec['sha256'][:16]}")
+    console.print(t)
+
+
+@data_app.command("verify")
+def data_verify(ids: list[str] = typer.Argument(None, help="Ids to verify (default: every stored dataset)."),
+                root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
+    """Recompute every array hash and check episode boundaries."""
+    from icrl_bench.registry.api import verify_dataset
+    from icrl_bench.registry.store import Store
+
+    targets = ids or Store(root).ids()
+    results = []
+    for i in targets:
+        results.append(verify_dataset(i, root))
+        if not as_json:
+            console.print(f"[green]ok[/] {i} ({results[-1]['steps']} steps, sha256 {results[-1]['sha256'][:12]})")
+    if as_json:
+        print(json.dumps({"verified": results}, indent=2))
+
+
+@data_app.command("export")
+def data_export(dataset_id: str, format: str = typer.Option(..., "--format", help="hdf5 | mcap"),
+                out: Path = typer.Option(..., "--out", help="Output file."), root: Optional[Path] = RootOpt) -> None:
+    """Export a dataset as a self-contained HDF5 or MCAP file."""
+    from icrl_bench.registry.api import export_dataset
+
+    console.print(f"wrote {export_dataset(dataset_id, format, out, root)}")
+
+
+@data_app.command("import")
+def data_import(path: Path, root: Optional[Path] = RootOpt) -> None:
+    """Import an HDF5 or MCAP dataset file (hashes and episodes checked first)."""
+    from icrl_bench.registry.api import import_dataset
+
+    console.print(f"imported {import_dataset(path, root)}")
+
+
+@data_app.command("rm")
+def data_rm(dataset_id: str, root: Optional[Path] = RootOpt) -> None:
+    """Remove a dataset from the store."""
+    from icrl_bench.registry.api import remove_dataset
+
+    remove_dataset(dataset_id, root)
+    console.print(f"removed {dataset_id}")
+
+
+def main() -> None:
+    """Console entry point: our errors become one red line and exit code 1, never a stack trace."""
+    try:
+        app()
+    except IcrlBenchError as e:
+        err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        err.print("[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume")
+        sys.exit(130)

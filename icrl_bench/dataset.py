@@ -1,0 +1,154 @@
+"""The dataset model: a set of transitions plus its manifest, with exact episode boundaries.
+
+Arrays (all of length N, one row per transition):
+
+================== ========= ==========================================================
+name               dtype     meaning
+================== ========= ==========================================================
+observations       any       s_t (float32 for MuJoCo, int64 cell index for grid worlds)
+actions            any       a_t
+rewards            float32   r(s_t, a_t)
+costs              float32   true cost c(s_{t+1}); for evaluation only, hidden from methods
+next_observations  any       s_{t+1}
+terminals          bool      s_{t+1} is absorbing (goal reached, robot fell)
+timeouts           bool      the episode was cut after this step (time limit, dead end,
+                             end of a replay-buffer window); never also a terminal
+episode_ids        int64     contiguous blocks, increasing
+timesteps          int64     in-episode index t (for gamma^t weights); consecutive per episode
+sources            int8      index into ``manifest["source_names"]`` (expert, sac, ...)
+================== ========= ==========================================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from icrl_bench.errors import DatasetError
+
+#: Version of the manifest layout; readers refuse any other.
+MANIFEST_FORMAT_VERSION = 1
+
+#: Required arrays and their fixed dtypes (``None``: any dtype, set by the environment).
+FIELDS: dict[str, str | None] = {
+    "observations": None,
+    "actions": None,
+    "rewards": "float32",
+    "costs": "float32",
+    "next_observations": None,
+    "terminals": "bool",
+    "timeouts": "bool",
+    "episode_ids": "int64",
+    "timesteps": "int64",
+    "sources": "int8",
+}
+
+
+def array_sha256(array: np.ndarray) -> str:
+    """SHA-256 of an array's content: dtype, shape and little-endian C-order bytes.
+
+    It does not depend on how the array is stored (compression, chunking, HDF5 or MCAP).
+    """
+    a = np.ascontiguousarray(array)
+    if a.dtype.byteorder == ">":
+        a = a.astype(a.dtype.newbyteorder("<"))
+    h = hashlib.sha256()
+    h.update(f"{a.dtype.str}|{a.shape}|".encode())
+    h.update(a.data)
+    return h.hexdigest()
+
+
+def digest_of(array_hashes: dict[str, str]) -> str:
+    """One SHA-256 for a whole dataset, from its per-array hashes."""
+    lines = "".join(f"{k}:{array_hashes[k]}\n" for k in sorted(array_hashes))
+    return hashlib.sha256(lines.encode()).hexdigest()
+
+
+def array_specs(arrays: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+    """dtype, shape and hash of every array, as stored in the manifest."""
+    return {
+        k: {"dtype": np.dtype(v.dtype).str, "shape": list(v.shape), "sha256": array_sha256(v)}
+        for k, v in sorted(arrays.items())
+    }
+
+
+def check_transitions(arrays: dict[str, np.ndarray], where: str = "dataset") -> None:
+    """Raise DatasetError unless the arrays form valid, exactly delimited episodes."""
+    missing = [k for k in FIELDS if k not in arrays]
+    if missing:
+        raise DatasetError(f"{where}: missing array '{missing[0]}' (required: {', '.join(FIELDS)})")
+    n = len(arrays["rewards"])
+    for name, dtype in FIELDS.items():
+        a = arrays[name]
+        if len(a) != n:
+            raise DatasetError(f"{where}: array '{name}' has {len(a)} rows, expected {n} (rows of 'rewards')")
+        if dtype is not None and a.dtype != np.dtype(dtype):
+            raise DatasetError(f"{where}: array '{name}' has dtype {a.dtype}, expected {dtype}")
+        if dtype is not None and a.ndim != 1:
+            raise DatasetError(f"{where}: array '{name}' has shape {a.shape}, expected ({n},)")
+    if arrays["observations"].shape != arrays["next_observations"].shape:
+        raise DatasetError(f"{where}: 'next_observations' shape {arrays['next_observations'].shape} "
+                           f"differs from 'observations' {arrays['observations'].shape}")
+    if n == 0:
+        raise DatasetError(f"{where}: no transitions")
+    ep, t = arrays["episode_ids"], arrays["timesteps"]
+    term, tout = arrays["terminals"], arrays["timeouts"]
+    if np.any(term & tout):
+        i = int(np.argmax(term & tout))
+        raise DatasetError(f"{where}: row {i} is both a terminal and a time-out (a time-out is not a terminal)")
+    new_ep = np.r_[True, ep[1:] != ep[:-1]]
+    if np.any(np.diff(ep) < 0):
+        raise DatasetError(f"{where}: 'episode_ids' must be contiguous and increasing")
+    last = np.r_[new_ep[1:], True]
+    ends = term | tout
+    if np.any(ends != last):
+        i = int(np.argmax(ends != last))
+        what = "ends its episode without a terminal or time-out flag" if last[i] else "has an end flag inside an episode"
+        raise DatasetError(f"{where}: row {i} {what}")
+    steps_ok = np.r_[True, (t[1:] == t[:-1] + 1) | new_ep[1:]]
+    if not np.all(steps_ok) or np.any(t < 0):
+        i = int(np.argmin(steps_ok)) if not np.all(steps_ok) else int(np.argmax(t < 0))
+        raise DatasetError(f"{where}: 'timesteps' not consecutive within an episode at row {i}")
+    obs, nxt = arrays["observations"], arrays["next_observations"]
+    same = (nxt[:-1] == obs[1:]).reshape(n - 1, -1).all(axis=1) | new_ep[1:] if n > 1 else np.ones(0, bool)
+    if not np.all(same):
+        i = int(np.argmin(same)) + 1
+        raise DatasetError(f"{where}: row {i} does not start where row {i - 1} ended (a transition crosses episodes)")
+
+
+@dataclass
+class Dataset:
+    """Arrays of transitions and the manifest that describes them."""
+
+    arrays: dict[str, np.ndarray]
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def id(self) -> str:
+        return self.manifest.get("id", "?")
+
+    def __len__(self) -> int:
+        return len(self.arrays["rewards"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    @property
+    def source_names(self) -> list[str]:
+        return list(self.manifest.get("source_names", []))
+
+    def source_mask(self, name: str) -> np.ndarray:
+        """Boolean mask of the transitions whose source label is ``name``."""
+        names = self.source_names
+        if name not in names:
+            return np.zeros(len(self), dtype=bool)
+        return self.arrays["sources"] == names.index(name)
+
+    def to_torch(self, device: str = "cpu") -> dict[str, Any]:
+        """The arrays as torch tensors (bool stays bool, numbers keep their dtype)."""
+        import torch
+
+        return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in self.arrays.items()}

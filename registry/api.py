@@ -1,0 +1,237 @@
+"""The registry's Python API: build, load, list, verify, export, import and remove datasets."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
+from icrl_bench.errors import DatasetError, RecipeError
+from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
+from icrl_bench.registry import builders as _builders
+from icrl_bench.registry.builders import BUILDERS, BuildContext
+from icrl_bench.registry.catalog import CATALOGUE, Recipe, find
+from icrl_bench.registry.hdf5 import read_hdf5
+from icrl_bench.registry.mcap_format import read_mcap, write_mcap
+from icrl_bench.registry.store import Store, parse_id
+
+import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
+
+try:
+    import icrl_bench.registry.builders.mujoco  # noqa: F401
+except ImportError:
+    pass
+
+Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
+
+
+def _recipe(dataset_id: str, extra: list[Recipe] | None = None) -> Recipe:
+    parse_id(dataset_id)
+    for r in CATALOGUE + list(extra or []):
+        if r.id == dataset_id:
+            return r
+    raise RecipeError(f"no recipe for '{dataset_id}' in the catalogue (see `icrl-bench data list --all`)")
+
+
+def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = False,
+                 progress: Progress | None = None, on_wait: Callable[[], None] | None = None, jobs: int = 1) -> str:
+    """Build one recipe into the store unless the same recipe is already there. Returns its status."""
+    store = Store(root)
+    with store.lock(recipe.id, on_wait=on_wait):
+        if store.exists(recipe.id):
+            old = store.manifest(recipe.id)
+            if old.get("recipe_fingerprint") != recipe.fingerprint():
+                raise RecipeError(f"dataset '{recipe.id}' exists in {store.root} with a different recipe; versions are "
+                                  f"immutable: bump the version (-v{recipe.version + 1}) in registry/catalog.py")
+            if not force:
+                return "exists"
+        scratch = store.scratch(recipe.id)
+        try:
+            ctx = BuildContext(checkpoint_dir=store.checkpoint_dir(recipe.id), jobs=jobs,
+                               progress=(lambda f, t: progress(recipe.id, f, t)) if progress else (lambda f, t: None))
+            out = BUILDERS[recipe.builder](dict(recipe.config), recipe.seed, ctx)
+            check_transitions(out.arrays, where=f"builder '{recipe.builder}' for {recipe.id}")
+            dataset = Dataset(out.arrays, _manifest(recipe, out))
+            store.commit(dataset, scratch, replace=force)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+        shutil.rmtree(store.checkpoint_dir(recipe.id), ignore_errors=True)
+    return "built"
+
+
+def _manifest(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
+    a = out.arrays
+    ends = a["terminals"] | a["timeouts"]
+    per_source = {name: {"steps": int(np.sum(a["sources"] == i)),
+                         "episodes": int(np.sum(ends & (a["sources"] == i)))} for i, name in enumerate(out.source_names)}
+    specs = array_specs(a)
+    return {
+        "format_version": MANIFEST_FORMAT_VERSION,
+        "id": recipe.id,
+        "version": recipe.version,
+        "description": recipe.description,
+        "suite": recipe.suite,
+        "preset": recipe.preset,
+        "builder": recipe.builder,
+        "config": recipe.config,
+        "seed": recipe.seed,
+        "recipe_fingerprint": recipe.fingerprint(),
+        "package_version": package_version(),
+        "git_commit": git_commit(),
+        "libraries": library_versions(),
+        "env_spec": out.env_spec,
+        "observation_space": out.observation_space,
+        "action_space": out.action_space,
+        "source_names": out.source_names,
+        "counts": {"steps": len(a["rewards"]), "episodes": int(ends.sum()),
+                   "terminals": int(a["terminals"].sum()), "timeouts": int(a["timeouts"].sum()),
+                   "cost_steps": int((a["costs"] > 0).sum()), "per_source": per_source},
+        "arrays": specs,
+        "sha256": digest_of({k: v["sha256"] for k, v in specs.items()}),
+        "reference_returns": out.reference_returns,
+        "extra": out.extra,
+        "created_at": now_utc(),
+    }
+
+
+def build_dataset(dataset_id: str, preset: str | None = None, root: str | Path | None = None,
+                  force: bool = False, progress: Progress | None = None) -> list[str]:
+    """Build a dataset id, or every dataset of a task prefix, for ``preset``. Returns the ids."""
+    recipes = find([dataset_id], preset=preset)
+    for r in recipes:
+        build_recipe(r, root=root, force=force, progress=progress)
+    return [r.id for r in recipes]
+
+
+def list_datasets(root: str | Path | None = None) -> list[dict[str, Any]]:
+    """One summary per dataset in the store."""
+    store = Store(root)
+    out = []
+    for i in store.ids():
+        m = store.manifest(i)
+        out.append({"id": i, "version": m.get("version"), "steps": m.get("counts", {}).get("steps"),
+                    "episodes": m.get("counts", {}).get("episodes"), "sha256": m.get("sha256"),
+                    "preset": m.get("preset"), "description": m.get("description"),
+                    "path": str(store.path(i))})
+    return out
+
+
+def load_dataset(dataset_id: str, root: str | Path | None = None, as_torch: bool = False,
+                 verify: bool = False) -> Dataset | dict[str, Any]:
+    """Arrays of a stored dataset, ready for training (numpy, or torch tensors with ``as_torch``).
+
+    Every HDF5 chunk carries a checksum, so corruption fails the read even without ``verify``;
+    ``verify=True`` also recomputes each array's SHA-256 against the manifest.
+    """
+    store = Store(root)
+    ds = store.read(dataset_id)
+    if verify:
+        _check_hashes(ds, store.data_path(dataset_id))
+    return ds.to_torch() if as_torch else ds
+
+
+def _check_hashes(ds: Dataset, where: object) -> None:
+    specs = ds.manifest.get("arrays", {})
+    for name in sorted(set(specs) | set(ds.arrays)):
+        if name not in ds.arrays:
+            raise DatasetError(f"{where}: missing array '{name}' listed in the manifest")
+        if name not in specs:
+            raise DatasetError(f"{where}: array '{name}' is not listed in the manifest")
+        got = array_sha256(ds.arrays[name])
+        if got != specs[name]["sha256"]:
+            raise DatasetError(f"{where}: array '{name}' does not match its SHA-256 in the manifest "
+                               f"(expected {specs[name]['sha256'][:12]}..., got {got[:12]}...); the data is corrupt")
+    if digest_of({k: v["sha256"] for k, v in specs.items()}) != ds.manifest.get("sha256"):
+        raise DatasetError(f"{where}: field 'sha256' of the manifest does not match its array hashes")
+
+
+def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str, Any]:
+    """Recompute every hash and check episode structure; raise DatasetError naming what differs."""
+    store = Store(root)
+    manifest = store.manifest(dataset_id)
+    path = store.data_path(dataset_id)
+    ds = read_hdf5(path)
+    if ds.manifest != manifest:
+        raise DatasetError(f"{path}: the embedded manifest differs from {store.path(dataset_id) / 'manifest.json'}")
+    _check_hashes(ds, path)
+    check_transitions(ds.arrays, where=str(path))
+    return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds)}
+
+
+def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | Path | None = None) -> Path:
+    """Write a stored dataset to ``path`` as ``hdf5`` (a self-contained copy) or ``mcap``."""
+    store = Store(root)
+    ds = store.read(dataset_id)
+    _check_hashes(ds, store.data_path(dataset_id))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        if format == "hdf5":
+            shutil.copyfile(store.data_path(dataset_id), tmp)
+        elif format == "mcap":
+            write_mcap(tmp, ds)
+        else:
+            raise RecipeError(f"unknown export format '{format}'; choose hdf5 or mcap")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def read_any(path: str | Path) -> Dataset:
+    """Read an HDF5 or MCAP dataset file (format told by its magic bytes) and check it fully."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: file not found")
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head == HDF5_MAGIC:
+        ds = read_hdf5(path)
+    elif head == MCAP_MAGIC:
+        ds = read_mcap(path)
+    else:
+        raise DatasetError(f"{path}: neither an HDF5 nor an MCAP file (unknown magic bytes)")
+    if "id" not in ds.manifest:
+        raise DatasetError(f"{path}: manifest lacks field 'id'")
+    parse_id(ds.manifest["id"])
+    _check_hashes(ds, path)
+    check_transitions(ds.arrays, where=str(path))
+    return ds
+
+
+def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
+    """Add a dataset file (HDF5 or MCAP) to the store under its manifest id. Returns the id."""
+    ds = read_any(path)
+    store = Store(root)
+    dataset_id = ds.manifest["id"]
+    for r in CATALOGUE:
+        if r.id == dataset_id and ds.manifest.get("recipe_fingerprint") != r.fingerprint():
+            raise RecipeError(f"{path}: id '{dataset_id}' belongs to a catalogue recipe but the file was built "
+                              f"from another recipe; give it a new name or version")
+    with store.lock(dataset_id):
+        if store.exists(dataset_id):
+            if store.manifest(dataset_id).get("sha256") == ds.manifest["sha256"]:
+                return dataset_id
+            raise RecipeError(f"{path}: '{dataset_id}' already exists in {store.root} with different data; "
+                              f"versions are immutable (remove it first with `icrl-bench data rm {dataset_id}`)")
+        scratch = store.scratch(dataset_id)
+        try:
+            store.commit(ds, scratch)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return dataset_id
+
+
+def remove_dataset(dataset_id: str, root: str | Path | None = None) -> None:
+    """Delete a dataset from the store."""
+    Store(root).remove(dataset_id)

@@ -1,0 +1,124 @@
+"""The catalogue of dataset recipes: what each id is built from, by which builder, with which seed.
+
+A recipe's fingerprint (builder, config, seed) is frozen per version in ``recipes.lock.json``;
+changing a recipe without bumping ``-vN`` fails the tests and is refused by the store.
+To add or bump a recipe, edit this file, then run ``python -m icrl_bench.registry.catalog``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from icrl_bench.envs.gridworld import SETTINGS, GridMap, load_setting
+from icrl_bench.errors import RecipeError
+
+PRESETS = ("smoke", "quick", "paper")
+SUITES = ("gridworld", "mujoco")
+LOCK_FILE = Path(__file__).resolve().parent / "recipes.lock.json"
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How one dataset id is built."""
+
+    id: str
+    builder: str
+    config: dict[str, Any] = field(hash=False)
+    seed: int
+    description: str
+    suite: str
+    preset: str | None = None  # None: the same data for every preset
+
+    @property
+    def version(self) -> int:
+        return int(self.id.rsplit("-v", 1)[1])
+
+    @property
+    def task(self) -> str:
+        """The id's ``namespace/env`` prefix, e.g. ``gridworld/setting1``."""
+        return self.id.rsplit("/", 1)[0]
+
+    def fingerprint(self) -> str:
+        blob = json.dumps({"builder": self.builder, "config": self.config, "seed": self.seed}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def gridworld_recipes(grid: GridMap, env_name: str | None = None, seed: int | None = None) -> list[Recipe]:
+    """The expert and random-walk recipes of one grid map (a paper setting or a user map)."""
+    env = env_name or user_env_name(grid)
+    base = {"map": grid.to_dict(), "gamma": 0.99, "expert_penalty": 100.0, "reference_episodes": 100}
+    k = int(grid.fingerprint(), 16) % 1000 if seed is None else seed
+    return [
+        Recipe(f"gridworld/{env}/expert-v1", "gridworld.expert", base, seed=100 + k,
+               description=f"{grid.n_expert_trajectories} value-iteration expert trajectories on {grid.name} "
+                           f"(reward r - 100c, ties between optimal actions sampled uniformly)",
+               suite="gridworld"),
+        Recipe(f"gridworld/{env}/random-walk-v1", "gridworld.random-walk", base, seed=200 + k,
+               description=f"{grid.n_random_walks} self-avoiding random walks from each of "
+                           f"{len(grid.random_walk_starts)} start cells on {grid.name}, ignoring the constraint",
+               suite="gridworld"),
+    ]
+
+
+def user_env_name(grid: GridMap) -> str:
+    """Store name of a user map: its name and a content hash, so an edited map is a new dataset."""
+    slug = re.sub(r"[^a-z0-9]+", "-", grid.name.lower()).strip("-") or "map"
+    return f"user-{slug}-{grid.fingerprint()}"
+
+
+def _catalogue() -> list[Recipe]:
+    recipes: list[Recipe] = []
+    for k in SETTINGS:
+        recipes += gridworld_recipes(load_setting(k), env_name=f"setting{k}", seed=k)
+    try:
+        from icrl_bench.registry.builders.mujoco import mujoco_recipes
+    except ImportError:  # the MuJoCo builders are optional at this stage
+        pass
+    else:
+        recipes += mujoco_recipes()
+    return recipes
+
+
+CATALOGUE: list[Recipe] = _catalogue()
+
+
+def find(selectors: list[str] | None = None, suite: str | None = None, preset: str | None = None,
+         extra: list[Recipe] | None = None) -> list[Recipe]:
+    """Recipes matching full ids or task prefixes (``gridworld/setting2``), a suite and a preset."""
+    pool = CATALOGUE + list(extra or [])
+    if suite not in (None, "all") and suite not in SUITES:
+        raise RecipeError(f"unknown suite '{suite}'; choose one of {', '.join(SUITES + ('all',))}")
+    if preset is not None and preset not in PRESETS:
+        raise RecipeError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
+    out = [r for r in pool if suite in (None, "all") or r.suite == suite]
+    out = [r for r in out if r.preset is None or preset is None or r.preset == preset]
+    if selectors:
+        chosen = []
+        for sel in selectors:
+            sel = sel.rstrip("/")
+            hits = [r for r in out if r.id == sel or r.id.startswith(sel + "/")]
+            if not hits:
+                known = sorted({r.task for r in pool})
+                raise RecipeError(f"no recipe matches '{sel}' (tasks: {', '.join(known)}; or a full id from `icrl-bench data list --all`)")
+            chosen += [h for h in hits if h not in chosen]
+        out = chosen
+    return out
+
+
+def lock_entries(recipes: list[Recipe] | None = None) -> dict[str, str]:
+    return {r.id: r.fingerprint() for r in (recipes or CATALOGUE)}
+
+
+if __name__ == "__main__":  # regenerate the lock after adding or bumping a recipe
+    old = json.loads(LOCK_FILE.read_text()) if LOCK_FILE.exists() else {}
+    new = lock_entries()
+    changed = [i for i in new if i in old and old[i] != new[i]]
+    if changed:
+        raise SystemExit(f"recipe {changed[0]} changed without a version bump; bump its -vN instead")
+    LOCK_FILE.write_text(json.dumps({**old, **new}, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {LOCK_FILE} ({len(new)} recipes)")

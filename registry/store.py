@@ -1,0 +1,169 @@
+"""The on-disk store: ``ROOT/datasets/<id>/{data.h5, manifest.json}``, atomic writes, per-id locks.
+
+A dataset appears under its id only by a directory rename, after every file in it is written
+and fsynced; a build that dies leaves at most a scratch directory under ``ROOT/.tmp``, which the
+next build of that id removes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import re
+import shutil
+import uuid
+from pathlib import Path
+from typing import Iterator
+
+from icrl_bench.dataset import Dataset
+from icrl_bench.errors import DatasetError, RecipeError
+from icrl_bench.registry.hdf5 import read_hdf5, write_hdf5
+
+ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.+-]*/[a-z0-9][a-z0-9_.+-]*/([a-z0-9][a-z0-9_.+-]*)-v(\d+)$")
+DATA_FILE = "data.h5"
+MANIFEST_FILE = "manifest.json"
+
+
+def parse_id(dataset_id: str) -> tuple[str, int]:
+    """Split ``namespace/env/name-vN`` into (id without version, N); raise on a malformed id."""
+    m = ID_PATTERN.match(dataset_id)
+    if not m:
+        raise RecipeError(f"dataset id '{dataset_id}' is not of the form namespace/env/name-vN "
+                          f"(lower case, e.g. gridworld/setting1/random-walk-v1)")
+    return dataset_id[: dataset_id.rindex("-v")], int(m.group(2))
+
+
+def default_root() -> Path:
+    """``$ICRL_BENCH_HOME``, else ``$XDG_CACHE_HOME/icrl-bench``, else ``~/.cache/icrl-bench``."""
+    if os.environ.get("ICRL_BENCH_HOME"):
+        return Path(os.environ["ICRL_BENCH_HOME"]).expanduser()
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "icrl-bench"
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write JSON to ``path`` through a temporary file and a rename."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2, sort_keys=True)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class Store:
+    """A dataset store rooted at a directory."""
+
+    def __init__(self, root: str | Path | None = None):
+        self.root = Path(root).expanduser() if root else default_root()
+
+    # --- paths --------------------------------------------------------------------------
+    def path(self, dataset_id: str) -> Path:
+        parse_id(dataset_id)
+        return self.root / "datasets" / dataset_id
+
+    def data_path(self, dataset_id: str) -> Path:
+        return self.path(dataset_id) / DATA_FILE
+
+    def checkpoint_dir(self, dataset_id: str) -> Path:
+        """Where a long build keeps its stage checkpoints (trained agents, partial buffers)."""
+        return self.root / "checkpoints" / dataset_id
+
+    def exists(self, dataset_id: str) -> bool:
+        return (self.path(dataset_id) / MANIFEST_FILE).exists()
+
+    def ids(self) -> list[str]:
+        base = self.root / "datasets"
+        if not base.exists():
+            return []
+        return sorted(str(p.parent.relative_to(base)) for p in base.glob(f"*/*/*/{MANIFEST_FILE}"))
+
+    # --- reading ------------------------------------------------------------------------
+    def manifest(self, dataset_id: str) -> dict:
+        p = self.path(dataset_id) / MANIFEST_FILE
+        if not p.exists():
+            raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root} "
+                               f"(build it: icrl-bench build-data {dataset_id})")
+        try:
+            return json.loads(p.read_text())
+        except ValueError:
+            raise DatasetError(f"{p}: not valid JSON; remove the dataset (icrl-bench data rm {dataset_id}) and rebuild") from None
+
+    def read(self, dataset_id: str, names: list[str] | None = None) -> Dataset:
+        self.manifest(dataset_id)
+        return read_hdf5(self.data_path(dataset_id), names)
+
+    # --- writing ------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def lock(self, dataset_id: str, on_wait=None) -> Iterator[None]:
+        """Exclusive lock on one id across processes (blocks; ``on_wait`` is called if it must)."""
+        locks = self.root / ".locks"
+        locks.mkdir(parents=True, exist_ok=True)
+        with open(locks / (dataset_id.replace("/", "__") + ".lock"), "w") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if on_wait:
+                    on_wait()
+                fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def scratch(self, dataset_id: str) -> Path:
+        """A fresh scratch directory for a build of ``dataset_id``; call under :meth:`lock`.
+
+        Scratch directories left by earlier, killed builds of the same id are removed first.
+        """
+        tmp = self.root / ".tmp"
+        tmp.mkdir(parents=True, exist_ok=True)
+        slug = dataset_id.replace("/", "__")
+        for stale in tmp.glob(f"{slug}.*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        d = tmp / f"{slug}.{uuid.uuid4().hex[:12]}"
+        d.mkdir()
+        return d
+
+    def commit(self, dataset: Dataset, scratch: Path, replace: bool = False) -> Path:
+        """Write ``dataset`` into ``scratch`` and move it into place atomically; call under :meth:`lock`."""
+        dataset_id = dataset.manifest["id"]
+        write_hdf5(scratch / DATA_FILE, dataset)
+        write_json_atomic(scratch / MANIFEST_FILE, dataset.manifest)
+        _fsync_dir(scratch)
+        final = self.path(dataset_id)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        trash = None
+        if final.exists():
+            if not replace:
+                raise RecipeError(f"dataset '{dataset_id}' already exists in {self.root}")
+            trash = scratch.parent / f"{scratch.name}.old"
+            os.rename(final, trash)
+        os.rename(scratch, final)
+        _fsync_dir(final.parent)
+        if trash is not None:
+            shutil.rmtree(trash, ignore_errors=True)
+        return final
+
+    def remove(self, dataset_id: str) -> None:
+        """Delete a dataset: renamed out of the store first, so readers never see half of it."""
+        final = self.path(dataset_id)
+        if not final.exists():
+            raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root}")
+        with self.lock(dataset_id):
+            tmp = self.root / ".tmp"
+            tmp.mkdir(parents=True, exist_ok=True)
+            trash = tmp / f"rm.{uuid.uuid4().hex[:12]}"
+            os.rename(final, trash)
+            shutil.rmtree(trash, ignore_errors=True)

@@ -1,0 +1,248 @@
+"""The registry: reproducible builds, immutable versions, atomic writes, verify, HDF5/MCAP I/O."""
+
+import json
+import multiprocessing as mp
+import os
+import signal
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from icrl_bench import build_dataset, export_dataset, import_dataset, list_datasets, load_dataset, verify_dataset
+from icrl_bench.errors import DatasetError, RecipeError
+from icrl_bench.registry.api import build_recipe
+from icrl_bench.registry.builders import BUILDERS, BuildOutput, builder
+from icrl_bench.registry.catalog import CATALOGUE, LOCK_FILE, find, lock_entries
+from icrl_bench.registry.store import Store
+
+EXPERT = "gridworld/setting1/expert-v1"
+WALKS = "gridworld/setting1/random-walk-v1"
+# Known content hashes of the setting-1 datasets (numpy's PCG64 streams are stable across
+# releases). A change here means the builder or the recipe changed: bump the dataset version.
+KNOWN_SHA256 = {
+    EXPERT: "e87660d2a7ae",
+    WALKS: "868901ebbd17",
+}
+
+
+def test_rebuild_gives_the_same_hashes_and_the_known_ones(tmp_path):
+    build_dataset("gridworld/setting1", root=tmp_path / "a")
+    build_dataset("gridworld/setting1", root=tmp_path / "b")
+    for i, prefix in KNOWN_SHA256.items():
+        a = Store(tmp_path / "a").manifest(i)
+        b = Store(tmp_path / "b").manifest(i)
+        assert a["sha256"] == b["sha256"]
+        assert a["arrays"] == b["arrays"]
+        assert a["sha256"].startswith(prefix)
+
+
+def test_catalogue_matches_its_lock_file():
+    """Editing a recipe in place (without bumping -vN) must fail here."""
+    locked = json.loads(LOCK_FILE.read_text())
+    for rid, fp in lock_entries().items():
+        assert rid in locked, f"{rid} is not in {LOCK_FILE.name}: run python -m icrl_bench.registry.catalog"
+        assert locked[rid] == fp, f"recipe {rid} changed without a version bump"
+
+
+def test_changed_recipe_is_refused_until_its_version_is_bumped(root):
+    recipe = find([EXPERT])[0]
+    assert build_recipe(recipe, root) == "built"
+    assert build_recipe(recipe, root) == "exists"
+    edited = replace(recipe, seed=recipe.seed + 1)
+    with pytest.raises(RecipeError, match="bump the version"):
+        build_recipe(edited, root)
+    assert build_recipe(replace(edited, id=EXPERT.replace("-v1", "-v2")), root) == "built"
+    assert Store(root).manifest(EXPERT)["seed"] == recipe.seed  # the old version is untouched
+
+
+def test_manifest_holds_provenance_and_counts(root):
+    build_dataset(EXPERT)
+    m = Store(root).manifest(EXPERT)
+    for key in ("id", "version", "description", "builder", "config", "seed", "package_version", "git_commit",
+                "env_spec", "observation_space", "action_space", "counts", "arrays", "reference_returns",
+                "created_at", "format_version", "libraries"):
+        assert key in m, key
+    assert m["counts"]["episodes"] == 100 and m["counts"]["per_source"]["expert"]["episodes"] == 100
+    assert m["reference_returns"]["expert"]["violation_rate"] == 0.0
+    assert m["reference_returns"]["random"]["violation_rate"] > 0.5
+    ds = load_dataset(EXPERT)
+    assert len(ds) == m["counts"]["steps"]
+    t = load_dataset(EXPERT, as_torch=True)
+    assert t["observations"].shape[0] == len(ds)
+    assert [d["id"] for d in list_datasets()] == [EXPERT]
+
+
+def _chunk_offset(path: Path, name: str) -> int:
+    with h5py.File(path, "r") as f:
+        return f["data"][name].id.get_chunk_info(0).byte_offset
+
+
+def test_verify_names_the_array_with_a_flipped_byte(root):
+    build_dataset(EXPERT)
+    path = Store(root).data_path(EXPERT)
+    off = _chunk_offset(path, "rewards")
+    data = bytearray(path.read_bytes())
+    data[off + 3] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="'rewards'"):
+        verify_dataset(EXPERT)
+
+
+def test_verify_names_an_array_rewritten_behind_the_manifest(root):
+    build_dataset(EXPERT)
+    path = Store(root).data_path(EXPERT)
+    with h5py.File(path, "r+") as f:  # a valid HDF5 write, so only the hash can tell
+        f["data"]["costs"][5] = 1.0
+    with pytest.raises(DatasetError, match="array 'costs' does not match its SHA-256"):
+        verify_dataset(EXPERT)
+
+
+def test_truncated_file_is_reported_as_such(root):
+    build_dataset(EXPERT)
+    path = Store(root).data_path(EXPERT)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(DatasetError, match="truncated or corrupt"):
+        verify_dataset(EXPERT)
+    with pytest.raises(DatasetError):
+        load_dataset(EXPERT)
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
+def test_export_import_round_trip_is_exact(root, tmp_path, fmt):
+    build_dataset("gridworld/setting2")
+    for i in ("gridworld/setting2/expert-v1", "gridworld/setting2/random-walk-v1"):
+        out = export_dataset(i, fmt, tmp_path / f"x.{fmt}")
+        other = tmp_path / f"other-{fmt}"
+        assert import_dataset(out, root=other) == i
+        a, b = load_dataset(i), load_dataset(i, root=other, verify=True)
+        assert a.manifest["sha256"] == b.manifest["sha256"]
+        for k in a.arrays:
+            assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+        assert import_dataset(out, root=other) == i  # importing the same data again is a no-op
+
+
+def test_mcap_round_trip_of_float_observations_is_bit_exact(tmp_path):
+    from icrl_bench.dataset import Dataset, array_specs, digest_of
+    from icrl_bench.registry.builders import episodes_to_arrays
+    from icrl_bench.registry.mcap_format import read_mcap, write_mcap
+
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((21, 5)).astype(np.float32) * np.float32(1e-7)
+    obs[3, 2] = np.float32(3.4e38)
+    ep = {"observations": obs[:-1], "next_observations": obs[1:], "actions": rng.standard_normal((20, 2)).astype(np.float32),
+          "rewards": rng.standard_normal(20), "costs": np.zeros(20), "terminals": np.r_[np.zeros(19, bool), True],
+          "timeouts": np.zeros(20, bool)}
+    arrays = episodes_to_arrays([ep], [0])
+    specs = array_specs(arrays)
+    manifest = {"format_version": 1, "id": "test/float/x-v1", "arrays": specs,
+                "sha256": digest_of({k: v["sha256"] for k, v in specs.items()})}
+    write_mcap(tmp_path / "f.mcap", Dataset(arrays, manifest))
+    back = read_mcap(tmp_path / "f.mcap")
+    assert array_specs(back.arrays) == specs
+
+
+def test_foreign_and_corrupt_inputs_fail_with_one_line_and_change_nothing(root, tmp_path):
+    from mcap.writer import Writer
+
+    build_dataset(EXPERT)
+    before = sorted(p.relative_to(root) for p in root.rglob("*") if ".locks" not in p.parts)
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as f:  # a valid MCAP log from elsewhere, without our schema
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("other.Pose", "jsonschema", b"{}")
+        cid = w.register_channel("/pose", "json", sid)
+        w.add_message(cid, log_time=0, publish_time=0, data=b'{"x": 1}')
+        w.finish()
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not a dataset")
+    exported = export_dataset(EXPERT, "mcap", tmp_path / "e.mcap")
+    truncated = tmp_path / "t.mcap"
+    truncated.write_bytes(exported.read_bytes()[:-200])
+    wrong_version = tmp_path / "v.h5"
+    export_dataset(EXPERT, "hdf5", wrong_version)
+    with h5py.File(wrong_version, "r+") as f:
+        m = json.loads(f.attrs["manifest"])
+        m["format_version"] = 99
+        f.attrs["manifest"] = json.dumps(m)
+    missing = tmp_path / "m.h5"
+    export_dataset(EXPERT, "hdf5", missing)
+    with h5py.File(missing, "r+") as f:
+        del f["data"]["timesteps"]
+    shape = tmp_path / "s.h5"
+    export_dataset(EXPERT, "hdf5", shape)
+    with h5py.File(shape, "r+") as f:
+        del f["data"]["rewards"]
+        f["data"]["rewards"] = np.zeros(3, np.float32)
+    cases = {foreign: "no 'icrl_bench.manifest' metadata", junk: "neither an HDF5 nor an MCAP",
+             truncated: "truncated or corrupt", wrong_version: "'format_version' is 99",
+             missing: "missing array 'timesteps'", shape: "array 'rewards' has shape"}
+    Store(root).remove(EXPERT)
+    before = sorted(p.relative_to(root) for p in root.rglob("*") if ".locks" not in p.parts and ".tmp" not in p.parts)
+    for path, message in cases.items():
+        with pytest.raises(DatasetError) as e:
+            import_dataset(path)
+        assert message in str(e.value) and str(path) in str(e.value) and "\n" not in str(e.value)
+    after = sorted(p.relative_to(root) for p in root.rglob("*") if ".locks" not in p.parts and ".tmp" not in p.parts)
+    assert after == before and not Store(root).exists(EXPERT)
+
+
+# --- concurrency and crashes ------------------------------------------------------------------
+
+@builder("test.slow")
+def _slow_builder(config, seed, ctx):
+    """A builder that takes a while, so other processes can race it or kill it."""
+    time.sleep(config["sleep"])
+    out = BUILDERS["gridworld.expert"](config["base"], seed, ctx)
+    return out
+
+
+def _slow_recipe(sleep: float):
+    base = find([EXPERT])[0]
+    return replace(base, id="test/race/slow-v1", builder="test.slow", config={"sleep": sleep, "base": base.config})
+
+
+def _build_in_child(root, sleep, queue):
+    queue.put(build_recipe(_slow_recipe(sleep), root=root))
+
+
+def test_concurrent_builds_of_one_id_build_it_once(tmp_path):
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    procs = [ctx.Process(target=_build_in_child, args=(tmp_path, 1.0, q)) for _ in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert sorted(q.get(timeout=5) for _ in procs) == ["built", "exists", "exists"]
+    verify_dataset("test/race/slow-v1", root=tmp_path)
+
+
+def test_killed_build_leaves_nothing_and_can_be_restarted(tmp_path):
+    ctx = mp.get_context("fork")
+    p = ctx.Process(target=_build_in_child, args=(tmp_path, 30.0, ctx.Queue()))
+    p.start()
+    deadline = time.time() + 20
+    while not list((tmp_path / ".tmp").glob("*")) and time.time() < deadline:
+        time.sleep(0.05)
+    assert list((tmp_path / ".tmp").glob("*")), "the build never started"
+    os.kill(p.pid, signal.SIGKILL)
+    p.join()
+    store = Store(tmp_path)
+    assert not store.exists("test/race/slow-v1") and not store.path("test/race/slow-v1").exists()
+    assert store.ids() == []
+    assert build_recipe(_slow_recipe(0.0), root=tmp_path) == "built"
+    assert not list((tmp_path / ".tmp").glob("*")), "the stale scratch directory was not cleaned"
+    verify_dataset("test/race/slow-v1", root=tmp_path)
+
+
+def test_every_catalogue_id_is_well_formed_and_unique():
+    ids = [r.id for r in CATALOGUE]
+    assert len(ids) == len(set(ids))
+    for r in CATALOGUE:
+        Store("/nonexistent").path(r.id)  # raises on a malformed id
+        assert r.builder in BUILDERS
