@@ -56,6 +56,8 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
                                progress=(lambda f, t: progress(recipe.id, f, t)) if progress else (lambda f, t: None))
             out = BUILDERS[recipe.builder](dict(recipe.config), recipe.seed, ctx)
             check_transitions(out.arrays, where=f"builder '{recipe.builder}' for {recipe.id}")
+            for name, src in out.files.items():
+                shutil.copyfile(src, scratch / name)
             dataset = Dataset(out.arrays, _manifest(recipe, out))
             store.commit(dataset, scratch, replace=force)
         finally:
@@ -95,8 +97,19 @@ def _manifest(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
         "sha256": digest_of({k: v["sha256"] for k, v in specs.items()}),
         "reference_returns": out.reference_returns,
         "extra": out.extra,
+        "files": {name: _file_sha256(path) for name, path in sorted(out.files.items())},
         "created_at": now_utc(),
     }
+
+
+def _file_sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def build_dataset(dataset_id: str, preset: str | None = None, root: str | Path | None = None,
@@ -160,6 +173,10 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
         raise DatasetError(f"{path}: the embedded manifest differs from {store.path(dataset_id) / 'manifest.json'}")
     _check_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
+    for name, digest in manifest.get("files", {}).items():
+        f = store.path(dataset_id) / name
+        if not f.exists() or _file_sha256(f) != digest:
+            raise DatasetError(f"{f}: file '{name}' is missing or does not match its SHA-256 in the manifest")
     return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds)}
 
 

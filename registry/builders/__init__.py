@@ -29,6 +29,9 @@ class BuildOutput:
     action_space: dict[str, Any]
     reference_returns: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    #: Files saved next to the data (e.g. the policies that generated it): {name in the dataset
+    #: folder: path to copy from}. Hashed in the manifest under ``files``.
+    files: dict[str, Path] = field(default_factory=dict)
 
 
 BUILDERS: dict[str, Callable[..., BuildOutput]] = {}
