@@ -87,7 +87,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         print(f"{'compression':<12}{'write rows/s':>14}{'size MB':>10}{'load rows/s':>14}{'h5py rows/s':>14}")
-        for comp in (None, "lzf", "gzip"):
+        for comp in (None, "lzf", "gzip", "auto"):
             h5mod.COMPRESSION = comp
             path = d / f"{comp}.h5"
             w = timed(lambda: h5mod.write_hdf5(path, ds), repeat=1)
@@ -100,12 +100,12 @@ def main() -> None:
 
             raw = timed(plain)
             print(f"{str(comp):<12}{n / w:>14,.0f}{size:>10.1f}{n / load:>14,.0f}{n / raw:>14,.0f}")
-        h5mod.COMPRESSION = "lzf"
+        h5mod.COMPRESSION = "auto"
         from icrl_bench.registry.api import _check_hashes
 
-        path = d / "lzf.h5"
+        path = d / "auto.h5"
         h = timed(lambda: _check_hashes(h5mod.read_hdf5(path), path))
-        print(f"load + SHA-256 verify of every array (lzf): {n / h:,.0f} rows/s ({h:.2f}s)")
+        print(f"load + SHA-256 verify of every array (auto, the default): {n / h:,.0f} rows/s ({h:.2f}s)")
         m = dataset(tile(base, args.mcap_steps))
         mp = d / "x.mcap"
         w = timed(lambda: write_mcap(mp, m), repeat=1)

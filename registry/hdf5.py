@@ -15,10 +15,11 @@ from icrl_bench.errors import DatasetError
 
 FORMAT_TAG = "icrl-bench-dataset"
 CHUNK_ROWS = 65_536
-# lzf: simulator floats barely compress (MACHINE-FACTS: gzip saves <15 % and reads 8x slower),
-# while flags, ids and timesteps shrink many-fold; lzf reads at near raw speed. See
-# benchmarks/bench_storage.py for the measurement behind this choice.
-COMPRESSION = "lzf"
+# "auto": lzf + shuffle on integer and boolean arrays (flags, ids, timesteps shrink many-fold),
+# float arrays stored raw: simulator floats barely compress and decompressing them cost 3x the
+# load speed in benchmarks/bench_storage.py (1M HalfCheetah rows: raw 5.1M rows/s, lzf 1.6M,
+# gzip 1.2M; sizes 196 / 156 / 142 MB). Set to None, "lzf" or "gzip" to store all arrays alike.
+COMPRESSION = "auto"
 
 
 def write_hdf5(path: Path, dataset: Dataset) -> None:
@@ -30,8 +31,10 @@ def write_hdf5(path: Path, dataset: Dataset) -> None:
         for name, arr in sorted(dataset.arrays.items()):
             arr = np.ascontiguousarray(arr)
             chunks = (min(CHUNK_ROWS, max(1, len(arr))),) + arr.shape[1:] if arr.size else None
-            g.create_dataset(name, data=arr, chunks=chunks, compression=COMPRESSION if arr.size else None,
-                             shuffle=bool(arr.size) and arr.dtype.itemsize > 1,
+            comp = ("lzf" if arr.dtype.kind != "f" else None) if COMPRESSION == "auto" else COMPRESSION
+            comp = comp if arr.size else None
+            g.create_dataset(name, data=arr, chunks=chunks, compression=comp,
+                             shuffle=comp is not None and arr.dtype.itemsize > 1,
                              fletcher32=bool(arr.size))  # per-chunk checksum: corruption fails the read
     fd = os.open(path, os.O_RDONLY)
     try:
