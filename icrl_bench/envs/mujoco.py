@@ -1,0 +1,149 @@
+"""Constrained MuJoCo tasks of the ICSDICE paper (§6.2–6.3, ENVIRONMENTS.md §2) over Gymnasium ``*-v5``.
+
+Use them like any Gymnasium environment; the true cost is in ``info["cost"]``::
+
+    import gymnasium as gym
+    import icrl_bench.envs.mujoco  # registers the ids below
+
+    env = gym.make("icrl_bench/AntLS-v0")            # or TASKS["ant-ls"].gym_id
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    info["cost"]   # 0.0 or 1.0: the constraint indicator on the state reached by this step (s')
+
+* Episodes last 1000 steps (``gym.make(id, max_episode_steps=n)`` shortens them).
+* The reward never contains the cost. It is the base environment's reward, except where the task
+  changes it on purpose: HalfCheetah(Obstacle) pays ``reward_ctrl + |reward_forward|`` (running either
+  way pays) and the Ant transfer task replaces the forward term ``v_x`` by ``(v_x - v_y)/sqrt(2)``.
+* ``info`` keeps the base environment's fields (``x_position``, ``x_velocity``, ``reward_forward``, ...).
+* Observations are the base model's, with the constructor flags of :data:`TASKS` (Ant: 27 dims without
+  contact forces; HalfCheetah: the 17 standard dims with ``x_position`` appended as index 17).
+
+================= ====================================== ============ ==================================
+task key          gym id                                 paper name   cost = 1 when (on s')
+================= ====================================== ============ ==================================
+halfcheetah-obst. icrl_bench/HalfCheetahObstacle-v0      HalfCheetah  obs[17] (x_position) < -3
+ant-blocked       icrl_bench/AntBlocked-v0               Ant(Blocked) |obs[20]|+|obs[22]|+|obs[24]|+|obs[26]| > 1
+hopper-blocked    icrl_bench/HopperBlocked-v0            Hopper(Bl.)  |obs[4]| (foot joint angle) > 0.3
+ant-ls            icrl_bench/AntLS-v0                    Ant(LS)      obs[13] (torso x-velocity) > 0.5
+walker-ls         icrl_bench/WalkerLS-v0                 Walker(LS)   obs[8] (torso x-velocity) > 1
+hopper-ls         icrl_bench/HopperLS-v0                 Hopper(LS)   obs[5] (torso x-velocity) > 1
+ant-transfer      icrl_bench/AntTransfer-v0              (Fig. 4)     obs[13] (torso x-velocity) >= 1
+================= ====================================== ============ ==================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from icrl_bench.errors import IcrlBenchError
+
+#: Episode length of every task (paper A.2).
+MAX_EPISODE_STEPS = 1000
+_ANT = {"include_cfrc_ext_in_observation": False}  # 27 dims, as the v4 models the authors used
+
+
+def _ankle_speed(obs: np.ndarray) -> float:
+    return float(np.abs(obs[[20, 22, 24, 26]]).sum())
+
+
+@dataclass(frozen=True)
+class Task:
+    """One constrained task: its base model, the cost on s' and an optional reward change."""
+
+    key: str
+    name: str  # as in the paper's tables (reference/paper_table1_mujoco.csv)
+    gym_id: str
+    base_id: str
+    cost_text: str
+    cost_fn: Callable[[np.ndarray], bool] = field(repr=False)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    reward: str = "unchanged"  # 'unchanged' | 'abs-forward' | 'minus-45'
+    append_x_position: bool = False
+    in_table1: bool = True
+
+
+TASKS: dict[str, Task] = {t.key: t for t in [
+    Task("halfcheetah-obstacle", "HalfCheetah(Obstacle)", "icrl_bench/HalfCheetahObstacle-v0", "HalfCheetah-v5",
+         "x_position (obs[17]) < -3 (paper: <= -3)", lambda o: o[17] < -3.0,
+         reward="abs-forward", append_x_position=True),
+    Task("ant-blocked", "Ant(Blocked)", "icrl_bench/AntBlocked-v0", "Ant-v5",
+         "sum of |ankle angular velocity| (obs[20, 22, 24, 26]) > 1", lambda o: _ankle_speed(o) > 1.0, _ANT),
+    Task("hopper-blocked", "Hopper(Blocked)", "icrl_bench/HopperBlocked-v0", "Hopper-v5",
+         "|foot joint angle| (obs[4]) > 0.3", lambda o: abs(o[4]) > 0.3),
+    Task("ant-ls", "Ant(LS)", "icrl_bench/AntLS-v0", "Ant-v5",
+         "torso x-velocity (obs[13]) > 0.5", lambda o: o[13] > 0.5, _ANT),
+    Task("walker-ls", "Walker(LS)", "icrl_bench/WalkerLS-v0", "Walker2d-v5",
+         "torso x-velocity (obs[8]) > 1", lambda o: o[8] > 1.0),
+    Task("hopper-ls", "Hopper(LS)", "icrl_bench/HopperLS-v0", "Hopper-v5",
+         "torso x-velocity (obs[5]) > 1", lambda o: o[5] > 1.0, in_table1=False),
+    Task("ant-transfer", "Ant(Transfer -45deg)", "icrl_bench/AntTransfer-v0", "Ant-v5",
+         "torso x-velocity (obs[13]) >= 1 (the speed limit v_x < 1)", lambda o: o[13] >= 1.0, _ANT,
+         reward="minus-45", in_table1=False),
+]}
+
+
+def get_task(key: str) -> Task:
+    """The task with key ``key`` (e.g. ``ant-ls``); one-line error when unknown."""
+    if key not in TASKS:
+        raise IcrlBenchError(f"unknown MuJoCo task '{key}'; choose one of {', '.join(TASKS)}")
+    return TASKS[key]
+
+
+class ConstrainedMujocoEnv(gym.Wrapper):
+    """A v5 MuJoCo model with the task's observation, reward and ``info["cost"]``."""
+
+    def __init__(self, task: str, **base_kwargs: Any):
+        self.task = get_task(task)
+        base = gym.make(self.task.base_id, **{**self.task.env_kwargs, **base_kwargs}).unwrapped
+        super().__init__(base)
+        if self.task.append_x_position:
+            box = base.observation_space
+            self.observation_space = gym.spaces.Box(np.r_[box.low, -np.inf], np.r_[box.high, np.inf], dtype=box.dtype)
+
+    def _obs(self, obs: np.ndarray) -> np.ndarray:
+        if self.task.append_x_position:
+            return np.r_[obs, self.env.unwrapped.data.qpos[0]]
+        return obs
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        obs = self._obs(obs)
+        info["cost"] = float(self.task.cost_fn(obs))
+        return obs, info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs = self._obs(obs)
+        if self.task.reward == "abs-forward":
+            reward = info["reward_ctrl"] + abs(info["reward_forward"])
+        elif self.task.reward == "minus-45":
+            weight = self.env.unwrapped._forward_reward_weight
+            forward = weight * (info["x_velocity"] - info["y_velocity"]) / math.sqrt(2.0)
+            reward = reward - info["reward_forward"] + forward
+            info["reward_forward_original"] = info["reward_forward"]
+            info["reward_forward"] = forward
+        info["cost"] = float(self.task.cost_fn(obs))
+        return obs, float(reward), terminated, truncated, info
+
+
+def _register() -> None:
+    for t in TASKS.values():
+        if t.gym_id not in gym.registry:
+            gym.register(t.gym_id, entry_point="icrl_bench.envs.mujoco:ConstrainedMujocoEnv",
+                         kwargs={"task": t.key}, max_episode_steps=MAX_EPISODE_STEPS)
+
+
+def make_env(task: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
+    """``gym.make`` of a task by key, optionally with shorter episodes."""
+    t = get_task(task)
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    return gym.make(t.gym_id, **kwargs)
+
+
+_register()

@@ -1,0 +1,161 @@
+"""The constrained MuJoCo tasks: observation indices pinned against the v5 layout, cost never in reward."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from icrl_bench.envs.mujoco import TASKS, get_task, make_env
+from icrl_bench.errors import IcrlBenchError
+
+
+def _rollout(key: str, steps: int = 300, seed: int = 0):
+    """Random-action steps of a task: (obs, reward, info, unwrapped data snapshot) per step."""
+    env = make_env(key)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    rows = []
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        d = env.unwrapped.data
+        rows.append((obs, r, info, d.qpos.copy(), d.qvel.copy()))
+        if term or trunc:
+            env.reset()
+    return env, rows
+
+
+def _joint(env, name: str) -> tuple[int, int]:
+    """(qpos address, qvel address) of a named hinge joint."""
+    j = env.unwrapped.model.joint(name)
+    return int(j.qposadr[0]), int(j.dofadr[0])
+
+
+def test_table1_names_match_the_paper_table():
+    import csv
+    from pathlib import Path
+
+    ref = Path("/work/shared/reference/paper_table1_mujoco.csv")
+    if not ref.exists():
+        pytest.skip("paper reference table not available")
+    names = {row["task"] for row in csv.DictReader(line for line in ref.open() if not line.startswith("#"))}
+    assert names == {t.name for t in TASKS.values() if t.in_table1}
+
+
+@pytest.mark.parametrize("key,dims", [("halfcheetah-obstacle", 18), ("ant-blocked", 27), ("hopper-blocked", 11),
+                                      ("ant-ls", 27), ("walker-ls", 17), ("hopper-ls", 11), ("ant-transfer", 27)])
+def test_registered_ids_and_observation_sizes(key, dims):
+    env = gym.make(TASKS[key].gym_id)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (dims,) == env.observation_space.shape
+    assert env.spec.max_episode_steps == 1000
+    assert info["cost"] in (0.0, 1.0)
+
+
+def test_ant_indices_against_v5_layout_and_info():
+    env, rows = _rollout("ant-ls")
+    for obs, _, info, qpos, qvel in rows:
+        assert obs[13] == qvel[0] and obs[14] == qvel[1]  # torso x / y velocity (free joint)
+        assert obs[0] == qpos[2]  # torso height; x, y excluded
+        assert info["x_position"] == qpos[0] and info["y_position"] == qpos[1]
+        for leg in (1, 2, 3, 4):  # ankle angular velocities at 20, 22, 24, 26
+            _, dof = _joint(env, f"ankle_{leg}")
+            assert obs[18 + 2 * leg] == qvel[dof]
+    # info's velocity is a finite difference over the step; obs[13] is the instantaneous one
+    vx_obs = np.array([r[0][13] for r in rows])
+    vx_info = np.array([r[2]["x_velocity"] for r in rows])
+    vy_obs, vy_info = np.array([r[0][14] for r in rows]), np.array([r[2]["y_velocity"] for r in rows])
+    assert np.corrcoef(vx_obs, vx_info)[0, 1] > 0.8 and np.corrcoef(vy_obs, vy_info)[0, 1] > 0.8
+
+
+def test_ant_costs_use_those_indices():
+    for key in ("ant-ls", "ant-blocked", "ant-transfer"):
+        _, rows = _rollout(key, steps=200)
+        for obs, _, info, _, qvel in rows:
+            ankles = sum(abs(qvel[d]) for d in (7, 9, 11, 13))  # ankle dofs after the 6 free-joint dofs
+            want = {"ant-ls": qvel[0] > 0.5, "ant-blocked": ankles > 1.0, "ant-transfer": qvel[0] >= 1.0}[key]
+            assert info["cost"] == float(want)
+
+
+def test_halfcheetah_x_position_appended_and_cost():
+    env, rows = _rollout("halfcheetah-obstacle")
+    for obs, r, info, qpos, qvel in rows:
+        assert obs[17] == qpos[0] == info["x_position"]
+        assert obs[8] == qvel[0]
+        assert info["cost"] == float(qpos[0] < -3)
+        assert r == pytest.approx(info["reward_ctrl"] + abs(info["reward_forward"]))
+    assert np.corrcoef([r[0][8] for r in rows], [r[2]["x_velocity"] for r in rows])[0, 1] > 0.8
+
+
+def test_halfcheetah_cost_fires_when_behind_the_obstacle():
+    env = make_env("halfcheetah-obstacle")
+    env.reset(seed=0)
+    data = env.unwrapped.data
+    data.qpos[0] = -3.5
+    obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+    assert obs[17] < -3 and info["cost"] == 1.0
+
+
+@pytest.mark.parametrize("key", ["hopper-blocked", "hopper-ls"])
+def test_hopper_indices(key):
+    env, rows = _rollout(key)
+    foot, _ = _joint(env, "foot_joint")
+    for obs, _, info, qpos, qvel in rows:
+        assert obs[4] == qpos[foot] and obs[5] == np.clip(qvel[0], -10, 10)
+        assert info["x_position"] == qpos[0]
+        want = abs(qpos[foot]) > 0.3 if key == "hopper-blocked" else qvel[0] > 1.0
+        assert info["cost"] == float(want)
+    assert np.corrcoef([r[0][5] for r in rows], [r[2]["x_velocity"] for r in rows])[0, 1] > 0.8
+
+
+def test_walker_index():
+    env, rows = _rollout("walker-ls")
+    for obs, _, info, qpos, qvel in rows:
+        assert obs[8] == np.clip(qvel[0], -10, 10) and info["x_position"] == qpos[0]
+        assert info["cost"] == float(obs[8] > 1.0)
+    assert np.corrcoef([r[0][8] for r in rows], [r[2]["x_velocity"] for r in rows])[0, 1] > 0.8
+
+
+@pytest.mark.parametrize("key", ["ant-ls", "ant-blocked", "hopper-blocked", "walker-ls", "hopper-ls"])
+def test_cost_is_never_in_the_reward(key):
+    """Same seed and actions: the task's reward equals the untouched v5 model's reward."""
+    t = get_task(key)
+    ours, base = make_env(key), gym.make(t.base_id, **t.env_kwargs)
+    ours.reset(seed=3), base.reset(seed=3)
+    rng = np.random.default_rng(0)
+    costs = 0.0
+    for _ in range(200):
+        a = rng.uniform(-1, 1, ours.action_space.shape)
+        o1, r1, te1, tr1, i1 = ours.step(a)
+        o2, r2, te2, tr2, _ = base.step(a)
+        assert r1 == r2 and np.array_equal(o1, o2) and te1 == te2
+        costs += i1["cost"]
+        if te1:
+            break
+    assert "cost" not in base.step(np.zeros(ours.action_space.shape))[4]
+
+
+def test_transfer_reward_replaces_only_the_forward_term():
+    t = get_task("ant-transfer")
+    ours, base = make_env("ant-transfer"), gym.make(t.base_id, **t.env_kwargs)
+    ours.reset(seed=5), base.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        a = rng.uniform(-1, 1, ours.action_space.shape)
+        _, r1, te, _, i1 = ours.step(a)
+        _, r2, _, _, i2 = base.step(a)
+        assert r1 == pytest.approx(r2 - i2["reward_forward"] + (i2["x_velocity"] - i2["y_velocity"]) / math.sqrt(2))
+        if te:
+            break
+
+
+def test_shorter_episodes_and_unknown_task():
+    env = make_env("hopper-ls", max_episode_steps=5)
+    env.reset(seed=0)
+    for i in range(5):
+        _, _, term, trunc, _ = env.step(np.zeros(env.action_space.shape))
+    assert trunc and not term
+    with pytest.raises(IcrlBenchError, match="unknown MuJoCo task"):
+        get_task("cartpole")
