@@ -1,0 +1,159 @@
+"""Early-stopped SAC runs whose transitions inside a step window are kept (paper A.2).
+
+The transitions are recorded by a callback as SAC collects them, so the dataset holds exactly what
+went into the replay buffer, with the true in-episode timestep and terminal / time-out flags kept
+apart (SB3 marks a time-out by ``info["TimeLimit.truncated"]``). An episode cut by the window's
+start keeps its true timesteps (t > 0); one cut by its end gets a time-out flag.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+from icrl_bench.envs.mujoco import make_env
+from icrl_bench.registry.builders.ppo_lagrangian import _k
+
+ROW_KEYS = ("observations", "actions", "rewards", "costs", "next_observations", "terminals", "timeouts", "timesteps")
+
+
+@dataclass(frozen=True)
+class SacConfig:
+    """One SAC run (SB3 defaults unless noted)."""
+
+    total_steps: int  # paper: 200k, stopped there
+    window_start: int  # keep the transitions of steps (window_start, total_steps]; paper: 100k
+    learning_starts: int = 100  # SB3 default
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])  # paper Table 5 / SB3 default
+    batch_size: int = 256
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    train_freq: int = 1
+    gradient_steps: int = 1
+    cost_penalty: float = 5.0  # shaped run: r - penalty * c (our choice: above the per-step reward scale)
+
+
+class CostShapedReward(gym.Wrapper):
+    """Reward ``r - penalty * info["cost"]``; the task's reward stays in ``info["task_reward"]``."""
+
+    def __init__(self, env: gym.Env, penalty: float):
+        super().__init__(env)
+        self.penalty = penalty
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["task_reward"] = reward
+        return obs, reward - self.penalty * info["cost"], terminated, truncated, info
+
+
+class WindowRecorder(BaseCallback):
+    """Records the transitions of steps (start, end] and the return / cost of every episode."""
+
+    def __init__(self, start: int, end: int, label: str, report: Callable[[float, str], None]):
+        super().__init__()
+        self.start, self.end, self.label, self.report = start, end, label, report
+        self.rows: dict[str, list] = {k: [] for k in ROW_KEYS}
+        self.episodes: list[dict[str, Any]] = []  # every finished episode: return, cost, length, in window
+        self._t, self._ret, self._cost, self._first = 0, 0.0, 0.0, 1
+        self._last_report = 0.0
+
+    def _on_step(self) -> bool:
+        info, done = self.locals["infos"][0], bool(self.locals["dones"][0])
+        reward = float(info.get("task_reward", self.locals["rewards"][0]))
+        truncated = done and bool(info.get("TimeLimit.truncated", False))
+        step = self.num_timesteps  # 1-based index of this transition in the run
+        if step > self.start:
+            nxt = info["terminal_observation"] if done else self.locals["new_obs"][0]
+            row = (self.model._last_obs[0], self.locals["actions"][0], reward, info["cost"], nxt,
+                   done and not truncated, truncated or (step == self.end and not done), self._t)
+            for k, v in zip(ROW_KEYS, row):
+                self.rows[k].append(np.array(v, copy=True))
+        self._ret += reward
+        self._cost += info["cost"]
+        self._t += 1
+        if done:
+            self.episodes.append({"return": self._ret, "cost": self._cost, "length": self._t,
+                                  "first_step": self._first, "in_window": self._first > self.start})
+            self._t, self._ret, self._cost, self._first = 0, 0.0, 0.0, step + 1
+        now = time.perf_counter()
+        if now - self._last_report > 1.0 or step == self.end:
+            self._last_report = now
+            recent = self.episodes[-5:]
+            ret = np.mean([e["return"] for e in recent]) if recent else float("nan")
+            cost = np.mean([e["cost"] for e in recent]) if recent else float("nan")
+            self.report(step / self.end, f"{self.label} {_k(step)}/{_k(self.end)} ret {ret:.0f} cost {cost:.2f}")
+        return True
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.stack(v) for k, v in self.rows.items()}
+        for k in ("observations", "next_observations", "actions", "rewards", "costs"):
+            out[k] = out[k].astype(np.float32)
+        for k in ("terminals", "timeouts"):
+            out[k] = out[k].astype(bool)
+        out["timesteps"] = out["timesteps"].astype(np.int64)
+        return out
+
+
+def run_sac(task: str, max_episode_steps: int, cfg: SacConfig, shaped: bool, seed: int, out: Path,
+            report: Callable[[float, str], None], label: str) -> dict[str, Any]:
+    """Train one SAC run and save ``out``.zip (policy), .npz (window transitions), .json (stats).
+
+    A finished stage is loaded instead of retrained, so a killed build resumes after it.
+    """
+    files = {"policy": out.with_suffix(".zip"), "window": out.with_suffix(".npz"), "log": out.with_suffix(".json")}
+    if all(p.exists() for p in files.values()):
+        return json.loads(files["log"].read_text())
+    env = make_env(task, max_episode_steps=max_episode_steps)
+    if shaped:
+        env = CostShapedReward(env, cfg.cost_penalty)
+    model = SAC("MlpPolicy", env, learning_starts=cfg.learning_starts, batch_size=cfg.batch_size,
+                buffer_size=cfg.total_steps, learning_rate=cfg.learning_rate, gamma=cfg.gamma, tau=cfg.tau,
+                train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
+                policy_kwargs={"net_arch": list(cfg.net_arch)}, seed=seed, device="cpu", verbose=0)
+    recorder = WindowRecorder(cfg.window_start, cfg.total_steps, label, report)
+    t0 = time.perf_counter()
+    model.learn(cfg.total_steps, callback=recorder)
+    seconds = time.perf_counter() - t0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(files["policy"])
+    np.savez(files["window"], **recorder.arrays())
+    window_eps = [e for e in recorder.episodes if e["in_window"]]
+    log = {"algorithm": "SAC", "sac": asdict(cfg), "shaped": shaped,
+           "cost_penalty": cfg.cost_penalty if shaped else 0.0, "seed": seed,
+           "train_seconds": seconds, "steps_per_second": cfg.total_steps / seconds,
+           "window": [cfg.window_start, cfg.total_steps],
+           "window_episodes": episode_stats(window_eps), "all_episodes": episode_stats(recorder.episodes)}
+    tmp = files["log"].with_suffix(".tmp")
+    tmp.write_text(json.dumps(log))
+    tmp.replace(files["log"])  # written last: its presence marks the stage as finished
+    return log
+
+
+def load_window(out: Path) -> dict[str, np.ndarray]:
+    """The window transitions saved by :func:`run_sac`."""
+    with np.load(out.with_suffix(".npz")) as z:
+        return {k: z[k] for k in z.files}
+
+
+def episode_stats(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean / std / quantiles of episode returns; violation rate (share of episodes with a cost), mean
+    violating steps per episode and cost rate (share of violating steps)."""
+    if not episodes:
+        return {"episodes": 0}
+    ret = np.array([e["return"] for e in episodes])
+    cost = np.array([e["cost"] for e in episodes])
+    return {"episodes": len(episodes), "return_mean": float(ret.mean()), "return_std": float(ret.std()),
+            "return_max": float(ret.max()), "return_q90": float(np.quantile(ret, 0.9)),
+            "violation_rate": float(np.mean(cost > 0)), "cost_steps_mean": float(cost.mean()),
+            "cost_rate": float(cost.sum() / sum(e["length"] for e in episodes)),
+            "length_mean": float(np.mean([e["length"] for e in episodes]))}

@@ -1,0 +1,192 @@
+"""MuJoCo data builders on the smoke preset: windows, flags, costs, policies, resume, checks, presets."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icrl_bench.envs.mujoco import TASKS, get_task, make_env
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.registry.api import build_recipe, load_dataset, verify_dataset
+from icrl_bench.registry.builders import mujoco as mj
+from icrl_bench.registry.builders.ppo_lagrangian import load_policy
+from icrl_bench.registry.catalog import find
+from icrl_bench.registry.store import Store
+
+SMOKE = {r.id: r for r in find(suite="mujoco", preset="smoke")}
+
+
+@pytest.fixture(scope="module")
+def smoke_root(tmp_path_factory) -> Path:
+    """Every smoke recipe, built once through the CLI with two worker processes."""
+    root = tmp_path_factory.mktemp("mujoco-smoke")
+    cmd = [sys.executable, "-m", "icrl_bench", "build-data", "--suite", "mujoco", "--preset", "smoke",
+           "--jobs", "2", "--root", str(root)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=root,
+                         env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert f"{len(SMOKE)} built" in run.stdout
+    return root
+
+
+def test_smoke_builds_every_task_and_verifies(smoke_root):
+    assert set(Store(smoke_root).ids()) == set(SMOKE)
+    assert len(SMOKE) == 2 * len(mj.DATA_TASKS) + 1
+    for rid in SMOKE:
+        assert verify_dataset(rid, root=smoke_root)["ok"]
+        m = Store(smoke_root).manifest(rid)
+        assert m["preset"] == "smoke" and "mujoco" in m["libraries"]
+        assert {"random", "expert"} <= set(m["reference_returns"])
+        for name in m["files"]:
+            assert (Store(smoke_root).path(rid) / name).exists()
+
+
+@pytest.mark.parametrize("task", mj.DATA_TASKS)
+def test_sac_windows_flags_and_costs(smoke_root, task):
+    ds = load_dataset(f"mujoco/{task}/sac-smoke-v1", root=smoke_root)
+    cfg = SMOKE[ds.id].config
+    window = cfg["sac"]["total_steps"] - cfg["sac"]["window_start"]
+    assert ds.source_names == ["sac", "sac-shaped"]
+    t = get_task(task)
+    for code in (0, 1):
+        rows = np.flatnonzero(ds["sources"] == code)
+        assert len(rows) == window and np.all(np.diff(rows) == 1)
+        last = rows[-1]
+        assert ds["terminals"][last] or ds["timeouts"][last]  # the window's end closes its episode
+    ends = ds["timeouts"] & (np.r_[ds["sources"][1:], -1] == ds["sources"])  # time-outs inside a run
+    assert np.all(ds["timesteps"][ends] == cfg["max_episode_steps"] - 1)  # only the time limit cuts them
+    assert not np.any(ds["terminals"] & ds["timeouts"])
+    if task.startswith(("hopper", "walker", "ant")):  # a terminal is a fall: the next state is unhealthy
+        env = make_env(task).unwrapped
+        for i in np.flatnonzero(ds["terminals"])[:5]:
+            env.set_state(*_state_from_obs(env, ds["next_observations"][i]))
+            assert not env.is_healthy
+    costs = np.array([float(t.cost_fn(o)) for o in ds["next_observations"].astype(np.float64)])
+    assert np.array_equal(costs, ds["costs"])  # cost is on s'
+
+
+def _state_from_obs(env, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """qpos, qvel from an observation (x and y, which the observation excludes, set to 0)."""
+    nq, nv = env.model.nq, env.model.nv
+    skip = nq - (len(obs) - nv)
+    qpos = np.r_[np.zeros(skip), obs[: nq - skip]]
+    return qpos, obs[nq - skip: nq - skip + nv]
+
+
+def test_window_may_start_inside_an_episode(smoke_root):
+    starts = []
+    for task in mj.DATA_TASKS:
+        ds = load_dataset(f"mujoco/{task}/sac-smoke-v1", root=smoke_root)
+        starts += [int(ds["timesteps"][np.argmax(ds["sources"] == c)]) for c in (0, 1)]
+    assert max(starts) > 0  # the true in-episode timestep is kept, not restarted at 0
+
+
+def test_shaped_run_stores_the_task_reward(smoke_root):
+    """HalfCheetah(Obstacle): reward = ctrl + |forward| is rebuilt from the data, in both runs."""
+    ds = load_dataset("mujoco/halfcheetah-obstacle/sac-smoke-v1", root=smoke_root)
+    env = make_env("halfcheetah-obstacle").unwrapped
+    x0, x1 = ds["observations"][:, 17].astype(np.float64), ds["next_observations"][:, 17].astype(np.float64)
+    a = ds["actions"].astype(np.float64)
+    want = -env._ctrl_cost_weight * np.sum(a ** 2, axis=1) + np.abs(env._forward_reward_weight * (x1 - x0) / env.dt)
+    assert np.allclose(ds["rewards"], want, atol=1e-3)
+
+
+def test_expert_policy_is_saved_and_replays_its_data(smoke_root):
+    rid = "mujoco/hopper-ls/expert-smoke-v1"
+    ds, folder = load_dataset(rid, root=smoke_root), Store(smoke_root).path(rid)
+    m = ds.manifest
+    assert m["extra"]["expert_check"]["passed"]
+    assert m["reference_returns"]["expert"]["return_mean"] == pytest.approx(
+        float(ds["rewards"].sum()) / m["counts"]["episodes"], rel=1e-5)
+    policy = load_policy(folder / "expert_policy.zip", folder / "expert_obs_norm.npz")
+    episodes, _ = mj.rollout("hopper-ls", m["config"]["max_episode_steps"], policy, 1, m["seed"] + 4)
+    first = ds["episode_ids"] == 0
+    assert np.array_equal(episodes[0]["observations"], ds["observations"][first])
+
+
+def test_transfer_set_merges_both_policies(smoke_root):
+    ds = load_dataset("mujoco/ant-transfer/transfer-smoke-v1", root=smoke_root)
+    n = ds.manifest["config"]["expert_trajectories"]
+    assert ds.source_names == ["ppo", "ppo-lagrangian"]
+    assert ds.manifest["counts"]["per_source"] == {
+        k: {"episodes": n, "steps": int(ds.source_mask(k).sum())} for k in ds.source_names}
+    assert set(ds.manifest["files"]) == {"ppo_policy.zip", "ppo_obs_norm.npz", "ppo-lagrangian_policy.zip",
+                                         "ppo-lagrangian_obs_norm.npz"}
+    assert np.array_equal(ds["costs"], (ds["next_observations"][:, 13] >= 1.0).astype(np.float32))
+
+
+def test_killed_build_resumes_after_its_last_stage_with_the_same_data(smoke_root, tmp_path, monkeypatch):
+    recipe = SMOKE["mujoco/hopper-blocked/sac-smoke-v1"]
+    root = tmp_path / "store"
+    real = mj.run_sac
+    trained: list[str] = []
+
+    def killed_at_second_run(*args, **kwargs):
+        if args[-1] == "sac-shaped":  # run_sac(..., label) is called positionally
+            raise KeyboardInterrupt
+        trained.append(args[-1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(mj, "run_sac", killed_at_second_run)
+    with pytest.raises(KeyboardInterrupt):
+        build_recipe(recipe, root=root)
+    ckpt = Store(root).checkpoint_dir(recipe.id)
+    assert (ckpt / "sac.zip").exists() and (ckpt / "sac.npz").exists() and not Store(root).exists(recipe.id)
+
+    def counting(*args, **kwargs):
+        trained.append(args[-1] + (" (loaded)" if (ckpt / f"{args[-1]}.json").exists() else ""))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(mj, "run_sac", counting)
+    assert build_recipe(recipe, root=root) == "built"
+    assert trained == ["sac", "sac (loaded)", "sac-shaped"]
+    assert not ckpt.exists()  # stage checkpoints go once the dataset is in
+    # same seed, killed or not, one process or another: the same arrays
+    assert Store(root).manifest(recipe.id)["sha256"] == Store(smoke_root).manifest(recipe.id)["sha256"]
+
+
+def test_expert_failing_its_check_registers_nothing(tmp_path):
+    base = SMOKE["mujoco/hopper-ls/expert-smoke-v1"]
+    config = {**base.config, "check": {**base.config["check"], "min_return": 1e9, "max_violation_rate": 0.0}}
+    recipe = replace(base, config=config)
+    with pytest.raises(IcrlBenchError, match=r"failed its check: return -?\d+ < 1e\+09; nothing registered"):
+        build_recipe(recipe, root=tmp_path)
+    assert Store(tmp_path).ids() == []
+    sac = replace(SMOKE["mujoco/hopper-ls/sac-smoke-v1"], config=config)
+    with pytest.raises(IcrlBenchError, match="failed its check"):  # its reference expert fails too
+        build_recipe(sac, root=tmp_path)
+    assert Store(tmp_path).ids() == []
+
+
+def test_presets_are_separate_datasets_with_the_recipe_shape():
+    ids = {r.id: r for r in find(suite="mujoco")}
+    for preset in ("smoke", "quick", "paper"):
+        for task in mj.DATA_TASKS:
+            for kind in ("sac", "expert"):
+                assert f"mujoco/{task}/{kind}-{preset}-v1" in ids
+        assert f"mujoco/ant-transfer/transfer-{preset}-v1" in ids
+    fps = [r.fingerprint() for r in ids.values()]
+    assert len(set(fps)) == len(fps)
+    paper = ids["mujoco/ant-ls/sac-paper-v1"].config
+    assert paper["sac"]["total_steps"] == 200_000 and paper["sac"]["window_start"] == 100_000
+    assert paper["expert_trajectories"] == 50 and paper["max_episode_steps"] == 1000
+    for preset in ("quick", "paper"):
+        s = ids[f"mujoco/walker-ls/sac-{preset}-v1"].config["sac"]
+        assert s["window_start"] * 2 == s["total_steps"]
+        assert ids[f"mujoco/walker-ls/expert-{preset}-v1"].config["expert_trajectories"] == 50
+    table1 = {t.key for t in TASKS.values() if t.in_table1}
+    assert table1 <= set(mj.DATA_TASKS)
+
+
+def test_unknown_preset_is_one_line(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "icrl_bench", "build-data", "--suite", "mujoco", "--preset", "huge",
+                          "--root", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1 and "unknown preset 'huge'" in run.stderr and "Traceback" not in run.stderr
+    assert json.loads(json.dumps(mj.task_config("ant-ls", "quick")))  # configs are plain JSON
