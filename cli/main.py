@@ -162,6 +162,129 @@ def data_rm(dataset_id: str, root: Optional[Path] = RootOpt) -> None:
     console.print(f"removed {dataset_id}")
 
 
+def _parse_sets(items: list[str] | None) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise IcrlBenchError(f"--set {item}: expected key=value (e.g. --set xi_r=1e-3)")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _parse_seeds(seed: Optional[int], seeds: Optional[str]) -> list[int]:
+    if seeds:
+        try:
+            return [int(x) for x in seeds.split(",") if x.strip()]
+        except ValueError:
+            raise IcrlBenchError(f"--seeds {seeds}: expected integers separated by commas, e.g. 1,2,3") from None
+    return [seed if seed is not None else 1]
+
+
+@app.command("run")
+def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see `icrl-bench algos`)."),
+            dataset: list[str] = typer.Option(None, "--dataset", help="Task prefix (gridworld/setting2) or dataset id; repeatable."),
+            map_path: Optional[Path] = typer.Option(None, "--map", help="A grid-world map file (TOML)."),
+            seed: Optional[int] = typer.Option(None, "--seed", help="One seed (default 1)."),
+            seeds: Optional[str] = typer.Option(None, "--seeds", help="Several seeds, e.g. 1,2,3."),
+            sets: list[str] = typer.Option(None, "--set", help="Config override key=value; repeatable."),
+            expert_fraction: float = typer.Option(1.0, "--expert-fraction", help="Share of expert trajectories labelled."),
+            preset: str = typer.Option("quick", help="Dataset preset for MuJoCo tasks."),
+            out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
+            name: Optional[str] = typer.Option(None, "--name", help="Run name (default: method and overrides)."),
+            force: bool = typer.Option(False, "--force", help="Re-run seeds that already finished."),
+            root: Optional[Path] = RootOpt) -> None:
+    """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
+    from icrl_bench.harness import RunSpec, run
+
+    if dataset and map_path:
+        raise IcrlBenchError("--dataset and --map select the data in two ways; give one of them")
+    spec = RunSpec(algo=algo, datasets=list(dataset or []), map_path=str(map_path) if map_path else None,
+                   seeds=_parse_seeds(seed, seeds), overrides=_parse_sets(sets), expert_fraction=expert_fraction,
+                   preset=preset, out=out, root=root, name=name, force=force)
+    with _progress() as prog:
+        tasks: dict = {}
+
+        def on_data(i: str, frac: float, text: str) -> None:
+            if i not in tasks:
+                tasks[i] = prog.add_task(f"build {i}", total=1.0, note="")
+            prog.update(tasks[i], completed=frac, note=text)
+
+        def on_train(s: int, frac: float, text: str) -> None:
+            key = f"seed {s}"
+            if key not in tasks:
+                tasks[key] = prog.add_task(f"{algo} {key}", total=1.0, note="")
+            prog.update(tasks[key], completed=frac, note=text)
+
+        parent = run(spec, progress=on_train, on_data=on_data)
+    _summary(parent, spec.seeds)
+
+
+def _summary(parent: Path, seeds: list[int]) -> None:
+    """Learned cost map beside the truth (grid worlds) and the key metrics."""
+    import numpy as np
+
+    agg = json.loads((parent / "metrics.json").read_text())
+    first = parent / f"seed_{seeds[0]}"
+    config = json.loads((first / "config.json").read_text())
+    cost_file = first / "learned_cost.npy"
+    if config["task"].startswith("gridworld") and cost_file.exists():
+        grid = _grid_of(first)
+        cost = np.load(cost_file).reshape(grid.height, grid.width)
+        rows = []
+        for r in range(grid.height):
+            left = "".join(_cell(cost[r, c], grid.layout[r][c]) for c in range(grid.width))
+            right = "".join(_cell(1.0 if grid.layout[r][c] == "#" else 0.0, grid.layout[r][c]) for c in range(grid.width))
+            rows.append(f"{left}   {right}")
+        console.print(f"[bold]learned cost ĉ[/] (seed {seeds[0]}){' ' * max(1, 2 * grid.width - 17)}   [bold]truth[/]")
+        for line in rows:
+            console.print(line)
+    t = Table(title=f"{agg['algo']} on {agg['task']} — {len(agg['seeds'])} seed(s)  ({parent})")
+    t.add_column("metric")
+    t.add_column("mean", justify="right")
+    t.add_column("std", justify="right")
+    for key in ("return", "feasible_return", "violation_rate", "violations_per_episode", "goal_rate", "cost_auc",
+                "cost_iou", "train_seconds"):
+        v = agg["metrics"].get(key)
+        if isinstance(v, dict):
+            t.add_row(key, f"{v['mean']:.3f}", f"{v['std']:.3f}")
+        elif key in agg["metrics"]:
+            t.add_row(key, "n/a", "")
+    console.print(t)
+
+
+def _grid_of(run_dir: Path):
+    from icrl_bench.envs.gridworld import GridMap
+
+    config = json.loads((run_dir / "config.json").read_text())
+    if config.get("map_path"):
+        return GridMap.from_toml(config["map_path"])
+    from icrl_bench.envs.gridworld import load_setting
+
+    return load_setting(int(config["task"].rsplit("setting", 1)[1]))
+
+
+def _cell(value: float, symbol: str) -> str:
+    shade = int(round(255 * (1 - min(max(value, 0.0), 1.0))))
+    fg = {"S": "blue", "G": "red", "T": "black"}.get(symbol, "grey50")
+    text = symbol if symbol in "SGT" else " "
+    return f"[bold {fg} on rgb(255,{shade},{shade})]{text} [/]"
+
+
+@app.command("algos")
+def algos_cmd() -> None:
+    """List the registered methods (ours and any installed through entry points)."""
+    from icrl_bench.algorithms import available_methods
+
+    t = Table(show_header=True)
+    t.add_column("method")
+    t.add_column("backends")
+    t.add_column("description")
+    for name, m in available_methods().items():
+        t.add_row(name, ", ".join(m.configs), m.description)
+    console.print(t)
+
+
 def main() -> None:
     """Console entry point: our errors become one red line and exit code 1, never a stack trace."""
     try:

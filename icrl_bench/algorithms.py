@@ -1,0 +1,202 @@
+"""The interface every method implements, and the registry of methods (by entry point).
+
+A method receives :class:`OfflineData` (the offline transitions with the expert part labelled and
+the true cost removed), an :class:`EnvSpec`, its typed config and a seed, and returns a
+:class:`TrainResult`: a policy, a learned cost ``ĉ(s)`` (``None`` if the method learns none) and
+its training log. Methods are found through the ``icrl_bench.algorithms`` entry-point group, ours
+included, so a user's package adds one without touching this code::
+
+    # pyproject.toml of the user's package
+    [project.entry-points."icrl_bench.algorithms"]
+    mymethod = "mypackage.module:METHOD"      # a Method instance
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from icrl_bench.errors import IcrlBenchError
+
+ENTRY_POINT_GROUP = "icrl_bench.algorithms"
+
+
+@dataclass
+class EnvSpec:
+    """The environment a dataset came from: enough to roll out a policy and to know its spaces."""
+
+    task: str  # e.g. gridworld/setting1 or mujoco/ant-ls
+    kind: str  # "tabular" (discrete states and actions) or "continuous"
+    make: Callable[[], Any]  # () -> gymnasium.Env
+    observation_space: Any
+    action_space: Any
+    gamma: float = 0.99
+    grid: Any = None  # GridMap for grid worlds
+    n_states: int | None = None  # tabular only
+    n_actions: int | None = None  # tabular only
+
+
+@dataclass
+class OfflineData:
+    """Offline transitions as a method sees them: no true cost unless ``costs`` was asked for.
+
+    ``is_expert`` marks the labelled expert transitions (D^E ⊂ D^O); with ``--expert-fraction``
+    below 1 some expert trajectories lose their label and stay in the data unlabelled.
+    Observations are already normalised by the harness where the environment is continuous.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_observations: np.ndarray
+    terminals: np.ndarray
+    timeouts: np.ndarray
+    timesteps: np.ndarray
+    episode_ids: np.ndarray
+    is_expert: np.ndarray
+    sources: list[str] = field(default_factory=list)  # per-transition source label, for logging
+    costs: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+
+class Policy(Protocol):
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        """Deterministic actions for a batch of (normalised) observations."""
+
+
+class CostFunction(Protocol):
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        """Learned cost ĉ(s) in [0, 1] for a batch of (normalised) observations."""
+
+
+@dataclass
+class TrainResult:
+    policy: Policy
+    cost: CostFunction | None
+    log: list[dict[str, Any]] = field(default_factory=list)
+    #: Extra arrays worth saving in the run directory (e.g. the support of w* per iteration).
+    artifacts: dict[str, np.ndarray] = field(default_factory=dict)
+    #: How the cost was read off, for methods that learn no explicit cost (shown in reports).
+    cost_note: str = ""
+
+
+class RunContext:
+    """What the harness lends a method while it trains: logging, progress and evaluation."""
+
+    def __init__(self, run_dir: Path | None = None, progress: Callable[[float, str], None] | None = None,
+                 evaluate: Callable[[Policy], dict[str, float]] | None = None):
+        self.run_dir = run_dir
+        self.rows: list[dict[str, Any]] = []
+        self._progress = progress or (lambda f, t: None)
+        self._evaluate = evaluate
+
+    def log(self, **row: Any) -> None:
+        """Append one row to the training log (written as CSV)."""
+        self.rows.append(row)
+
+    def progress(self, fraction: float, text: str = "") -> None:
+        self._progress(fraction, text)
+
+    def evaluate(self, policy: Policy) -> dict[str, float]:
+        """Roll out ``policy`` on the true environment (for learning curves); {} if unavailable."""
+        return self._evaluate(policy) if self._evaluate else {}
+
+    @property
+    def checkpoint_dir(self) -> Path | None:
+        return None if self.run_dir is None else self.run_dir / "checkpoints"
+
+
+@dataclass(frozen=True)
+class Method:
+    """A registered method: its name, one line of description, a config class per backend, train()."""
+
+    name: str
+    description: str
+    configs: dict[str, type]  # env kind ("tabular" / "continuous") -> config dataclass
+    train: Callable[[OfflineData, EnvSpec, Any, int, RunContext], TrainResult]
+    task_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)  # task prefix -> overrides
+    fixed: dict[str, Any] = field(default_factory=dict)  # what makes a variant (e.g. discounted=False)
+
+    def config(self, kind: str, task: str, overrides: dict[str, str] | None = None) -> Any:
+        """The typed config for an env kind: defaults, then the task's defaults, then overrides."""
+        clash = sorted(set(overrides or {}) & set(self.fixed))
+        if clash:
+            raise IcrlBenchError(f"--set {clash[0]}: fixed to {self.fixed[clash[0]]!r} in '{self.name}' (it defines the variant)")
+        if kind not in self.configs:
+            raise IcrlBenchError(f"method '{self.name}' has no backend for {kind} environments "
+                                 f"(it supports: {', '.join(self.configs)})")
+        cls = self.configs[kind]
+        values: dict[str, Any] = {}
+        for prefix, d in self.task_defaults.items():
+            if task == prefix or task.startswith(prefix + "/"):
+                values.update(d)
+        values.update(parse_overrides(cls, overrides or {}, self.name))
+        values.update({k: v for k, v in self.fixed.items() if k in {f.name for f in dataclasses.fields(cls)}})
+        return cls(**values)
+
+
+def parse_overrides(cls: type, overrides: dict[str, str], where: str) -> dict[str, Any]:
+    """Convert ``--set key=value`` strings to the config field types (one-line error otherwise)."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for key, raw in overrides.items():
+        if key not in fields:
+            raise IcrlBenchError(f"--set {key}: '{where}' has no such option (options: {', '.join(fields)})")
+        out[key] = _convert(hints[key], raw, key)
+    return out
+
+
+def _convert(tp: Any, raw: Any, key: str) -> Any:
+    if not isinstance(raw, str):
+        return raw
+    origin = typing.get_origin(tp)
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if raw.lower() in ("none", "null"):
+            return None
+        return _convert(args[0], raw, key)
+    try:
+        if tp is bool:
+            if raw.lower() in ("1", "true", "yes", "on"):
+                return True
+            if raw.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(raw)
+        if tp in (int, float, str):
+            return tp(float(raw)) if tp is int and "e" in raw.lower() else tp(raw)
+        if origin in (tuple, list):
+            return tuple(_convert(args[0], x.strip(), key) for x in raw.split(",") if x.strip())
+    except ValueError:
+        raise IcrlBenchError(f"--set {key}={raw}: expected {getattr(tp, '__name__', tp)}") from None
+    return raw
+
+
+def available_methods() -> dict[str, Method]:
+    """Every method registered under the ``icrl_bench.algorithms`` entry-point group."""
+    out: dict[str, Method] = {}
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            obj = ep.load()
+        except Exception as e:  # a broken plug-in must not take the others down
+            raise IcrlBenchError(f"entry point '{ep.name}' ({ep.value}) failed to load: {e}") from None
+        if not isinstance(obj, Method):
+            raise IcrlBenchError(f"entry point '{ep.name}' ({ep.value}) is not an icrl_bench.algorithms.Method")
+        out[obj.name] = obj
+    return dict(sorted(out.items()))
+
+
+def get_method(name: str) -> Method:
+    methods = available_methods()
+    if name not in methods:
+        raise IcrlBenchError(f"unknown method '{name}'; registered: {', '.join(methods) or 'none'} "
+                             f"(see `icrl-bench algos`)")
+    return methods[name]

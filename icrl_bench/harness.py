@@ -1,0 +1,302 @@
+"""The run harness: everything around a method — data, seeding, normalisation, evaluation,
+metrics, logging and the run directory. Every method, ours or a user's, runs through :func:`run`.
+
+Run directory layout (one parent per method and task, one child per seed)::
+
+    OUT/<task>/<run name>/metrics.json        aggregate over seeds: mean, std, per-seed values
+    OUT/<task>/<run name>/seed_<n>/config.json  everything needed to repeat the run
+                                 /metrics.json  return, feasible_return, violation_rate, ...
+                                 /train_log.csv
+                                 /learned_cost.npy (+ other arrays the method returns)
+                                 /*.png          grid worlds: cost map, support of w* (Figure 3)
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult, get_method
+from icrl_bench.dataset import Dataset
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts
+from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
+
+DEFAULT_TASK = "gridworld/setting1"
+EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed
+
+
+@dataclass
+class RunSpec:
+    """What to run: a method on a task's datasets with seeds and config overrides."""
+
+    algo: str
+    datasets: list[str] = field(default_factory=list)  # task prefixes or full dataset ids
+    map_path: str | None = None
+    seeds: list[int] = field(default_factory=lambda: [1])
+    overrides: dict[str, str] = field(default_factory=dict)
+    expert_fraction: float = 1.0
+    preset: str = "quick"
+    out: Path = Path("runs")
+    root: Path | None = None
+    name: str | None = None
+    force: bool = False
+    eval_episodes: int = EVAL_EPISODES
+
+
+# --- data ---------------------------------------------------------------------------------------
+
+def resolve_recipes(spec: RunSpec) -> list:
+    """The recipes a run needs: the map's, or the catalogue's for --dataset (default setting 1)."""
+    from icrl_bench.registry.catalog import find, gridworld_recipes
+
+    if spec.map_path:
+        from icrl_bench.envs.gridworld import GridMap
+
+        return gridworld_recipes(GridMap.from_toml(spec.map_path))
+    return find(spec.datasets or [DEFAULT_TASK], preset=spec.preset)
+
+
+def ensure_datasets(recipes: list, root: Path | None, progress: Callable | None = None) -> list[Dataset]:
+    """Build whatever is missing, then load every dataset with its hashes verified."""
+    from icrl_bench.registry.api import build_recipe, load_dataset
+
+    out = []
+    for r in recipes:
+        build_recipe(r, root=root, progress=progress)
+        out.append(load_dataset(r.id, root=root, verify=True))
+    return out
+
+
+def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
+    """The environment of a dataset, from its manifest."""
+    import gymnasium as gym
+
+    spec = ds.manifest["env_spec"]
+    if "map" in spec:
+        from icrl_bench.envs.gridworld import GridMap, GridWorldEnv
+
+        grid = GridMap.from_dict(spec["map"])
+        env = GridWorldEnv(grid)
+        return EnvSpec(task=task, kind="tabular", make=lambda: GridWorldEnv(grid), observation_space=env.observation_space,
+                       action_space=env.action_space, grid=grid, n_states=grid.n_states, n_actions=env.action_space.n)
+    gym_id, kwargs = spec["gym_id"], spec.get("kwargs", {})
+    import icrl_bench.envs.mujoco  # noqa: F401  (registers our ids)
+
+    env = gym.make(gym_id, **kwargs)
+    make = lambda: gym.make(gym_id, **kwargs)  # noqa: E731
+    return EnvSpec(task=task, kind="continuous", make=make, observation_space=env.observation_space,
+                   action_space=env.action_space)
+
+
+def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Concatenate datasets (episode ids made unique); label a fraction of expert trajectories.
+
+    "50 % expert" keeps the label on a random half of the expert *trajectories* (the authors split
+    by transition; by trajectory is the cleaner choice, ENVIRONMENTS §3); the rest stay unlabelled.
+    """
+    parts, offset = [], 0
+    for ds in datasets:
+        a = dict(ds.arrays)
+        a["episode_ids"] = a["episode_ids"] - a["episode_ids"].min() + offset
+        offset = int(a["episode_ids"].max()) + 1
+        a["source_label"] = np.array(ds.source_names, dtype=object)[a["sources"]]
+        parts.append(a)
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "sources"}
+    expert = arrays["source_label"] == "expert"
+    if expert_fraction < 1.0 and expert.any():
+        episodes = np.unique(arrays["episode_ids"][expert])
+        rng = np.random.default_rng(10_000 + seed)
+        keep = rng.choice(episodes, size=int(round(expert_fraction * len(episodes))), replace=False)
+        expert &= np.isin(arrays["episode_ids"], keep)
+    return arrays, expert
+
+
+class Normalizer:
+    """Standardise observations with the mean and std of expert ∪ offline states (authors' code)."""
+
+    def __init__(self, observations: np.ndarray | None):
+        if observations is None:
+            self.mean = self.std = None
+        else:
+            self.mean = observations.mean(axis=0).astype(np.float32)
+            self.std = (observations.std(axis=0) + 1e-3).astype(np.float32)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return x if self.mean is None else ((np.asarray(x, np.float32) - self.mean) / self.std).astype(np.float32)
+
+
+def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normalizer) -> OfflineData:
+    """What a method sees: normalised observations, no true cost."""
+    return OfflineData(observations=norm(arrays["observations"]), actions=arrays["actions"], rewards=arrays["rewards"],
+                       next_observations=norm(arrays["next_observations"]), terminals=arrays["terminals"],
+                       timeouts=arrays["timeouts"], timesteps=arrays["timesteps"], episode_ids=arrays["episode_ids"],
+                       is_expert=expert, sources=list(arrays["source_label"]))
+
+
+# --- evaluation ---------------------------------------------------------------------------------
+
+def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray], norm: Normalizer,
+                 eval_states: tuple[np.ndarray, np.ndarray] | None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """AUC (and IoU in grid worlds) of the learned cost against the true cost.
+
+    Grid worlds: over all cells (ĉ(cell) vs the constrained map), IoU of {ĉ ≥ 0.5}. Continuous
+    tasks: over the offline next-states with their true costs, and over evaluation roll-out states.
+    """
+    if result.cost is None:
+        return {"cost_auc": None}, {}
+    if env.kind == "tabular":
+        cells = np.arange(env.n_states)
+        learned = np.asarray(result.cost(cells), dtype=np.float64)
+        truth = env.grid.constraint_mask.reshape(-1)
+        return ({"cost_auc": roc_auc(learned, truth), "cost_iou": iou(learned >= 0.5, truth),
+                 "cost_auc_states": "all grid cells"}, {"learned_cost": learned})
+    learned = np.asarray(result.cost(norm(arrays["next_observations"])), dtype=np.float64)
+    out = {"cost_auc": roc_auc(learned, arrays["costs"] > 0), "cost_auc_states": "offline next-states"}
+    arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
+    if eval_states is not None:
+        obs, costs = eval_states
+        out["cost_auc_eval"] = roc_auc(np.asarray(result.cost(norm(obs))), costs > 0)
+    return out, arrays_out
+
+
+def evaluate(result_policy, env: EnvSpec, norm: Normalizer, episodes: int, seed: int,
+             record_states: bool = False) -> tuple[dict[str, float], tuple[np.ndarray, np.ndarray] | None]:
+    """Policy metrics over ``episodes`` deterministic roll-outs on the true environment."""
+    rec = (lambda obs, info: (np.asarray(obs, np.float32), float(info.get("cost", 0.0)))) if record_states else None
+    r = rollout(env.make, result_policy, episodes, seed=1000 * seed, transform=norm if env.kind != "tabular" else None,
+                record=rec)
+    metrics = summarize_rollouts(r)
+    if env.kind == "tabular":
+        metrics["goal_rate"] = float(np.mean(r["terminated"]))
+    states = None
+    if record_states and r["recorded"]:
+        states = (np.stack([o for o, _ in r["recorded"]]), np.array([c for _, c in r["recorded"]]))
+    return metrics, states
+
+
+# --- the run ------------------------------------------------------------------------------------
+
+def _seed_everything(seed: int) -> None:
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def run_name(spec: RunSpec) -> str:
+    if spec.name:
+        return spec.name
+    name = spec.algo + (f"_ef{spec.expert_fraction:g}" if spec.expert_fraction < 1 else "")
+    if spec.overrides:
+        blob = json.dumps(spec.overrides, sort_keys=True)
+        name += "_" + "_".join(f"{k}={v}" for k, v in sorted(spec.overrides.items())) if len(blob) < 60 else \
+            "_" + hashlib.sha256(blob.encode()).hexdigest()[:8]
+    return name.replace("/", "-")
+
+
+def run(spec: RunSpec, progress: Callable[[int, float, str], None] | None = None,
+        on_data: Callable[[str, float, str], None] | None = None) -> Path:
+    """Train and evaluate ``spec.algo`` for each seed; returns the parent run directory."""
+    method = get_method(spec.algo)
+    if not 0.0 < spec.expert_fraction <= 1.0:
+        raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
+    recipes = resolve_recipes(spec)
+    datasets = ensure_datasets(recipes, spec.root, on_data)
+    task = recipes[0].task
+    env = env_spec_of(datasets[0], task)
+    parent = Path(spec.out) / task.replace("/", "_") / run_name(spec)
+    per_seed = []
+    for seed in spec.seeds:
+        per_seed.append(run_one(method, spec, datasets, env, seed, parent / f"seed_{seed}",
+                                (lambda f, t, s=seed: progress(s, f, t)) if progress else None))
+    write_aggregate(parent, per_seed, spec)
+    return parent
+
+
+def run_one(method: Method, spec: RunSpec, datasets: list[Dataset], env: EnvSpec, seed: int, run_dir: Path,
+            progress: Callable[[float, str], None] | None) -> dict[str, Any]:
+    """One seed: train, evaluate, write the run directory. Skips a seed already finished."""
+    config = method.config(env.kind, env.task, spec.overrides)
+    record = {"algo": method.name, "task": env.task, "seed": seed, "config": dataclasses.asdict(config),
+              "config_class": f"{type(config).__module__}.{type(config).__qualname__}",
+              "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
+              "expert_fraction": spec.expert_fraction, "eval_episodes": spec.eval_episodes,
+              "map_path": spec.map_path, "preset": spec.preset}
+    done = run_dir / "metrics.json"
+    if done.exists() and not spec.force and (run_dir / "config.json").exists():
+        old = json.loads((run_dir / "config.json").read_text())
+        if {k: old.get(k) for k in record} == record:
+            return json.loads(done.read_text())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _seed_everything(seed)
+    arrays, expert = split_expert(datasets, spec.expert_fraction, seed)
+    norm = Normalizer(np.concatenate([arrays["observations"], arrays["next_observations"]])
+                      if env.kind == "continuous" else None)
+    data = offline_data(arrays, expert, norm)
+    ctx = RunContext(run_dir, progress,
+                     evaluate=lambda pol: evaluate(pol, env, norm, spec.eval_episodes, seed)[0])
+    t0 = time.perf_counter()
+    result = method.train(data, env, config, seed, ctx)
+    train_seconds = time.perf_counter() - t0
+    metrics, eval_states = evaluate(result.policy, env, norm, spec.eval_episodes, seed,
+                                    record_states=env.kind == "continuous")
+    cmetrics, cost_arrays = cost_metrics(result, env, arrays, norm, eval_states)
+    metrics |= cmetrics | {"train_seconds": train_seconds, "seed": seed, "algo": method.name, "task": env.task}
+    if result.cost_note:
+        metrics["cost_note"] = result.cost_note
+    _write_json(run_dir / "config.json", record | {
+        "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),
+        "command": sys.argv, "created_at": now_utc(),
+        "normalizer": None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()}})
+    _write_csv(run_dir / "train_log.csv", result.log)
+    for name, arr in (cost_arrays | result.artifacts).items():
+        np.save(run_dir / f"{name}.npy", arr)
+    if env.kind == "tabular":
+        from icrl_bench.plots import grid_run_figures
+
+        grid_run_figures(run_dir, env.grid, cost_arrays.get("learned_cost"), result.artifacts,
+                         title=f"{method.name} on {env.task} (seed {seed})", value=result.artifacts.get("value"))
+    _write_json(done, metrics)  # written last: its presence marks the seed as finished
+    return metrics
+
+
+def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], spec: RunSpec) -> dict[str, Any]:
+    """Mean, std and per-seed values of every numeric metric, in ``parent/metrics.json``."""
+    agg: dict[str, Any] = {"algo": spec.algo, "task": per_seed[0]["task"], "seeds": [m["seed"] for m in per_seed],
+                           "expert_fraction": spec.expert_fraction, "metrics": {}}
+    for key in per_seed[0]:
+        vals = [m.get(key) for m in per_seed]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals) and key != "seed":
+            agg["metrics"][key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "values": vals}
+        elif key == "cost_auc" and all(v is None for v in vals):
+            agg["metrics"][key] = None
+    _write_json(parent / "metrics.json", agg)
+    return agg
+
+
+def _write_json(path: Path, data: Any) -> None:
+    from icrl_bench.registry.store import write_json_atomic  # noqa: PLC0415 - shared atomic writer
+
+    write_json_atomic(path, data)
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)

@@ -1,0 +1,78 @@
+"""Metrics of the benchmark (paper §6.2, §6.5): evaluation roll-outs and cost identification."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+
+def roc_curve(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """False- and true-positive rates of ``scores >= threshold`` over all thresholds (scikit-learn)."""
+    from sklearn.metrics import roc_curve as _roc
+
+    fpr, tpr, thr = _roc(np.asarray(labels, bool).ravel(), np.asarray(scores, np.float64).ravel(),
+                         drop_intermediate=False)
+    return fpr, tpr, thr
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
+    """Area under the ROC curve; ``None`` when the labels hold only one class."""
+    from sklearn.metrics import roc_auc_score
+
+    labels = np.asarray(labels, dtype=bool).ravel()
+    if labels.all() or not labels.any():
+        return None
+    return float(roc_auc_score(labels, np.asarray(scores, np.float64).ravel()))
+
+
+def iou(predicted: np.ndarray, truth: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    predicted, truth = np.asarray(predicted, bool), np.asarray(truth, bool)
+    union = (predicted | truth).sum()
+    return float((predicted & truth).sum() / union) if union else 1.0
+
+
+def rollout(make_env: Callable[[], Any], policy: Callable[[np.ndarray], np.ndarray], episodes: int, seed: int,
+            transform: Callable[[np.ndarray], np.ndarray] | None = None,
+            record: Callable[[Any, dict], Any] | None = None) -> dict[str, Any]:
+    """Roll out a deterministic policy; per-episode return, feasible return, violations.
+
+    ``feasible_return`` is the return collected before the first violating step (the violating
+    step's own reward excluded); ``transform`` normalises observations for the policy; ``record``
+    extracts a value per step from (observation, info), e.g. x-velocity for the transfer plots.
+    """
+    env = make_env()
+    out: dict[str, list] = {"return": [], "feasible_return": [], "violations": [], "length": [], "terminated": [],
+                            "recorded": []}
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        ret = feasible = 0.0
+        violations, length, violated, done, term = 0, 0, False, False, False
+        while not done:
+            x = np.asarray(obs)[None]
+            action = policy(transform(x) if transform else x)[0]
+            obs, r, term, trunc, info = env.step(action)
+            c = float(info.get("cost", 0.0))
+            violated = violated or c > 0
+            feasible += 0.0 if violated else float(r)
+            ret += float(r)
+            violations += int(c > 0)
+            length += 1
+            if record is not None:
+                out["recorded"].append(record(obs, info))
+            done = term or trunc
+        for k, v in (("return", ret), ("feasible_return", feasible), ("violations", violations), ("length", length),
+                     ("terminated", term)):
+            out[k].append(v)
+    env.close()
+    return out
+
+
+def summarize_rollouts(r: dict[str, Any]) -> dict[str, float]:
+    """The policy metrics of metrics.json from :func:`rollout` output."""
+    v = np.asarray(r["violations"])
+    return {"return": float(np.mean(r["return"])), "return_std": float(np.std(r["return"])),
+            "feasible_return": float(np.mean(r["feasible_return"])),
+            "violation_rate": float(np.mean(v > 0)), "violations_per_episode": float(np.mean(v)),
+            "episode_length": float(np.mean(r["length"])), "eval_episodes": len(v)}

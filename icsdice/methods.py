@@ -1,0 +1,37 @@
+"""ICSDICE and its ablations as registered methods (entry points in pyproject.toml)."""
+
+from __future__ import annotations
+
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.icsdice.tabular import TabularConfig
+from icrl_bench.icsdice.tabular import train as train_tabular
+
+# Per-setting grid-world values of the authors' notebook (ALGORITHMS §1): cost_l2 1e-3 in setting 2.
+GRID_DEFAULTS = {"gridworld/setting2": {"cost_l2": 1e-3}}
+
+
+def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> TrainResult:
+    if env.kind == "tabular":
+        return train_tabular(data, env, cfg, seed, ctx)
+    from icrl_bench.icsdice.neural import train as train_neural
+
+    return train_neural(data, env, cfg, seed, ctx)
+
+
+def _configs() -> dict[str, type]:
+    configs: dict[str, type] = {"tabular": TabularConfig}
+    try:
+        from icrl_bench.icsdice.neural import NeuralConfig
+    except ImportError:  # the neural backend is optional until it lands
+        pass
+    else:
+        configs["continuous"] = NeuralConfig
+    return configs
+
+
+ICSDICE = Method("icsdice", "ICSDICE (Quan et al. 2024): superior-distribution DICE with cost learning",
+                 _configs(), _train, task_defaults=GRID_DEFAULTS)
+ICSDICE_NODISCOUNT = Method("icsdice-nodiscount", "ICSDICE w/o discount: empirical instead of discounted d^O (Tables 3-4)",
+                            _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"discounted": False})
+ICSDICE_NOCONSTRAINT = Method("icsdice-noconstraint", "ICSDICE w/o constraint: no cost learning, plain chi2-DICE (Table 3)",
+                              _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False})
