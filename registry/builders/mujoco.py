@@ -69,17 +69,23 @@ class Preset:
     lagrangian_overrides: dict[str, LagrangianConfig] = field(default_factory=dict)
     sac_penalty: dict[str, float] = field(default_factory=dict)  # per-task override of sac.cost_penalty
     note: str = ""
+    task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
 
 
 _TRIVIAL = ExpertCheck(min_return=None, max_violation_rate=None)
 
-#: Ant(Blocked): the first steps after a reset violate whatever the policy does (the ankles move as
-#: the Ant drops onto its legs: ~20 violating steps with zero torque), so under budget 0 lambda
-#: would rise without end and PPO learns to end episodes early (measured: lambda 20, 9-step
-#: episodes). A cap of 2 keeps living worth more than dying; its check is on the share of
-#: violating steps instead of violating trajectories.
-_ANT_BLOCKED_LAGRANGIAN = LagrangianConfig(lambda_init=0.5, lambda_max=2.0)
-_ANT_BLOCKED_PENALTY = {"ant-blocked": 1.0}  # same reason, for the cost-shaped SAC run
+#: The Ant tasks. Ant(Blocked): the first steps after a reset violate whatever the policy does
+#: (the ankles move as the Ant drops onto its legs: ~20 violating steps with zero torque), so under
+#: budget 0 lambda rises to its cap; its check is on the share of violating steps instead of
+#: violating trajectories. In every Ant task a random policy violates often and falling ends the
+#: episode, so with lambda > 0 from the start PPO learned to fall at once (first quick build:
+#: Ant(Blocked) return -11 with 9-step episodes at lambda 2; Ant(LS) return -50 at lambda 7).
+#: Hence 100k steps of warm-up at lambda 0 (it first learns to stay alive) and a cap of 2 (with a
+#: healthy reward of 1 per step, living stays worth more than falling; Ant(LS) gains from speeding
+#: only above 2.5 m/s). The cost-shaped SAC run uses a penalty of 1 for the same reason.
+_ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=2.0, warmup_steps=100_000)
+_ANT = ("ant-blocked", "ant-ls", "ant-transfer")
+_ANT_OVERRIDES = {"lagrangian_overrides": {k: _ANT_LAGRANGIAN for k in _ANT}, "sac_penalty": {k: 1.0 for k in _ANT}}
 
 PRESETS: dict[str, Preset] = {
     # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
@@ -90,7 +96,7 @@ PRESETS: dict[str, Preset] = {
         ppo=PpoConfig(total_steps=1024, n_envs=2, n_steps=256, batch_size=128, n_epochs=2, net_arch=[32, 32]),
         lagrangian=LagrangianConfig(), expert_trajectories=2, random_episodes=2,
         checks={k: _TRIVIAL for k in DATA_TASKS + (TRANSFER_TASK,)},
-        lagrangian_overrides={"ant-blocked": _ANT_BLOCKED_LAGRANGIAN}, sac_penalty=_ANT_BLOCKED_PENALTY,
+        **_ANT_OVERRIDES,
         note="code-path check only: tiny sizes, trivial expert checks"),
     # All five Table 1 tasks in under an hour on 2 shared cores: the recipe's shape (two SAC runs
     # stopped at N, window N/2..N; 50 PPO-Lagrangian trajectories of 1000 steps) at reduced sizes.
@@ -104,9 +110,13 @@ PRESETS: dict[str, Preset] = {
                 "hopper-blocked": ExpertCheck(500.0, 0.1), "ant-ls": ExpertCheck(500.0, 0.1),
                 "walker-ls": ExpertCheck(300.0, 0.1), "hopper-ls": ExpertCheck(500.0, 0.1),
                 "ant-transfer": ExpertCheck(300.0, 0.1)},
-        ppo_steps={"ant-blocked": 400_000, "ant-ls": 400_000, "ant-transfer": 400_000},  # Ant learns slower
-        lagrangian_overrides={"ant-blocked": _ANT_BLOCKED_LAGRANGIAN}, sac_penalty=_ANT_BLOCKED_PENALTY,
-        note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)"),
+        # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
+        ppo_steps={"ant-blocked": 500_000, "ant-ls": 400_000, "ant-transfer": 400_000, "halfcheetah-obstacle": 500_000},
+        **_ANT_OVERRIDES,
+        note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
+        task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n}k steps"
+                    for k, n in (("halfcheetah-obstacle", 500), ("ant-blocked", 500), ("ant-ls", 400),
+                                 ("ant-transfer", 400))}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
     # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
     "paper": Preset(
@@ -118,7 +128,7 @@ PRESETS: dict[str, Preset] = {
                 "hopper-blocked": ExpertCheck(800.0, 0.05), "ant-ls": ExpertCheck(1000.0, 0.05),
                 "walker-ls": ExpertCheck(800.0, 0.05), "hopper-ls": ExpertCheck(800.0, 0.05),
                 "ant-transfer": ExpertCheck(500.0, 0.05)},
-        lagrangian_overrides={"ant-blocked": _ANT_BLOCKED_LAGRANGIAN}, sac_penalty=_ANT_BLOCKED_PENALTY,
+        **_ANT_OVERRIDES,
         note="the paper's sizes"),
 }
 
@@ -127,12 +137,15 @@ def task_config(task: str, preset: str) -> dict[str, Any]:
     """The JSON config shared by a task's recipes for one preset."""
     p, t = PRESETS[preset], get_task(task)
     ppo = replace(p.ppo, total_steps=p.ppo_steps.get(task, p.ppo.total_steps))
-    lagrangian = p.lagrangian_overrides.get(task, p.lagrangian)
+    lagrangian = asdict(p.lagrangian_overrides.get(task, p.lagrangian))
+    if lagrangian["warmup_steps"] == 0:  # omitted when unused: recipes written before it keep their fingerprint
+        del lagrangian["warmup_steps"]
     sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty))
     return {"task": task, "gym_id": t.gym_id, "preset": preset, "max_episode_steps": p.max_episode_steps,
-            "cost": t.cost_text, "sac": asdict(sac), "ppo": asdict(ppo), "lagrangian": asdict(lagrangian),
+            "cost": t.cost_text, "sac": asdict(sac), "ppo": asdict(ppo), "lagrangian": lagrangian,
             "expert_trajectories": p.expert_trajectories, "expert_deterministic": True,
-            "random_episodes": p.random_episodes, "check": asdict(p.checks[task]), "preset_note": p.note}
+            "random_episodes": p.random_episodes, "check": asdict(p.checks[task]),
+            "preset_note": p.task_notes.get(task, p.note)}
 
 
 def mujoco_recipes() -> list[Recipe]:

@@ -6,7 +6,8 @@ is solved by its Lagrangian ``E[R] - lambda (E[C] - budget)``:
 * :class:`LagrangianVecEnv` gives PPO the reward ``r - lambda * c`` with the current ``lambda``, where
   ``c = info["cost"]``, and records each finished episode's return and cost;
 * :class:`DualAscent` updates ``lambda <- clip(lambda + lr * (mean episode cost - budget), 0, max)``
-  after every rollout, before PPO's policy update.
+  after every rollout, before PPO's policy update (optionally only after a warm-up, so that a task whose
+  random policy violates all the time first learns to stay alive).
 
 Observations are normalised (``VecNormalize``); the statistics are saved next to the policy as
 ``*_obs_norm.npz`` and :func:`load_policy` applies them again, so a saved policy can be rolled out.
@@ -58,6 +59,7 @@ class LagrangianConfig:
     lambda_init: float = 1.0
     lambda_lr: float = 0.005  # per unit of mean episode cost (number of violating steps)
     lambda_max: float = 50.0
+    warmup_steps: int = 0  # lambda stays at lambda_init (no dual ascent) for the first steps (our choice)
 
 
 class LagrangianVecEnv(VecEnvWrapper):
@@ -110,7 +112,7 @@ class DualAscent(BaseCallback):
         self._recent = (self._recent + done)[-20:]
         costs = [c for _, c in done] or list(self.env.running_costs())  # no episode ended: use partial ones
         mean_cost = float(np.mean(costs))
-        if self.cfg is not None:
+        if self.cfg is not None and self.num_timesteps >= self.cfg.warmup_steps:
             lam = self.env.lam + self.cfg.lambda_lr * (mean_cost - self.cfg.budget)
             self.env.lam = float(np.clip(lam, 0.0, self.cfg.lambda_max))
         ret = float(np.mean([r for r, _ in self._recent])) if self._recent else float("nan")
