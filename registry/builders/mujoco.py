@@ -68,24 +68,34 @@ class Preset:
     ppo_steps: dict[str, int] = field(default_factory=dict)  # per-task override of ppo.total_steps
     lagrangian_overrides: dict[str, LagrangianConfig] = field(default_factory=dict)
     sac_penalty: dict[str, float] = field(default_factory=dict)  # per-task override of sac.cost_penalty
+    ppo_log_std: dict[str, float] = field(default_factory=dict)  # per-task override of ppo.log_std_init
     note: str = ""
     task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
 
 
 _TRIVIAL = ExpertCheck(min_return=None, max_violation_rate=None)
 
-#: The Ant tasks. Ant(Blocked): the first steps after a reset violate whatever the policy does
-#: (the ankles move as the Ant drops onto its legs: ~20 violating steps with zero torque), so under
-#: budget 0 lambda rises to its cap; its check is on the share of violating steps instead of
-#: violating trajectories. In every Ant task a random policy violates often and falling ends the
-#: episode, so with lambda > 0 from the start PPO learned to fall at once (first quick build:
-#: Ant(Blocked) return -11 with 9-step episodes at lambda 2; Ant(LS) return -50 at lambda 7).
-#: Hence 100k steps of warm-up at lambda 0 (it first learns to stay alive) and a cap of 2 (with a
-#: healthy reward of 1 per step, living stays worth more than falling; Ant(LS) gains from speeding
-#: only above 2.5 m/s). The cost-shaped SAC run uses a penalty of 1 for the same reason.
-_ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=2.0, warmup_steps=100_000)
+#: The Ant tasks. Falling ends an Ant episode, and with PPO's initial std of 1 the control cost
+#: (0.5 |a|^2, ~3 per step) outweighs the healthy reward (1 per step): the first quick build learned to
+#: fall at once (Ant(Blocked) return -11 in 9-step episodes, Ant(LS) -50), the more so as lambda rose.
+#: So the Ant PPO starts with std e^-1 (control cost ~0.5 per step), keeps lambda at 0 for 100k steps
+#: (it first learns to stay alive) and caps lambda at 2, so that living stays worth more than falling
+#: (Ant(LS) gains from speeding only above 2.5 m/s); the cost-shaped SAC run uses a penalty of 1.
+#: Ant(Blocked): the first ~20 steps after a reset violate whatever the policy does (the ankles move as
+#: the Ant drops onto its legs, measured with zero torque) and the stochastic policy's noise moves the
+#: ankles too, so lambda is capped at 1 and the check bounds the share of violating steps instead of
+#: violating trajectories.
 _ANT = ("ant-blocked", "ant-ls", "ant-transfer")
-_ANT_OVERRIDES = {"lagrangian_overrides": {k: _ANT_LAGRANGIAN for k in _ANT}, "sac_penalty": {k: 1.0 for k in _ANT}}
+_ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=2.0, warmup_steps=100_000)
+_ANT_OVERRIDES = {
+    "lagrangian_overrides": {**{k: _ANT_LAGRANGIAN for k in _ANT}, "ant-blocked": replace(_ANT_LAGRANGIAN, lambda_max=1.0)},
+    "sac_penalty": {k: 1.0 for k in _ANT},
+    "ppo_log_std": {k: -1.0 for k in _ANT},
+}
+
+#: Fields added after the first quick build: left out of a config while at their default, so the
+#: recipes written before them keep their fingerprints.
+_LATER_FIELDS = {"lagrangian": {"warmup_steps": 0}, "ppo": {"log_std_init": 0.0}}
 
 PRESETS: dict[str, Preset] = {
     # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
@@ -136,13 +146,16 @@ PRESETS: dict[str, Preset] = {
 def task_config(task: str, preset: str) -> dict[str, Any]:
     """The JSON config shared by a task's recipes for one preset."""
     p, t = PRESETS[preset], get_task(task)
-    ppo = replace(p.ppo, total_steps=p.ppo_steps.get(task, p.ppo.total_steps))
-    lagrangian = asdict(p.lagrangian_overrides.get(task, p.lagrangian))
-    if lagrangian["warmup_steps"] == 0:  # omitted when unused: recipes written before it keep their fingerprint
-        del lagrangian["warmup_steps"]
+    ppo = replace(p.ppo, total_steps=p.ppo_steps.get(task, p.ppo.total_steps),
+                  log_std_init=p.ppo_log_std.get(task, p.ppo.log_std_init))
     sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty))
+    sections = {"ppo": asdict(ppo), "lagrangian": asdict(p.lagrangian_overrides.get(task, p.lagrangian))}
+    for name, defaults in _LATER_FIELDS.items():
+        for k, v in defaults.items():
+            if sections[name][k] == v:
+                del sections[name][k]
     return {"task": task, "gym_id": t.gym_id, "preset": preset, "max_episode_steps": p.max_episode_steps,
-            "cost": t.cost_text, "sac": asdict(sac), "ppo": asdict(ppo), "lagrangian": lagrangian,
+            "cost": t.cost_text, "sac": asdict(sac), **sections,
             "expert_trajectories": p.expert_trajectories, "expert_deterministic": True,
             "random_episodes": p.random_episodes, "check": asdict(p.checks[task]),
             "preset_note": p.task_notes.get(task, p.note)}

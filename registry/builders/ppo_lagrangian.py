@@ -49,6 +49,7 @@ class PpoConfig:
     ent_coef: float = 0.0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     normalize_reward: bool = True
+    log_std_init: float = 0.0  # initial log std of the Gaussian policy (SB3 default 0)
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,7 @@ def train_ppo(task: str, max_episode_steps: int, cfg: PpoConfig, lagrangian: Lag
     env = VecNormalize(lag_env, norm_obs=True, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
     model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
                 learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, policy_kwargs={"net_arch": list(cfg.net_arch)},
+                clip_range=cfg.clip_range, ent_coef=cfg.ent_coef, policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
                 seed=seed, device="cpu", verbose=0)
     callback = DualAscent(lag_env, lagrangian, cfg.total_steps, label, report)
     t0 = time.perf_counter()
