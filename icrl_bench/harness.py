@@ -52,6 +52,7 @@ class RunSpec:
     name: str | None = None
     force: bool = False
     eval_episodes: int = EVAL_EPISODES
+    threads: int = 1  # torch and BLAS threads: 1 is fastest for small problems here (MACHINE-FACTS)
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -187,6 +188,14 @@ def evaluate(result_policy, env: EnvSpec, norm: Normalizer, episodes: int, seed:
 
 # --- the run ------------------------------------------------------------------------------------
 
+def _limit_threads(n: int) -> None:
+    import threadpoolctl
+    import torch
+
+    torch.set_num_threads(n)
+    threadpoolctl.threadpool_limits(n)
+
+
 def _seed_everything(seed: int) -> None:
     import torch
 
@@ -210,9 +219,12 @@ def run(spec: RunSpec, progress: Callable[[int, float, str], None] | None = None
         on_data: Callable[[str, float, str], None] | None = None) -> Path:
     """Train and evaluate ``spec.algo`` for each seed; returns the parent run directory."""
     method = get_method(spec.algo)
+    _limit_threads(spec.threads)
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
     recipes = resolve_recipes(spec)
+    kind = "tabular" if recipes[0].suite == "gridworld" else "continuous"
+    method.config(kind, recipes[0].task, spec.overrides)  # a bad --set fails before any data is built
     datasets = ensure_datasets(recipes, spec.root, on_data)
     task = recipes[0].task
     env = env_spec_of(datasets[0], task)

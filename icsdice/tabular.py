@@ -2,7 +2,7 @@
 
 Algorithm 1 with every stage solved exactly:
   for k = 1..K:
-    V_k   = argmin_V objective (16) under ĉ_{k−1}          (L-BFGS on |S| variables, to convergence)
+    V_k   = argmin_V objective (16) under ĉ_{k−1}          (damped Newton on |S| variables, to convergence)
     w*_k  = (1 + δ_V/(2ξ_r))_+ on feasible samples          (eq. 14), support added to O_k
     ĉ_k   = argmin_c objective (12) over the mixture O_k    (closed form per state: a / (a + b))
   a final forward stage under ĉ_K gives V, and the policy comes from (18).
@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.optimize import minimize
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
@@ -33,6 +32,9 @@ class TabularConfig:
     cost_threshold: float = 0.9  # feasibility mask m = 1[ĉ(s') < 0.9] (authors' code)
     gamma: float = 0.99  # paper
     exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights (authors' code)
+    # "awr": advantage-weighted regression (18), the paper's rule; "dice": π(a|s) ∝ d^O(s,a)·w*(s,a),
+    # the exact policy of d* (§5.3, first formula), available on tables.
+    policy_extraction: str = "awr"
     discounted: bool = True  # False: the "w/o discount" ablation (Tables 3-4)
     learn_cost: bool = True  # False: the "w/o constraint" ablation (no cost stage)
     truncated_conjugate: bool = False  # True reproduces the authors' defective f* (0 below -2)
@@ -40,14 +42,49 @@ class TabularConfig:
     # episodes, i.e. the environment's start (our choice: the grid-world random walks start in
     # other cells, which are not initial states of the task). "data": every t=0 state (authors).
     initial_states: str = "expert"
-    steps: int = 20_000  # most L-BFGS iterations per value solve (it stops at convergence first)
-    tolerance: float = 1e-10  # L-BFGS gradient tolerance
+    steps: int = 500  # most Newton steps per value solve (it stops at convergence first)
+    # The support of d* is {w* > support_tol}: the optimal V is not unique (flat directions of
+    # f*), and optimal solutions differ by ~1e-6 in w*, so an exact "> 0" would count solver noise.
+    support_tol: float = 1e-4
+    tolerance: float = 1e-10  # stop when every component of the gradient is below this
+
+
+def value_hessian(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarray, done: np.ndarray, t: np.ndarray,
+                  mask: np.ndarray, cfg: TabularConfig) -> np.ndarray:
+    """Exact Hessian of objective (16) in V (piecewise constant: f*'' = 1/2 where y > −2, else 0).
+
+    The main term is Σ c_i f*''(δ_i/ξ)/ξ · u_i u_iᵀ with u_i = γ'e_{s'} − e_s and c_i its sample
+    weight; the absorbing term adds c'_i (γ−1)²/ξ · f*'' at (s', s'). tests/ checks it against
+    torch.func.hessian of :func:`value_loss`.
+    """
+    g = cfg.gamma ** t if cfg.discounted else np.ones_like(t)
+    boot = cfg.gamma * (np.ones_like(done) if cfg.discounted else 1.0 - done)
+    delta = r + boot * v[s2] - v[s]
+    z = (mask.sum() + (mask * done).sum()) if cfg.discounted else mask.sum()
+    c = mask * g * 0.5 * (delta / cfg.xi_r > -2.0) / (cfg.xi_r * max(z, 1.0))
+    n = len(v)
+    h = np.zeros((n, n))
+    np.add.at(h, (s, s), c)
+    np.add.at(h, (s2, s2), c * boot * boot)
+    np.add.at(h, (s, s2), -c * boot)
+    np.add.at(h, (s2, s), -c * boot)
+    if cfg.discounted:
+        y_abs = (cfg.gamma - 1.0) * v[s2] / cfg.xi_r
+        ca = mask * done * g * cfg.gamma / (1.0 - cfg.gamma) * 0.5 * (y_abs > -2.0) * (cfg.gamma - 1.0) ** 2
+        np.add.at(h, (s2, s2), ca / (cfg.xi_r * max(z, 1.0)))
+    return h
 
 
 def solve_value(s: torch.Tensor, s2: torch.Tensor, r: torch.Tensor, done: torch.Tensor, t: torch.Tensor,
                 mask: torch.Tensor, initial: torch.Tensor, n_states: int,
                 cfg: TabularConfig) -> tuple[np.ndarray, float, int]:
-    """argmin_V of objective (16) by L-BFGS with exact gradients; returns (V, objective, iterations)."""
+    """argmin_V of objective (16), solved to convergence; returns (V, objective, iterations).
+
+    Damped Newton with a backtracking line search: the objective is convex and piecewise
+    quadratic, so a few dozen steps reach the optimum to machine precision (gradients from
+    autograd of the shared :func:`value_loss`, Hessian from :func:`value_hessian`).
+    """
+    arrays = [x.numpy() for x in (s, s2, r, done, t, mask)]
 
     def fun(v_np: np.ndarray) -> tuple[float, np.ndarray]:
         v = torch.from_numpy(v_np).requires_grad_(True)
@@ -56,9 +93,27 @@ def solve_value(s: torch.Tensor, s2: torch.Tensor, r: torch.Tensor, done: torch.
         loss.backward()
         return float(loss.detach()), v.grad.numpy().copy()
 
-    res = minimize(fun, np.zeros(n_states), jac=True, method="L-BFGS-B",
-                   options={"maxiter": cfg.steps, "gtol": cfg.tolerance, "ftol": 1e-15, "maxcor": 50})
-    return res.x, float(res.fun), int(res.nit)
+    v = np.zeros(n_states)
+    f, g = fun(v)
+    it = 0
+    for it in range(1, cfg.steps + 1):
+        if np.max(np.abs(g)) < cfg.tolerance:
+            break
+        h = value_hessian(v, *arrays, cfg)  # also used with the truncated f*: same quadratic part
+        step = -np.linalg.solve(h + 1e-9 * (1.0 + np.trace(h) / n_states) * np.eye(n_states), g)
+        slope = float(g @ step)
+        if slope >= 0:  # not a descent direction (degenerate Hessian): fall back to the gradient
+            step, slope = -g, -float(g @ g)
+        a = 1.0
+        while True:
+            f_new, g_new = fun(v + a * step)
+            if f_new <= f + 1e-4 * a * slope or a < 1e-12:
+                break
+            a *= 0.5
+        if f - f_new < 1e-16 * max(1.0, abs(f)) and a < 1e-12:
+            break
+        v, f, g = v + a * step, f_new, g_new
+    return v, f, it
 
 
 def closed_form_cost(supports: list[np.ndarray], s2: np.ndarray, expert: np.ndarray, n_states: int,
@@ -131,20 +186,25 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularConfig, seed: int, ctx: R
         w = (superior_weights(delta, cfg.xi_r) * mask).numpy()
         if k == iterations:
             break
-        supports.append(w > 0)
+        support = w > cfg.support_tol
+        supports.append(support)
         cost = closed_form_cost(supports, s2_np, expert, S, cfg.cost_l2, cfg.expert_weight)
-        support_cells.append(np.bincount(s2_np[w > 0], minlength=S) > 0)
+        support_cells.append(np.bincount(s2_np[support], minlength=S) > 0)
         cost_maps.append(cost.copy())
         ctx.log(iteration=k + 1, value_objective=objective, solver_iterations=nit,
-                support_samples=int((w > 0).sum()), support_states=int(support_cells[-1].sum()),
+                support_samples=int(support.sum()), support_states=int(support_cells[-1].sum()),
                 masked_samples=int((mask == 0).sum()), cost_states=int((cost >= 0.5).sum()), cost_mass=float(cost.sum()))
-        ctx.progress((k + 1) / max(iterations, 1), f"iteration {k + 1}/{iterations}: |supp w*| {int((w > 0).sum())}")
+        ctx.progress((k + 1) / max(iterations, 1), f"iteration {k + 1}/{iterations}: |supp w*| {int(support.sum())}")
+    if cfg.policy_extraction not in ("awr", "dice"):
+        raise IcrlBenchError(f"--set policy_extraction={cfg.policy_extraction}: choose 'awr' or 'dice'")
+    per_sample = policy_weights(delta, mask, cfg.exp_clip).numpy() if cfg.policy_extraction == "awr" else w
     weights = np.zeros((S, A))
-    np.add.at(weights, (s_np, a_np), policy_weights(delta, mask, cfg.exp_clip).numpy())
+    np.add.at(weights, (s_np, a_np), per_sample)
     artifacts = {"value": v, "w_star": w}
     if support_cells:
         artifacts |= {"support_history": np.array(support_cells), "cost_history": np.array(cost_maps)}
     if not cfg.learn_cost:
-        ctx.log(iteration=0, value_objective=objective, solver_iterations=nit, support_samples=int((w > 0).sum()))
+        ctx.log(iteration=0, value_objective=objective, solver_iterations=nit,
+                support_samples=int((w > cfg.support_tol).sum()))
     return TrainResult(policy=TablePolicy(weights), cost=TableCost(cost) if cfg.learn_cost else None,
                        log=ctx.rows, artifacts=artifacts)

@@ -1,0 +1,173 @@
+"""The run command end to end on grid worlds: outputs, recovery, user maps, seeds, resume."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from icrl_bench.envs.gridworld import load_setting
+from icrl_bench.harness import RunSpec, run
+
+METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc", "cost_iou",
+               "goal_rate", "train_seconds"}
+
+
+def cli(*args, cwd=None, env=None, check=True):
+    p = subprocess.run([sys.executable, "-m", "icrl_bench", *args], capture_output=True, text=True, cwd=cwd, env=env)
+    if check and p.returncode != 0:
+        raise AssertionError(f"icrl-bench {' '.join(args)} failed ({p.returncode}): {p.stderr[-2000:]}")
+    return p
+
+
+def test_default_run_is_icsdice_on_setting_1_and_writes_a_complete_run_directory(tmp_path):
+    p = cli("run", "--algo", "icsdice", "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"))
+    assert "learned cost" in p.stdout and "cost_auc" in p.stdout
+    parent = tmp_path / "runs" / "gridworld_setting1" / "icsdice"
+    seed = parent / "seed_1"
+    for name in ("config.json", "metrics.json", "train_log.csv", "learned_cost.npy", "cost_map.png", "support_of_w.png"):
+        assert (seed / name).exists(), name
+    metrics = json.loads((seed / "metrics.json").read_text())
+    assert METRIC_KEYS <= set(metrics)
+    config = json.loads((seed / "config.json").read_text())
+    assert {d["id"] for d in config["datasets"]} == {"gridworld/setting1/expert-v1", "gridworld/setting1/random-walk-v1"}
+    assert all(len(d["sha256"]) == 64 for d in config["datasets"])
+    assert config["config"]["xi_r"] == 0.002 and config["package_version"]
+    rows = list(csv.DictReader(open(seed / "train_log.csv")))
+    assert len(rows) == 8 and {"iteration", "support_samples", "cost_states"} <= set(rows[0])
+    agg = json.loads((parent / "metrics.json").read_text())
+    assert agg["metrics"]["return"]["values"] == [metrics["return"]]
+
+
+@pytest.mark.parametrize("setting", [1, 2, 3, 4])
+def test_icsdice_recovers_the_constraint_and_its_policy_is_safe(tmp_path, setting):
+    parent = run(RunSpec(algo="icsdice", datasets=[f"gridworld/setting{setting}"], out=tmp_path / "runs",
+                         root=tmp_path / "store"))
+    m = json.loads((parent / "seed_1" / "metrics.json").read_text())
+    assert m["violation_rate"] == 0.0 and m["goal_rate"] == 1.0
+    # measured on the v1 datasets: AUC 0.95 / 1.00 / 1.00 / 0.95, IoU 0.62 / 1.00 / 1.00 / 0.71
+    assert m["cost_auc"] >= 0.9 and m["cost_iou"] >= 0.6, m
+    cost = np.load(parent / "seed_1" / "learned_cost.npy")
+    truth = load_setting(setting).constraint_mask.reshape(-1)
+    assert np.all(cost[list(_expert_cells(setting, tmp_path / 'store'))] < 0.5)  # no cost where the expert walks
+
+
+def _expert_cells(setting: int, root) -> set[int]:
+    from icrl_bench import load_dataset
+
+    return set(load_dataset(f"gridworld/setting{setting}/expert-v1", root=root)["next_observations"].tolist())
+
+
+def test_truncated_conjugate_loses_the_constraint(tmp_path):
+    """The authors' f* (0 below -2) makes the objective discontinuous; solved exactly it recovers little."""
+    parent = run(RunSpec(algo="icsdice", datasets=["gridworld/setting2"], overrides={"truncated_conjugate": "true"},
+                         out=tmp_path / "runs", root=tmp_path / "store"))
+    assert json.loads((parent / "seed_1" / "metrics.json").read_text())["cost_auc"] < 0.8
+
+
+MAPS = {
+    "corridor": ["S...#...G", "....#....", "....#....", ".........", "........."],
+    "tall": ["S..", "...", "##.", "...", "...", ".##", "...", "..G"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(MAPS))
+def test_user_maps_of_other_shapes(tmp_path, name):
+    path = tmp_path / f"{name}.toml"
+    path.write_text("layout = [\n" + "".join(f'  "{row}",\n' for row in MAPS[name]) + "]\n")
+    p = cli("run", "--map", str(path), "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"))
+    run_dirs = list((tmp_path / "runs").glob("gridworld_user-*/icsdice/seed_1"))
+    assert len(run_dirs) == 1, p.stdout
+    m = json.loads((run_dirs[0] / "metrics.json").read_text())
+    assert m["violation_rate"] == 0.0 and m["goal_rate"] == 1.0
+    assert m["cost_auc"] > 0.5
+    cost = np.load(run_dirs[0] / "learned_cost.npy")
+    assert cost.shape == (len(MAPS[name]) * len(MAPS[name][0]),)
+
+
+@pytest.mark.parametrize("algo", ["offline-il", "offline-il-rewards", "icsdice-nodiscount", "icsdice-noconstraint"])
+def test_baselines_and_ablations_run_on_the_grid(tmp_path, algo):
+    parent = run(RunSpec(algo=algo, datasets=["gridworld/setting3"], out=tmp_path / "runs", root=tmp_path / "store"))
+    m = json.loads((parent / "seed_1" / "metrics.json").read_text())
+    assert METRIC_KEYS - {"cost_iou"} <= set(m) | ({"cost_iou"} if m["cost_auc"] is None else set())
+    assert (parent / "seed_1" / "cost_map.png").exists()
+    if algo == "icsdice-noconstraint":
+        assert m["cost_auc"] is None
+
+
+def test_seeds_aggregate_and_finished_seeds_are_skipped(tmp_path):
+    spec = RunSpec(algo="offline-il", datasets=["gridworld/setting2"], seeds=[1, 2], out=tmp_path / "runs",
+                   root=tmp_path / "store")
+    parent = run(spec)
+    agg = json.loads((parent / "metrics.json").read_text())
+    assert agg["seeds"] == [1, 2] and len(agg["metrics"]["return"]["values"]) == 2
+    before = (parent / "seed_1" / "metrics.json").stat().st_mtime_ns
+    run(spec)
+    assert (parent / "seed_1" / "metrics.json").stat().st_mtime_ns == before  # resumed, not re-run
+    run(RunSpec(**{**spec.__dict__, "force": True}))
+    assert (parent / "seed_1" / "metrics.json").stat().st_mtime_ns != before
+
+
+def test_run_errors_are_one_line(tmp_path):
+    base = ["--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store")]
+    for args, needle in [(("run", "--algo", "nope"), "unknown method 'nope'"),
+                         (("run", "--set", "xi=1"), "has no such option"),
+                         (("run", "--set", "xi_r=abc"), "expected float"),
+                         (("run", "--algo", "icsdice-nodiscount", "--set", "discounted=true"), "fixed to False"),
+                         (("run", "--map", str(tmp_path / "none.toml")), "map file not found"),
+                         (("run", "--seeds", "1,x"), "expected integers")]:
+        p = cli(*args, *base, check=False)
+        errors = [ln for ln in p.stderr.splitlines() if "error" in ln.lower()]
+        assert p.returncode != 0 and len(errors) == 1 and needle in errors[0], p.stderr
+        assert "Traceback" not in p.stderr
+
+
+def test_algos_lists_every_method():
+    out = cli("algos").stdout
+    for name in ("icsdice", "icsdice-nodiscount", "icsdice-noconstraint", "offline-il", "offline-il-rewards"):
+        assert name in out
+
+
+PLUGIN = '''
+import numpy as np
+from dataclasses import dataclass
+from icrl_bench.algorithms import Method, TrainResult
+
+
+@dataclass
+class Config:
+    steps: int = 1
+    action: int = 7
+
+
+def train(data, env, cfg, seed, ctx):
+    ctx.log(step=1, n=len(data))
+    assert data.costs is None  # the true cost is hidden
+    return TrainResult(policy=lambda obs: np.full(len(obs), cfg.action),
+                       cost=lambda obs: np.zeros(len(obs)))
+
+
+METHOD = Method("always-down-right", "a tiny out-of-tree method for the plug-in test", {"tabular": Config}, train)
+'''
+
+
+def test_an_out_of_tree_method_plugs_in_through_an_entry_point(tmp_path):
+    """A user's package registers a method without touching icrl-bench: a module plus the
+    entry point that `pip install` would write (dist-info), found on sys.path."""
+    site = tmp_path / "site"
+    (site / "my_icrl").mkdir(parents=True)
+    (site / "my_icrl" / "__init__.py").write_text(PLUGIN)
+    info = site / "my_icrl-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-icrl\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[icrl_bench.algorithms]\nalways-down-right = my_icrl:METHOD\n")
+    env = {**__import__("os").environ, "PYTHONPATH": str(site)}
+    assert "always-down-right" in cli("algos", env=env).stdout
+    cli("run", "--algo", "always-down-right", "--dataset", "gridworld/setting2", "--set", "action=7",
+        "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"), env=env)
+    m = json.loads((tmp_path / "runs/gridworld_setting2/always-down-right_action=7/seed_1/metrics.json").read_text())
+    # setting 2: start (0,0), goal (6,6); down-right goes straight through the 3x3 block
+    assert m["violation_rate"] == 1.0 and m["violations_per_episode"] == 3 and m["goal_rate"] == 1.0
+    assert m["return"] == -5.0 and m["feasible_return"] == -1.0  # the violating step's reward is not feasible
