@@ -79,16 +79,17 @@ _TRIVIAL = ExpertCheck(min_return=None, max_violation_rate=None)
 #: (0.5 |a|^2, ~3 per step) outweighs the healthy reward (1 per step): the first quick build learned to
 #: fall at once (Ant(Blocked) return -11 in 9-step episodes, Ant(LS) -50), the more so as lambda rose.
 #: So the Ant PPO starts with std e^-1 (control cost ~0.5 per step), keeps lambda at 0 for 100k steps
-#: (it first learns to stay alive) and caps lambda at 2, so that living stays worth more than falling
-#: (Ant(LS) gains from speeding only above 2.5 m/s); the cost-shaped SAC run uses a penalty of 1.
+#: (it first learns to stay alive) and caps lambda (living must stay worth more than falling); the
+#: cost-shaped SAC run uses a penalty of 1. The second quick build (cap 2 for Ant(LS), 1 for
+#: Ant(Blocked)) gave good returns but too many violations (Ant(LS): 80% of trajectories touch the
+#: limit, 0.2% of steps; Ant(Blocked): 67% of steps), hence caps of 5 and 3 and longer training.
 #: Ant(Blocked): the first ~20 steps after a reset violate whatever the policy does (the ankles move as
-#: the Ant drops onto its legs, measured with zero torque) and the stochastic policy's noise moves the
-#: ankles too, so lambda is capped at 1 and the check bounds the share of violating steps instead of
-#: violating trajectories.
+#: the Ant drops onto its legs, measured with zero torque), so its check bounds the share of violating
+#: steps instead of violating trajectories.
 _ANT = ("ant-blocked", "ant-ls", "ant-transfer")
-_ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=2.0, warmup_steps=100_000)
+_ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=5.0, warmup_steps=100_000)
 _ANT_OVERRIDES = {
-    "lagrangian_overrides": {**{k: _ANT_LAGRANGIAN for k in _ANT}, "ant-blocked": replace(_ANT_LAGRANGIAN, lambda_max=1.0)},
+    "lagrangian_overrides": {**{k: _ANT_LAGRANGIAN for k in _ANT}, "ant-blocked": replace(_ANT_LAGRANGIAN, lambda_max=3.0)},
     "sac_penalty": {k: 1.0 for k in _ANT},
     "ppo_log_std": {k: -1.0 for k in _ANT},
 }
@@ -121,11 +122,11 @@ PRESETS: dict[str, Preset] = {
                 "walker-ls": ExpertCheck(300.0, 0.1), "hopper-ls": ExpertCheck(500.0, 0.1),
                 "ant-transfer": ExpertCheck(300.0, 0.1)},
         # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
-        ppo_steps={"ant-blocked": 500_000, "ant-ls": 400_000, "ant-transfer": 400_000, "halfcheetah-obstacle": 500_000},
+        ppo_steps={"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 400_000, "halfcheetah-obstacle": 500_000},
         **_ANT_OVERRIDES,
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n}k steps"
-                    for k, n in (("halfcheetah-obstacle", 500), ("ant-blocked", 500), ("ant-ls", 400),
+                    for k, n in (("halfcheetah-obstacle", 500), ("ant-blocked", 600), ("ant-ls", 500),
                                  ("ant-transfer", 400))}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
     # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
