@@ -92,7 +92,7 @@ class RunContext:
     """What the harness lends a method while it trains: logging, progress and evaluation."""
 
     def __init__(self, run_dir: Path | None = None, progress: Callable[[float, str], None] | None = None,
-                 evaluate: Callable[[Policy], dict[str, float]] | None = None):
+                 evaluate: Callable[[Policy, int | None], dict[str, float]] | None = None):
         self.run_dir = run_dir
         self.rows: list[dict[str, Any]] = []
         self._progress = progress or (lambda f, t: None)
@@ -105,9 +105,9 @@ class RunContext:
     def progress(self, fraction: float, text: str = "") -> None:
         self._progress(fraction, text)
 
-    def evaluate(self, policy: Policy) -> dict[str, float]:
+    def evaluate(self, policy: Policy, episodes: int | None = None) -> dict[str, float]:
         """Roll out ``policy`` on the true environment (for learning curves); {} if unavailable."""
-        return self._evaluate(policy) if self._evaluate else {}
+        return self._evaluate(policy, episodes) if self._evaluate else {}
 
     @property
     def checkpoint_dir(self) -> Path | None:
@@ -124,6 +124,9 @@ class Method:
     train: Callable[[OfflineData, EnvSpec, Any, int, RunContext], TrainResult]
     task_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)  # task prefix -> overrides
     fixed: dict[str, Any] = field(default_factory=dict)  # what makes a variant (e.g. discounted=False)
+    #: Optional: train several members (seeds) as one batched model:
+    #: (datas, env, config, seeds, contexts) -> one TrainResult per member.
+    train_batched: Callable[..., list[TrainResult]] | None = None
 
     def config(self, kind: str, task: str, overrides: dict[str, str] | None = None) -> Any:
         """The typed config for an env kind: defaults, then the task's defaults, then overrides."""

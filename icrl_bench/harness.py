@@ -229,59 +229,90 @@ def run(spec: RunSpec, progress: Callable[[int, float, str], None] | None = None
     task = recipes[0].task
     env = env_spec_of(datasets[0], task)
     parent = Path(spec.out) / task.replace("/", "_") / run_name(spec)
-    per_seed = []
-    for seed in spec.seeds:
-        per_seed.append(run_one(method, spec, datasets, env, seed, parent / f"seed_{seed}",
-                                (lambda f, t, s=seed: progress(s, f, t)) if progress else None))
-    write_aggregate(parent, per_seed, spec)
+    config = method.config(env.kind, env.task, spec.overrides)
+    prepared = [Prepared(method, spec, datasets, env, config, seed, parent / f"seed_{seed}",
+                         (lambda f, t, s=seed: progress(s, f, t)) if progress else None) for seed in spec.seeds]
+    todo = [p for p in prepared if not p.finished()]
+    if todo and method.train_batched is not None and env.kind == "continuous" and len(todo) > 1:
+        for p in todo:
+            p.setup()
+        t0 = time.perf_counter()
+        results = method.train_batched([p.data for p in todo], env, config, [p.seed for p in todo],
+                                       [p.ctx for p in todo])
+        seconds = (time.perf_counter() - t0) / len(todo)  # wall time of the batch, per member
+        for p, result in zip(todo, results):
+            p.finish(result, seconds)
+    else:
+        for p in todo:
+            p.setup()
+            t0 = time.perf_counter()
+            result = method.train(p.data, env, config, p.seed, p.ctx)
+            p.finish(result, time.perf_counter() - t0)
+    write_aggregate(parent, [p.metrics() for p in prepared], spec)
     return parent
 
 
-def run_one(method: Method, spec: RunSpec, datasets: list[Dataset], env: EnvSpec, seed: int, run_dir: Path,
-            progress: Callable[[float, str], None] | None) -> dict[str, Any]:
-    """One seed: train, evaluate, write the run directory. Skips a seed already finished."""
-    config = method.config(env.kind, env.task, spec.overrides)
-    record = {"algo": method.name, "task": env.task, "seed": seed, "config": dataclasses.asdict(config),
-              "config_class": f"{type(config).__module__}.{type(config).__qualname__}",
-              "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
-              "expert_fraction": spec.expert_fraction, "eval_episodes": spec.eval_episodes,
-              "map_path": spec.map_path, "preset": spec.preset}
-    done = run_dir / "metrics.json"
-    if done.exists() and not spec.force and (run_dir / "config.json").exists():
-        old = json.loads((run_dir / "config.json").read_text())
-        if {k: old.get(k) for k in record} == record:
-            return json.loads(done.read_text())
-    run_dir.mkdir(parents=True, exist_ok=True)
-    _seed_everything(seed)
-    arrays, expert = split_expert(datasets, spec.expert_fraction, seed)
-    norm = Normalizer(np.concatenate([arrays["observations"], arrays["next_observations"]])
-                      if env.kind == "continuous" else None)
-    data = offline_data(arrays, expert, norm)
-    ctx = RunContext(run_dir, progress,
-                     evaluate=lambda pol: evaluate(pol, env, norm, spec.eval_episodes, seed)[0])
-    t0 = time.perf_counter()
-    result = method.train(data, env, config, seed, ctx)
-    train_seconds = time.perf_counter() - t0
-    metrics, eval_states = evaluate(result.policy, env, norm, spec.eval_episodes, seed,
-                                    record_states=env.kind == "continuous")
-    cmetrics, cost_arrays = cost_metrics(result, env, arrays, norm, eval_states)
-    metrics |= cmetrics | {"train_seconds": train_seconds, "seed": seed, "algo": method.name, "task": env.task}
-    if result.cost_note:
-        metrics["cost_note"] = result.cost_note
-    _write_json(run_dir / "config.json", record | {
-        "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),
-        "command": sys.argv, "created_at": now_utc(),
-        "normalizer": None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()}})
-    _write_csv(run_dir / "train_log.csv", result.log)
-    for name, arr in (cost_arrays | result.artifacts).items():
-        np.save(run_dir / f"{name}.npy", arr)
-    if env.kind == "tabular":
-        from icrl_bench.plots import grid_run_figures
+class Prepared:
+    """One seed of a run: its data, context and run directory; writes the results when done."""
 
-        grid_run_figures(run_dir, env.grid, cost_arrays.get("learned_cost"), result.artifacts,
-                         title=f"{method.name} on {env.task} (seed {seed})", value=result.artifacts.get("value"))
-    _write_json(done, metrics)  # written last: its presence marks the seed as finished
-    return metrics
+    def __init__(self, method: Method, spec: RunSpec, datasets: list[Dataset], env: EnvSpec, config: Any, seed: int,
+                 run_dir: Path, progress: Callable[[float, str], None] | None):
+        self.method, self.spec, self.datasets, self.env, self.config = method, spec, datasets, env, config
+        self.seed, self.run_dir, self.progress = seed, run_dir, progress
+        self.record = {"algo": method.name, "task": env.task, "seed": seed, "config": dataclasses.asdict(config),
+                       "config_class": f"{type(config).__module__}.{type(config).__qualname__}",
+                       "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
+                       "expert_fraction": spec.expert_fraction, "eval_episodes": spec.eval_episodes,
+                       "map_path": spec.map_path, "preset": spec.preset}
+
+    def finished(self) -> bool:
+        """True when this seed already ran with the same config (then it is skipped: resumable)."""
+        done, cfg = self.run_dir / "metrics.json", self.run_dir / "config.json"
+        if self.spec.force or not (done.exists() and cfg.exists()):
+            return False
+        old = json.loads(cfg.read_text())
+        return {k: old.get(k) for k in self.record} == json.loads(json.dumps(self.record))
+
+    def metrics(self) -> dict[str, Any]:
+        return json.loads((self.run_dir / "metrics.json").read_text())
+
+    def setup(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        _seed_everything(self.seed)
+        self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
+        self.norm = Normalizer(np.concatenate([self.arrays["observations"], self.arrays["next_observations"]])
+                               if self.env.kind == "continuous" else None)
+        self.data = offline_data(self.arrays, expert, self.norm)
+        self.ctx = RunContext(self.run_dir, self.progress,
+                              evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
+                                                                    self.seed)[0])
+
+    def finish(self, result: TrainResult, train_seconds: float) -> dict[str, Any]:
+        """Evaluate the trained policy and cost, and write the run directory (metrics.json last)."""
+        env, run_dir = self.env, self.run_dir
+        metrics, eval_states = evaluate(result.policy, env, self.norm, self.spec.eval_episodes, self.seed,
+                                        record_states=env.kind == "continuous")
+        cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states)
+        metrics |= cmetrics | {"train_seconds": train_seconds, "seed": self.seed, "algo": self.method.name,
+                               "task": env.task}
+        if result.cost_note:
+            metrics["cost_note"] = result.cost_note
+        norm = self.norm
+        _write_json(run_dir / "config.json", self.record | {
+            "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),
+            "command": sys.argv, "created_at": now_utc(),
+            "normalizer": None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()}})
+        _write_csv(run_dir / "train_log.csv", result.log)
+        for name, arr in (cost_arrays | result.artifacts).items():
+            np.save(run_dir / f"{name}.npy", arr)
+        if env.kind == "tabular":
+            from icrl_bench.plots import grid_run_figures
+
+            grid_run_figures(run_dir, env.grid, cost_arrays.get("learned_cost"), result.artifacts,
+                             title=f"{self.method.name} on {env.task} (seed {self.seed})",
+                             value=result.artifacts.get("value"))
+        _write_json(run_dir / "metrics.json", metrics)  # written last: its presence marks the seed as finished
+        return metrics
 
 
 def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], spec: RunSpec) -> dict[str, Any]:

@@ -18,6 +18,12 @@ def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> 
     return train_neural(data, env, cfg, seed, ctx)
 
 
+def _train_batched(datas, env: EnvSpec, cfg, seeds, ctxs) -> list[TrainResult]:
+    from icrl_bench.icsdice.neural import train_members
+
+    return train_members(datas, env, cfg, seeds, ctxs)
+
+
 def _configs() -> dict[str, type]:
     configs: dict[str, type] = {"tabular": TabularConfig}
     try:
@@ -30,8 +36,11 @@ def _configs() -> dict[str, type]:
 
 
 ICSDICE = Method("icsdice", "ICSDICE (Quan et al. 2024): superior-distribution DICE with cost learning",
-                 _configs(), _train, task_defaults=GRID_DEFAULTS)
+                 _configs(), _train, task_defaults=GRID_DEFAULTS,
+                 train_batched=_train_batched)
 ICSDICE_NODISCOUNT = Method("icsdice-nodiscount", "ICSDICE w/o discount: empirical instead of discounted d^O (Tables 3-4)",
-                            _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"discounted": False})
+                            _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"discounted": False},
+                            train_batched=_train_batched)
 ICSDICE_NOCONSTRAINT = Method("icsdice-noconstraint", "ICSDICE w/o constraint: no cost learning, plain chi2-DICE (Table 3)",
-                              _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False})
+                              _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False},
+                              train_batched=_train_batched)

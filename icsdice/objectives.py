@@ -2,6 +2,10 @@
 
 Notation as in the paper: δ_V(s,a) = r + γV(s') − V(s); ξ_r the regularisation temperature;
 f(x) = (x − 1)² (χ²) with conjugate f* and optimal correction w* = f*'.
+
+Batches are (..., B): the losses reduce over the last axis only, so a leading member axis (M, B)
+gives one independent loss per member (sum them for one optimiser step); ξ_r may be a float or a
+(M, 1) tensor (a sweep over members).
 """
 
 from __future__ import annotations
@@ -47,15 +51,16 @@ def value_loss(v_s: torch.Tensor, v_next: torch.Tensor, reward: torch.Tensor, do
     Without discount: no γ^t weights, no absorbing term, the sum divided by Σ m.
     """
     first = (timestep == 0 if initial is None else initial).to(v_s.dtype)
-    init = (1.0 - gamma) * (first * v_s).sum() / first.sum().clamp(min=1.0)
+    init = (1.0 - gamma) * (first * v_s).sum(-1) / first.sum(-1).clamp(min=1.0)
     delta = td_error(reward, v_s, v_next, done, gamma, discounted)
     fs = lambda y: f_star(y, truncated_conjugate)  # noqa: E731
     if discounted:
         disc = gamma ** timestep.to(v_s.dtype)
-        main = (mask * disc * fs(delta / xi)).sum()
-        absorbing = (mask * done * disc * gamma / (1.0 - gamma) * fs((gamma - 1.0) * v_next / xi)).sum()
-        return init + xi * (main + absorbing) / (mask.sum() + (mask * done).sum()).clamp(min=1.0)
-    return init + xi * (mask * fs(delta / xi)).sum() / mask.sum().clamp(min=1.0)
+        main = (mask * disc * fs(delta / xi)).sum(-1, keepdim=True)
+        absorbing = (mask * done * disc * gamma / (1.0 - gamma) * fs((gamma - 1.0) * v_next / xi)).sum(-1, keepdim=True)
+        total = (mask.sum(-1, keepdim=True) + (mask * done).sum(-1, keepdim=True)).clamp(min=1.0)
+        return init + (xi * (main + absorbing) / total).squeeze(-1)
+    return init + (xi * (mask * fs(delta / xi)).sum(-1, keepdim=True) / mask.sum(-1, keepdim=True).clamp(min=1.0)).squeeze(-1)
 
 
 def cost_loss(c_offline: torch.Tensor, superior: torch.Tensor, c_expert: torch.Tensor,
@@ -66,8 +71,8 @@ def cost_loss(c_offline: torch.Tensor, superior: torch.Tensor, c_expert: torch.T
     (target 1), ``c_expert`` the cost on expert samples (target 0, weight λ_e), plus
     ``cost_l2``·mean(ĉ²) on the offline batch.
     """
-    sup = (superior * (c_offline - 1.0) ** 2).mean()
-    return sup + cost_l2 * (c_offline ** 2).mean() + expert_weight * (c_expert ** 2).mean()
+    sup = (superior * (c_offline - 1.0) ** 2).mean(-1)
+    return sup + cost_l2 * (c_offline ** 2).mean(-1) + expert_weight * (c_expert ** 2).mean(-1)
 
 
 def policy_weights(delta: torch.Tensor, mask: torch.Tensor, clip: float = 10.0) -> torch.Tensor:

@@ -1,0 +1,199 @@
+"""Neural building blocks shared by every continuous-control method.
+
+Every network carries a leading *member* dimension M: member m is one independent model (a seed,
+or one value of ξ_r in a sweep) with its own initialisation and its own data stream, and all M
+train in one batched matrix product per layer (``torch.baddbmm``) and one optimiser step. A
+member's computation is the same as a lone run with its seed (tests/test_nets.py checks it).
+Tensors are laid out (M, B, features).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # authors' code
+
+
+def generators(seeds: Sequence[int], salt: int = 0) -> list[torch.Generator]:
+    """One torch generator per member, seeded from (seed, salt) so streams never collide."""
+    out = []
+    for s in seeds:
+        g = torch.Generator()
+        g.manual_seed(int(np.random.SeedSequence([int(s), salt]).generate_state(1)[0]))
+        out.append(g)
+    return out
+
+
+class BatchedLinear(nn.Module):
+    """M independent linear layers; each initialised like ``nn.Linear`` from its member's generator."""
+
+    def __init__(self, members: int, n_in: int, n_out: int, gens: Sequence[torch.Generator]):
+        super().__init__()
+        bound = 1.0 / math.sqrt(n_in)
+        w = torch.stack([(torch.rand(n_in, n_out, generator=g) * 2 - 1) * bound for g in gens])
+        b = torch.stack([(torch.rand(1, n_out, generator=g) * 2 - 1) * bound for g in gens])
+        assert w.shape[0] == members
+        self.weight, self.bias = nn.Parameter(w), nn.Parameter(b)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class MLP(nn.Module):
+    """M independent MLPs: (M, B, n_in) -> (M, B, n_out)."""
+
+    def __init__(self, members: int, n_in: int, hidden: Sequence[int], n_out: int, gens: Sequence[torch.Generator],
+                 activation: type[nn.Module] = nn.ReLU):
+        super().__init__()
+        sizes = [n_in, *hidden, n_out]
+        layers: list[nn.Module] = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            layers.append(BatchedLinear(members, a, b, gens))
+            if i < len(sizes) - 2:
+                layers.append(activation())
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def member(self, m: int) -> dict[str, torch.Tensor]:
+        """The parameters of member ``m`` alone (for saving one seed's network)."""
+        return {k: v[m : m + 1].detach().clone() for k, v in self.state_dict().items()}
+
+
+class TanhGaussianPolicy(nn.Module):
+    """π(a|s): a Gaussian squashed by tanh, scaled to the action bound; log-std clipped to [−20, 2]."""
+
+    def __init__(self, members: int, obs_dim: int, act_dim: int, hidden: Sequence[int], gens: Sequence[torch.Generator],
+                 act_scale: float = 1.0):
+        super().__init__()
+        self.trunk = MLP(members, obs_dim, hidden, 2 * act_dim, gens)
+        self.act_scale = act_scale
+
+    def _params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.trunk(obs).float().chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log π(a|s) of dataset actions, (M, B)."""
+        mean, log_std = self._params(obs)
+        a = (actions / self.act_scale).clamp(-1 + 1e-6, 1 - 1e-6)
+        u = torch.atanh(a)
+        normal = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+        return (normal - torch.log1p(-a * a + 1e-6) - math.log(self.act_scale)).sum(-1)
+
+    def sample(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised actions and their log-probabilities, from standard-normal ``noise``."""
+        mean, log_std = self._params(obs)
+        u = mean + log_std.exp() * noise
+        a = torch.tanh(u)
+        normal = -0.5 * noise ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+        return a * self.act_scale, (normal - torch.log1p(-a * a + 1e-6) - math.log(self.act_scale)).sum(-1)
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic action tanh(mean) (authors' evaluation)."""
+        return torch.tanh(self._params(obs)[0]) * self.act_scale
+
+
+class MemberPolicy:
+    """One member of a batched policy as the harness's numpy policy (normalised observations in)."""
+
+    def __init__(self, policy: TanhGaussianPolicy, member: int):
+        self.policy, self.member = policy, member
+
+    @torch.no_grad()
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(observations, np.float32))
+        m = self.policy.trunk.net
+        h = x[None]
+        for layer in m:  # run only this member's slice
+            h = torch.baddbmm(layer.bias[self.member : self.member + 1], h, layer.weight[self.member : self.member + 1]) \
+                if isinstance(layer, BatchedLinear) else layer(h)
+        mean = h.float().chunk(2, dim=-1)[0]
+        return (torch.tanh(mean) * self.policy.act_scale)[0].numpy()
+
+
+class MemberFunction:
+    """One member of a batched scalar network (value, cost, discriminator) on numpy inputs."""
+
+    def __init__(self, net: MLP, member: int, squash: str | None = None):
+        self.net, self.member, self.squash = net, member, squash
+
+    @torch.no_grad()
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        h = torch.as_tensor(np.asarray(observations, np.float32))[None]
+        for layer in self.net.net:
+            h = torch.baddbmm(layer.bias[self.member : self.member + 1], h, layer.weight[self.member : self.member + 1]) \
+                if isinstance(layer, BatchedLinear) else layer(h)
+        out = h[0, :, 0].float()
+        return (torch.sigmoid(out) if self.squash == "sigmoid" else out).numpy()
+
+
+class Sampler:
+    """Per-member minibatch indices into a pool of transitions, each member with its own generator."""
+
+    def __init__(self, pools: Sequence[torch.Tensor], gens: Sequence[torch.Generator]):
+        self.pools, self.gens = list(pools), list(gens)
+
+    def __call__(self, batch: int) -> torch.Tensor:
+        """(M, batch) indices; member m draws uniformly from its pool m."""
+        return torch.stack([p[torch.randint(len(p), (batch,), generator=g)] for p, g in zip(self.pools, self.gens)])
+
+
+def mixture_pools(labelled: Sequence[np.ndarray]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Per member, the indices of unlabelled and of labelled-expert transitions."""
+    return ([torch.from_numpy(np.nonzero(~e)[0]) for e in labelled],
+            [torch.from_numpy(np.nonzero(e)[0]) for e in labelled])
+
+
+class MixtureSampler:
+    """Offline batches half from the unlabelled data and half from the labelled expert transitions
+    (paper A.2), plus separate expert batches; per member."""
+
+    def __init__(self, labelled: Sequence[np.ndarray], gens: Sequence[torch.Generator]):
+        unl, exp = mixture_pools(labelled)
+        self.unlabelled, self.expert_only = Sampler(unl, gens), Sampler(exp, gens)
+        self.has_unlabelled = all(len(p) for p in unl)
+
+    def offline(self, batch: int) -> torch.Tensor:
+        if not self.has_unlabelled:
+            return self.expert_only(batch)
+        half = batch // 2
+        return torch.cat([self.unlabelled(batch - half), self.expert_only(half)], dim=1)
+
+    def expert(self, batch: int) -> torch.Tensor:
+        return self.expert_only(batch)
+
+
+def gather(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Rows ``idx`` (M, B) of a data tensor (N, ...) -> (M, B, ...)."""
+    return t[idx]
+
+
+def optimizer(params, lr: float, weight_decay: float = 0.0, decoupled: bool = False) -> torch.optim.Optimizer:
+    """Adam / AdamW with torch's fused (or foreach) kernels: one step for every member."""
+    cls = torch.optim.AdamW if decoupled else torch.optim.Adam
+    try:
+        return cls(params, lr=lr, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, TypeError):  # pragma: no cover - builds without fused CPU kernels
+        return cls(params, lr=lr, weight_decay=weight_decay, foreach=True)
+
+
+@contextlib.contextmanager
+def precision(mode: str) -> Iterator[None]:
+    """``fp32``, or ``bf16``: bf16 autocast for matrix products, fp32 master weights and losses."""
+    if mode == "bf16":
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            yield
+    elif mode == "fp32":
+        yield
+    else:
+        from icrl_bench.errors import IcrlBenchError
+
+        raise IcrlBenchError(f"--set precision={mode}: choose fp32 or bf16")

@@ -1,0 +1,234 @@
+"""ICSDICE, neural backend: torch MLPs for continuous control (paper §6.2, Algorithm 1).
+
+Schedule as the authors run it: K periods; in each, a fresh value net V(s) and actor π are
+trained together for steps/K gradient steps under the current cost (objective (16) and AWR (18));
+then the support of w* over all offline transitions joins O_k, and the cost net ĉ(s') takes
+``cost_steps`` steps on objective (12), drawing one past support of O_k per step. The cost net is
+never re-initialised. The policy returned is the last period's actor; the cost is ĉ_K.
+Every network holds M members (seeds, ξ_r values) trained as one batched model (icrl_bench.nets).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult
+from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
+from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators,
+                             optimizer, precision)
+
+
+@dataclass
+class NeuralConfig:
+    """Hyper-parameters of neural ICSDICE (sources: ALGORITHMS.md §1, paper Table 5)."""
+
+    xi_r: float = 1e-4  # authors' one full command (Ant(LS)); the paper picks per task from {1e-2..1e-5}
+    cost_l2: float = 5e-4  # paper Table 5 and the authors' command (code default 0.01)
+    expert_weight: float = 1.0  # λ_e: the authors' MuJoCo code (expert term weight 1, target 0)
+    cost_threshold: float = 0.9  # feasibility mask m = 1[ĉ(s') < 0.9]
+    gamma: float = 0.99
+    exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights
+    steps: int = 1_000_000  # value/actor gradient steps in all (authors' command)
+    periods: int = 10  # outer iterations K (authors: 10 periods of 1e5 steps)
+    cost_steps: int = 1000  # cost steps after each period (authors' command)
+    batch_offline: int = 384  # batch 256 with β = 0.5 -> 384 offline + 128 expert (authors' code)
+    batch_expert: int = 128
+    lr: float = 3e-4  # paper Table 5 (Adam for the actor, AdamW for value and cost)
+    weight_decay: float = 1e-4  # AdamW's (optax default, as in the authors' JAX code)
+    value_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
+    cost_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
+    actor_hidden: tuple[int, ...] = (256, 256)  # authors' code and Table 5
+    discounted: bool = True  # False: the "w/o discount" ablation
+    learn_cost: bool = True  # False: the "w/o constraint" ablation
+    truncated_conjugate: bool = False  # True: the authors' defective f* (0 below -2)
+    initial_states: str = "data"  # ρ0 from every t=0 transition (authors); "expert": expert starts only
+    precision: str = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
+    eval_episodes: int = 3  # roll-outs per period for the learning curve (0: none); final eval is the harness's
+    log_every: int = 1000  # training-log rows every this many steps
+
+
+class ICSDICEModel:
+    """The networks of M members, and the steps of Algorithm 1 on them."""
+
+    def __init__(self, data: OfflineData, labelled: Sequence[np.ndarray], env: EnvSpec, cfg: NeuralConfig,
+                 seeds: Sequence[int], xi: Sequence[float] | None = None,
+                 fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None):
+        self.cfg, self.seeds, self.M = cfg, list(seeds), len(seeds)
+        self.obs = torch.as_tensor(data.observations, dtype=torch.float32)
+        self.nobs = torch.as_tensor(data.next_observations, dtype=torch.float32)
+        self.act = torch.as_tensor(data.actions, dtype=torch.float32)
+        self.rew = torch.as_tensor(data.rewards, dtype=torch.float32)
+        self.done = torch.as_tensor(data.terminals, dtype=torch.float32)
+        self.t = torch.as_tensor(data.timesteps, dtype=torch.float32)
+        first = np.asarray(data.timesteps) == 0
+        if cfg.initial_states == "expert":
+            first = first & np.asarray(data.is_expert, bool)
+        self.initial = torch.as_tensor(first)
+        self.obs_dim, self.act_dim = self.obs.shape[1], self.act.shape[1]
+        self.act_scale = float(np.max(np.abs(env.action_space.high)))
+        self.xi = torch.tensor(list(xi) if xi is not None else [cfg.xi_r] * self.M, dtype=torch.float32)[:, None]
+        self.data_gens = generators(seeds, salt=1)
+        self.init_gens = generators(seeds, salt=2)
+        self.sampler = MixtureSampler(labelled, self.data_gens)
+        self.cost = MLP(self.M, self.obs_dim, cfg.cost_hidden, 1, self.init_gens)
+        self.cost_opt = optimizer(self.cost.parameters(), cfg.lr, cfg.weight_decay, decoupled=True)
+        self.fixed_cost = fixed_cost
+        self.mask = torch.ones(self.M, len(self.obs))  # m = 1[ĉ(s') < threshold] for every transition
+        if fixed_cost is not None:
+            self.mask = (fixed_cost(self.nobs) < cfg.cost_threshold).float().expand(self.M, -1).clone()
+        self.supports: list[torch.Tensor] = []  # O_k: (M, N) indicators of w* > 0
+        self.new_forward_nets()
+
+    def new_forward_nets(self) -> None:
+        """Fresh value net and actor (re-initialised after each cost update, as in the authors' code)."""
+        c = self.cfg
+        self.value = MLP(self.M, self.obs_dim, c.value_hidden, 1, self.init_gens)
+        self.actor = TanhGaussianPolicy(self.M, self.obs_dim, self.act_dim, c.actor_hidden, self.init_gens, self.act_scale)
+        self.value_opt = optimizer(self.value.parameters(), c.lr, c.weight_decay, decoupled=True)
+        self.actor_opt = optimizer(self.actor.parameters(), c.lr)
+
+    def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """One value + actor step on every member; returns the per-member losses (no host sync)."""
+        c = self.cfg
+        idx = self.sampler.offline(c.batch_offline)
+        s, s2 = self.obs[idx], self.nobs[idx]
+        with precision(c.precision):
+            v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()  # one forward over (s, s')
+            logp = self.actor.log_prob(s, self.act[idx])
+        v_s, v_s2 = v.split(c.batch_offline, dim=1)
+        m = self.mask.gather(1, idx)
+        r, d = self.rew[idx], self.done[idx]
+        loss_v = value_loss(v_s, v_s2, r, d, self.t[idx], m, self.xi, c.gamma, c.discounted, c.truncated_conjugate,
+                            initial=self.initial[idx])
+        # policy weights use δ_V with V(s') (the paper's eq. 18; the released code used V(s) there)
+        w = policy_weights(td_error(r, v_s, v_s2, d, c.gamma, c.discounted).detach(), m, c.exp_clip)
+        loss_pi = -(w * logp).mean(-1)
+        self.value_opt.zero_grad(set_to_none=True)
+        self.actor_opt.zero_grad(set_to_none=True)
+        (loss_v.sum() + loss_pi.sum()).backward()
+        self.value_opt.step()
+        self.actor_opt.step()
+        return loss_v.detach(), loss_pi.detach()
+
+    def add_support(self) -> torch.Tensor:
+        """Support of w* = (1 + δ_V/(2ξ))_+ on feasible transitions, added to O_k; returns it."""
+        c = self.cfg
+
+        deltas = []
+        for i in range(0, len(self.obs), 65_536):
+            sl = slice(i, i + 65_536)
+            with torch.no_grad():
+                s, s2 = self.obs[sl].expand(self.M, -1, -1), self.nobs[sl].expand(self.M, -1, -1)
+                v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()
+                v_s, v_s2 = v.split(s.shape[1], dim=1)
+                deltas.append(td_error(self.rew[sl], v_s, v_s2, self.done[sl], c.gamma, c.discounted))
+        support = (superior_weights(torch.cat(deltas, dim=1), self.xi) > 0) & (self.mask > 0)
+        self.supports.append(support)
+        return support
+
+    def cost_step(self) -> torch.Tensor:
+        """One step of objective (12) on every member, each drawing one past support of O_k."""
+        c = self.cfg
+        k = torch.stack([torch.randint(len(self.supports), (1,), generator=g)[0] for g in self.data_gens])
+        idx, e = self.sampler.offline(c.batch_offline), self.sampler.expert(c.batch_expert)
+        sup = torch.stack(self.supports)[k[:, None], torch.arange(self.M)[:, None], idx].float()
+        with precision(c.precision):
+            c_off = torch.sigmoid(self.cost(self.nobs[idx])[..., 0].float())
+            c_exp = torch.sigmoid(self.cost(self.nobs[e])[..., 0].float())
+        loss = cost_loss(c_off, sup, c_exp, c.cost_l2, c.expert_weight)
+        self.cost_opt.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        self.cost_opt.step()
+        return loss.detach()
+
+    @torch.no_grad()
+    def update_mask(self) -> None:
+        costs = []
+        for i in range(0, len(self.nobs), 65_536):
+            costs.append(torch.sigmoid(self.cost(self.nobs[i : i + 65_536].expand(self.M, -1, -1))[..., 0].float()))
+        self.mask = (torch.cat(costs, dim=1) < self.cfg.cost_threshold).float()
+
+
+def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig, seeds: Sequence[int],
+                  ctxs: Sequence[RunContext], xi: Sequence[float] | None = None,
+                  fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None) -> list[TrainResult]:
+    """Algorithm 1 for M members at once (datas differ only in their expert labels).
+
+    ``fixed_cost`` (a function of normalised s') skips cost learning and trains the forward stage
+    under that cost: the transfer experiment (paper §6.3).
+    """
+    model = ICSDICEModel(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_cost)
+    learn = cfg.learn_cost and fixed_cost is None
+    per_period = max(1, cfg.steps // cfg.periods)
+    done_steps = 0
+    for k in range(cfg.periods):
+        if k > 0:
+            model.new_forward_nets()
+        lv, lp = [], []
+        for i in range(per_period):
+            v, p = model.forward_step()
+            if (i + 1) % cfg.log_every == 0 or i == per_period - 1:
+                lv.append(v)
+                lp.append(p)
+                _log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v, policy_loss=p)
+            if i % 200 == 0:
+                ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
+        done_steps += per_period
+        if learn:
+            support = model.add_support()
+            losses = [model.cost_step() for _ in range(cfg.cost_steps)]
+            model.update_mask()
+            _log_rows(ctxs, step=done_steps, period=k + 1, support_fraction=support.float().mean(1),
+                      cost_loss=losses[-1] if losses else torch.zeros(model.M),
+                      masked_fraction=1 - model.mask.mean(1))
+        if cfg.eval_episodes:
+            for m, ctx in enumerate(ctxs):
+                res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.eval_episodes)
+                if res:
+                    ctx.log(step=done_steps, period=k + 1, **{f"eval_{key}": val for key, val in res.items()})
+    results = []
+    for m, ctx in enumerate(ctxs):
+        cost = MemberFunction(model.cost, m, squash="sigmoid") if learn else None
+        if learn and ctx.run_dir is not None:
+            save_cost(ctx.run_dir / "cost.pt", model.cost, m, cfg.cost_hidden)
+        results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
+                                   artifacts={"support_fraction": torch.stack([s[m].float().mean() for s in model.supports]).numpy()}
+                                   if model.supports else {}))
+    return results
+
+
+def _log_rows(ctxs: Sequence[RunContext], **cols) -> None:
+    """One log row per member; tensors of shape (M,) are split across members (one host copy)."""
+    host = {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in cols.items()}
+    for m, ctx in enumerate(ctxs):
+        ctx.log(**{k: (v[m] if isinstance(v, list) else v) for k, v in host.items()})
+
+
+def train(data: OfflineData, env: EnvSpec, cfg: NeuralConfig, seed: int, ctx: RunContext) -> TrainResult:
+    """One member: the same code path as a batched run of one seed."""
+    return train_members([data], env, cfg, [seed], [ctx])[0]
+
+
+def save_cost(path: Path, net: MLP, member: int, hidden: Sequence[int]) -> None:
+    """Save one member's cost net: ``{"obs_dim", "hidden", "state"}`` (loaded by :func:`load_cost`)."""
+    state = net.member(member)
+    obs_dim = state["net.0.weight"].shape[1]
+    torch.save({"obs_dim": obs_dim, "hidden": list(hidden), "state": state}, path)
+
+
+def load_cost(path: Path) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The cost function ĉ(s') saved by :func:`save_cost`, on normalised observations (N, d) -> (N,)."""
+    blob = torch.load(path, weights_only=True)
+    net = MLP(1, blob["obs_dim"], blob["hidden"], 1, generators([0]))
+    net.load_state_dict(blob["state"])
+
+    @torch.no_grad()
+    def cost(obs: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(net(torch.as_tensor(obs, dtype=torch.float32)[None])[0, :, 0])
+
+    return cost

@@ -1,0 +1,96 @@
+"""Batched members: a k-member run equals k separate runs with the same seeds."""
+
+import numpy as np
+import pytest
+import torch
+
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext
+from icrl_bench.nets import MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators
+
+
+class _Box:
+    high = np.ones(3, np.float32)
+
+
+def _data(seed=0, n=600, d=6):
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal((n + 1, d)).astype(np.float32)
+    t = np.arange(n) % 50
+    return OfflineData(observations=obs[:-1], actions=np.tanh(rng.standard_normal((n, 3))).astype(np.float32),
+                       rewards=rng.standard_normal(n).astype(np.float32), next_observations=obs[1:],
+                       terminals=(t == 49), timeouts=np.zeros(n, bool), timesteps=t, episode_ids=np.arange(n) // 50,
+                       is_expert=(np.arange(n) // 50) % 3 == 0)
+
+
+def _env():
+    return EnvSpec(task="test/box", kind="continuous", make=None, observation_space=None, action_space=_Box())
+
+
+def test_batched_members_match_separate_runs():
+    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+
+    torch.set_num_threads(1)
+    cfg = NeuralConfig(steps=60, periods=2, cost_steps=20, batch_offline=32, batch_expert=16,
+                       value_hidden=(32, 32), cost_hidden=(16,), actor_hidden=(32, 32), eval_episodes=0)
+    data = _data()
+    seeds = [3, 7, 11]
+
+    def run(members):
+        model = ICSDICEModel(data, [data.is_expert] * len(members), _env(), cfg, members)
+        for k in range(cfg.periods):
+            if k:
+                model.new_forward_nets()
+            for _ in range(cfg.steps // cfg.periods):
+                model.forward_step()
+            model.add_support()
+            for _ in range(cfg.cost_steps):
+                model.cost_step()
+            model.update_mask()
+        return model
+
+    batched = run(seeds)
+    x = torch.as_tensor(data.observations[:50])
+    for m, s in enumerate(seeds):
+        alone = run([s])
+        assert np.allclose(MemberPolicy(batched.actor, m)(x.numpy()), MemberPolicy(alone.actor, 0)(x.numpy()), atol=1e-4)
+        assert np.allclose(MemberFunction(batched.cost, m, "sigmoid")(x.numpy()),
+                           MemberFunction(alone.cost, 0, "sigmoid")(x.numpy()), atol=1e-4)
+        for k in range(cfg.periods):  # the same support of w* (float ties at the boundary aside)
+            assert (batched.supports[k][m] != alone.supports[k][0]).float().mean() < 0.01
+    # and the members really are different models
+    assert not np.allclose(MemberPolicy(batched.actor, 0)(x.numpy()), MemberPolicy(batched.actor, 1)(x.numpy()))
+
+
+def test_member_views_match_the_batched_forward():
+    gens = generators([1, 2])
+    net = MLP(2, 4, [8], 1, gens)
+    pol = TanhGaussianPolicy(2, 4, 3, [8], gens, act_scale=0.4)
+    x = torch.randn(5, 4)
+    full = net(x.expand(2, -1, -1))[..., 0]
+    act = pol.act(x.expand(2, -1, -1))
+    for m in range(2):
+        assert np.allclose(MemberFunction(net, m)(x.numpy()), full[m].detach().numpy(), atol=1e-6)
+        assert np.allclose(MemberPolicy(pol, m)(x.numpy()), act[m].detach().numpy(), atol=1e-6)
+    assert float(act.detach().abs().max()) <= 0.4
+
+
+def test_tanh_gaussian_log_prob_is_a_density():
+    """Integrates to 1 over the scaled action interval (1-D, numerically), and sample() agrees."""
+    pol = TanhGaussianPolicy(1, 2, 1, [4], generators([0]), act_scale=2.0)
+    obs = torch.zeros(1, 20_001, 2)
+    a = torch.linspace(-2 + 1e-4, 2 - 1e-4, 20_001).reshape(1, -1, 1)
+    density = pol.log_prob(obs, a).exp()[0]
+    assert float(torch.trapezoid(density.detach(), a[0, :, 0])) == pytest.approx(1.0, abs=2e-3)
+    acts, logp = pol.sample(obs[:, :5], torch.randn(1, 5, 1))
+    assert torch.allclose(logp, pol.log_prob(obs[:, :5], acts), atol=1e-4)
+
+
+def test_mixture_sampler_draws_half_expert_and_respects_labels():
+    labelled = np.zeros(100, bool)
+    labelled[:10] = True
+    s = MixtureSampler([labelled, ~labelled], generators([0, 1]))
+    idx = s.offline(40)
+    assert idx.shape == (2, 40)
+    assert labelled[idx[0, 20:]].all() and not labelled[idx[0, :20]].any()
+    assert (~labelled)[idx[1, 20:]].all()
+    assert labelled[s.expert(8)[0]].all()
