@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -197,3 +197,28 @@ def precision(mode: str) -> Iterator[None]:
         from icrl_bench.errors import IcrlBenchError
 
         raise IcrlBenchError(f"--set precision={mode}: choose fp32 or bf16")
+
+
+def log_rows(ctxs: Sequence, **cols) -> None:
+    """One log row per member; tensors of shape (M,) are split across members (one host copy)."""
+    host = {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in cols.items()}
+    for m, ctx in enumerate(ctxs):
+        ctx.log(**{k: (v[m] if isinstance(v, list) else v) for k, v in host.items()})
+
+
+def train_loop(ctxs: Sequence, steps: int, step: Callable[[], dict[str, torch.Tensor]], log_every: int,
+               actor: TanhGaussianPolicy | None = None, eval_episodes: int = 0, phase: str = "") -> None:
+    """Run ``step`` ``steps`` times: log its (M,) losses every ``log_every`` steps (one host copy per
+    row, no per-step sync), and roll out each member's ``actor`` every steps/10 (if ``eval_episodes``)."""
+    eval_every = max(1, steps // 10)
+    for i in range(steps):
+        losses = step()
+        if (i + 1) % log_every == 0 or i == steps - 1:
+            log_rows(ctxs, step=i + 1, **({"phase": phase} if phase else {}), **losses)
+        if eval_episodes and actor is not None and (i + 1) % eval_every == 0:
+            for m, ctx in enumerate(ctxs):
+                res = ctx.evaluate(MemberPolicy(actor, m), episodes=eval_episodes)
+                if res:
+                    ctx.log(step=i + 1, **{f"eval_{k}": v for k, v in res.items()})
+        if i % 200 == 0:
+            ctxs[0].progress(i / steps, f"{phase + ' ' if phase else ''}step {i}/{steps}")

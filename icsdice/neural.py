@@ -20,7 +20,7 @@ import torch
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators,
-                             optimizer, precision)
+                             log_rows, optimizer, precision)
 
 
 @dataclass
@@ -101,12 +101,7 @@ class ICSDICEModel:
             v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()  # one forward over (s, s')
             logp = self.actor.log_prob(s, self.act[idx])
         v_s, v_s2 = v.split(c.batch_offline, dim=1)
-        m = self.mask.gather(1, idx)
-        r, d = self.rew[idx], self.done[idx]
-        loss_v = value_loss(v_s, v_s2, r, d, self.t[idx], m, self.xi, c.gamma, c.discounted, c.truncated_conjugate,
-                            initial=self.initial[idx])
-        # policy weights use δ_V with V(s') (the paper's eq. 18; the released code used V(s) there)
-        w = policy_weights(td_error(r, v_s, v_s2, d, c.gamma, c.discounted).detach(), m, c.exp_clip)
+        loss_v, w = self.value_objective(v_s, v_s2, idx, self.mask.gather(1, idx))
         loss_pi = -(w * logp).mean(-1)
         self.value_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
@@ -115,19 +110,35 @@ class ICSDICEModel:
         self.actor_opt.step()
         return loss_v.detach(), loss_pi.detach()
 
-    def add_support(self) -> torch.Tensor:
-        """Support of w* = (1 + δ_V/(2ξ))_+ on feasible transitions, added to O_k; returns it."""
+    def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, idx: torch.Tensor,
+                        m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The value stage on batch ``idx``: objective (16) per member, and the (detached) policy
+        weights of (18). A subclass swaps the value stage by overriding this and :meth:`superior`."""
         c = self.cfg
+        r, d = self.rew[idx], self.done[idx]
+        loss_v = value_loss(v_s, v_s2, r, d, self.t[idx], m, self.xi, c.gamma, c.discounted, c.truncated_conjugate,
+                            initial=self.initial[idx])
+        # policy weights use δ_V with V(s') (the paper's eq. 18; the released code used V(s) there)
+        w = policy_weights(td_error(r, v_s, v_s2, d, c.gamma, c.discounted).detach(), m, c.exp_clip)
+        return loss_v, w
 
-        deltas = []
+    def superior(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows: slice, m: torch.Tensor) -> torch.Tensor:
+        """What transitions ``rows`` add to O_k: 1[w* > 0] on feasible ones, w* = (1 + δ_V/(2ξ))_+."""
+        c = self.cfg
+        delta = td_error(self.rew[rows], v_s, v_s2, self.done[rows], c.gamma, c.discounted)
+        return (superior_weights(delta, self.xi) > 0) & (m > 0)
+
+    def add_support(self) -> torch.Tensor:
+        """The superior distribution over all offline transitions (see :meth:`superior`), added to O_k."""
+        parts = []
         for i in range(0, len(self.obs), 65_536):
             sl = slice(i, i + 65_536)
             with torch.no_grad():
                 s, s2 = self.obs[sl].expand(self.M, -1, -1), self.nobs[sl].expand(self.M, -1, -1)
                 v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()
                 v_s, v_s2 = v.split(s.shape[1], dim=1)
-                deltas.append(td_error(self.rew[sl], v_s, v_s2, self.done[sl], c.gamma, c.discounted))
-        support = (superior_weights(torch.cat(deltas, dim=1), self.xi) > 0) & (self.mask > 0)
+                parts.append(self.superior(v_s, v_s2, sl, self.mask[:, sl]))
+        support = torch.cat(parts, dim=1)
         self.supports.append(support)
         return support
 
@@ -156,13 +167,15 @@ class ICSDICEModel:
 
 def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig, seeds: Sequence[int],
                   ctxs: Sequence[RunContext], xi: Sequence[float] | None = None,
-                  fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None) -> list[TrainResult]:
+                  fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                  model_cls: type[ICSDICEModel] = ICSDICEModel) -> list[TrainResult]:
     """Algorithm 1 for M members at once (datas differ only in their expert labels).
 
     ``fixed_cost`` (a function of normalised s') skips cost learning and trains the forward stage
-    under that cost: the transfer experiment (paper §6.3).
+    under that cost: the transfer experiment (paper §6.3). ``model_cls`` swaps the value stage
+    (OptiDICE-c, baselines/optidice_c.py).
     """
-    model = ICSDICEModel(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_cost)
+    model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_cost)
     learn = cfg.learn_cost and fixed_cost is None
     per_period = max(1, cfg.steps // cfg.periods)
     done_steps = 0
@@ -175,7 +188,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
             if (i + 1) % cfg.log_every == 0 or i == per_period - 1:
                 lv.append(v)
                 lp.append(p)
-                _log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v, policy_loss=p)
+                log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v, policy_loss=p)
             if i % 200 == 0:
                 ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
         done_steps += per_period
@@ -183,7 +196,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
             support = model.add_support()
             losses = [model.cost_step() for _ in range(cfg.cost_steps)]
             model.update_mask()
-            _log_rows(ctxs, step=done_steps, period=k + 1, support_fraction=support.float().mean(1),
+            log_rows(ctxs, step=done_steps, period=k + 1, support_fraction=(support > 0).float().mean(1),
                       cost_loss=losses[-1] if losses else torch.zeros(model.M),
                       masked_fraction=1 - model.mask.mean(1))
         if cfg.eval_episodes:
@@ -197,16 +210,9 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
         if learn and ctx.run_dir is not None:
             save_cost(ctx.run_dir / "cost.pt", model.cost, m, cfg.cost_hidden)
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
-                                   artifacts={"support_fraction": torch.stack([s[m].float().mean() for s in model.supports]).numpy()}
+                                   artifacts={"support_fraction": torch.stack([(s[m] > 0).float().mean() for s in model.supports]).numpy()}
                                    if model.supports else {}))
     return results
-
-
-def _log_rows(ctxs: Sequence[RunContext], **cols) -> None:
-    """One log row per member; tensors of shape (M,) are split across members (one host copy)."""
-    host = {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in cols.items()}
-    for m, ctx in enumerate(ctxs):
-        ctx.log(**{k: (v[m] if isinstance(v, list) else v) for k, v in host.items()})
 
 
 def train(data: OfflineData, env: EnvSpec, cfg: NeuralConfig, seed: int, ctx: RunContext) -> TrainResult:
