@@ -285,6 +285,80 @@ def algos_cmd() -> None:
     console.print(t)
 
 
+@app.command("report")
+def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run directories (any methods, tasks, seeds)."),
+               out: Path = typer.Option(Path("report"), "--out", help="Folder for report.md, tables/ and figures/."),
+               reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the confidence intervals."),
+               root: Optional[Path] = RootOpt) -> None:
+    """Tables 1-4, figures and aggregate statistics from run directories, beside the paper's numbers."""
+    from icrl_bench.report import build_report
+
+    console.print(f"wrote {build_report(runs_dir, out, root=root, reps=reps)}")
+
+
+@app.command("run-suite")
+def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | table1 | table3 | table4 | transfer."),
+                  preset: str = typer.Option("quick", "--preset", help="quick (small budget, 2 seeds) | paper (5 seeds)."),
+                  seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds, e.g. 1,2,3 (default: the preset's)."),
+                  algo: list[str] = typer.Option(None, "--algo", help="Only these methods (e.g. your own); repeatable."),
+                  steps: int = typer.Option(-1, "--steps", help="Gradient steps of neural runs (-1: the preset's, 0: each method's default)."),
+                  sets: list[str] = typer.Option(None, "--set", help="Config override key=value for every run; repeatable."),
+                  jobs: int = typer.Option(1, "--jobs", help="Runs at once (local processes, or Ray CPUs of a local instance)."),
+                  executor: str = typer.Option("local", "--executor", help="local | ray."),
+                  address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join (e.g. auto or ray://host:10001)."),
+                  out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
+                  report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
+                  force: bool = typer.Option(False, "--force", help="Re-run runs that already finished."),
+                  root: Optional[Path] = RootOpt) -> None:
+    """Run every run a table needs (skipping finished ones), then build the report."""
+    from icrl_bench.suites import run_suite
+
+    def on_result(r, done: int, total: int) -> None:
+        color = {"done": "green", "skipped": "cyan", "failed": "red"}[r.status]
+        err.print(f"[{done}/{total}] [{color}]{r.status}[/] {r.job.label()} ({r.seconds:.1f} s)"
+                  + (f": {r.error.splitlines()[0]}" if r.error else ""), highlight=False, soft_wrap=True)
+
+    results, report = run_suite(suite, preset=preset, seeds=_parse_seeds(None, seeds) if seeds else None,
+                                algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
+                                executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
+                                on_result=on_result)
+    counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
+    console.print(f"{counts['done']} run, {counts['skipped']} already finished, {counts['failed']} failed"
+                  + (f"; report: {report}" if report else ""))
+    if counts["failed"]:
+        first = next(r for r in results if r.status == "failed")
+        raise IcrlBenchError(f"{counts['failed']} of {len(results)} runs failed (first: {first.job.label()}: "
+                             f"{first.error.splitlines()[0]}); see {out / f'suite_{suite}.json'}")
+
+
+@app.command("leaderboard")
+def leaderboard_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run directories."),
+                    expert_fraction: Optional[float] = typer.Option(None, "--expert-fraction", help="Only this fraction."),
+                    as_json: bool = JsonOpt) -> None:
+    """Methods ranked per task by feasible return among the safe ones (violation rate < 5 %)."""
+    from icrl_bench.report import fmt, leaderboard, load_runs
+
+    rows = leaderboard(load_runs(runs_dir), expert_fraction)
+    if as_json:
+        print(json.dumps({"runs_dir": str(runs_dir), "leaderboard": rows}, indent=2))
+        return
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["task_name"], r["expert_fraction"]), []).append(r)
+    for (task, ef), rs in groups.items():
+        t = Table(title=f"{task} — {ef:.0%} expert")
+        for col, just in (("rank", "right"), ("method", "left"), ("feasible return", "right"),
+                          ("violation rate", "right"), ("cost AUC", "right"), ("seeds", "right")):
+            t.add_column(col, justify=just)
+        for r in rs:
+            style = "bold" if r["safe"] else "grey50"
+            t.add_row(str(r["rank"]) if r["rank"] else "unsafe", r["method"],
+                      fmt(r["feasible_return_mean"], r["feasible_return_std"]),
+                      fmt(r["violation_rate_mean"], r["violation_rate_std"], "rate"),
+                      fmt(r["cost_auc_mean"], None, "rate"), str(r["seeds"]), style=style)
+        console.print(t)
+
+
 def main() -> None:
     """Console entry point: our errors become one red line and exit code 1, never a stack trace."""
     try:

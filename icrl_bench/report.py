@@ -550,9 +550,9 @@ def roc_figure(path: Path, runs: list[RunRecord]) -> bool:
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.3 * rows), squeeze=False, constrained_layout=True)
     for ax, task in zip(axes.ravel(), [t for t in tasks if t in curves]):
         ax.plot([0, 1], [0, 1], ls="--", color="0.6", lw=1, label="chance")
-        for r, tprs, aucs in curves[task]:
+        for k, (r, tprs, aucs) in enumerate(curves[task]):
             m = tprs.mean(axis=0)
-            line, = ax.plot(grid, m, lw=1.6,
+            line, = ax.plot(grid, m, lw=1.6, ls=("-", "--", "-.", ":")[k % 4],
                             label=f"{display_method(r.algo)} (AUC {aucs.mean():.2f} ± {aucs.std():.2f})")
             if len(tprs) > 1:
                 ax.fill_between(grid, np.clip(m - tprs.std(axis=0), 0, 1), np.clip(m + tprs.std(axis=0), 0, 1),
@@ -751,7 +751,8 @@ def transfer_figure(path: Path, runs: list[RunRecord], limit: float = 1.0) -> bo
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(8, 3.3), constrained_layout=True)
     for r in runs:
-        label = r.config.get("cost_source", r.algo)
+        source = r.name.removeprefix("forward_")
+        label = "zero cost" if source == "zero" else f"{display_method(source)} cost"
         curves = [c for c in (read_learning_curve(d) for d in r.seed_dirs) if c is not None]
         if curves:
             n = min(len(c["x"]) for c in curves)
