@@ -1,0 +1,66 @@
+"""Behaviour cloning (Table 1 "BC"): maximum likelihood of the labelled expert actions.
+
+A tanh-Gaussian policy minimises −E_{D^E}[log π(a|s)]. No reward, no cost: ``cost`` is None.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.nets import (MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators, optimizer, precision,
+                             train_loop)
+
+
+@dataclass
+class BCConfig:
+    """Hyper-parameters of BC (ALGORITHMS §2 unless noted)."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)  # ALGORITHMS §2: tanh-Gaussian 256-256
+    lr: float = 3e-4  # ALGORITHMS §2: Adam 3e-4
+    batch: int = 256  # paper Table 5 (batch size 256)
+    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ALGORITHMS §1)
+    precision: str = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    eval_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
+    log_every: int = 1000  # our choice
+
+
+def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, seeds: Sequence[int],
+                  ctxs: Sequence[RunContext]) -> list[TrainResult]:
+    """BC for M members at once (datas differ only in their expert labels)."""
+    if not all(np.asarray(d.is_expert, bool).any() for d in datas):
+        raise IcrlBenchError("bc: the data has no labelled expert transitions to clone")
+    obs = torch.as_tensor(datas[0].observations, dtype=torch.float32)
+    act = torch.as_tensor(datas[0].actions, dtype=torch.float32)
+    M = len(seeds)
+    sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1))
+    actor = TanhGaussianPolicy(M, obs.shape[1], act.shape[1], cfg.actor_hidden, generators(seeds, salt=2),
+                               float(np.max(np.abs(env.action_space.high))))
+    opt = optimizer(actor.parameters(), cfg.lr)
+
+    def step() -> dict[str, torch.Tensor]:
+        idx = sampler.expert(cfg.batch)
+        with precision(cfg.precision):
+            loss = -actor.log_prob(obs[idx], act[idx]).mean(-1)
+        opt.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        opt.step()
+        return {"bc_loss": loss.detach()}
+
+    train_loop(ctxs, cfg.steps, step, cfg.log_every, actor, cfg.eval_episodes)
+    return [TrainResult(policy=MemberPolicy(actor, m), cost=None, log=ctx.rows,
+                        cost_note="BC learns no cost") for m, ctx in enumerate(ctxs)]
+
+
+def train(data: OfflineData, env: EnvSpec, cfg: BCConfig, seed: int, ctx: RunContext) -> TrainResult:
+    """One member: the same code path as a batched run of one seed."""
+    return train_members([data], env, cfg, [seed], [ctx])[0]
+
+
+BC = Method("bc", "Behaviour cloning of the labelled expert data (tanh-Gaussian NLL, Table 1)",
+            {"continuous": BCConfig}, train, train_batched=train_members)
