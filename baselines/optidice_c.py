@@ -1,0 +1,109 @@
+"""OptiDICE-c (Table 1): the ICSDICE pipeline with its value stage replaced by OptiDICE (Lee et al. 2021).
+
+Everything but the value stage is ICSDICE's (icsdice/neural.py): K periods, the feasibility mask
+m = 1[ĉ(s') < 0.9], O_k and the cost objective (12), the cost net and ``cost.pt``. The value stage
+is OptiDICE's, with y = (e_ν − λ)/α and e_ν = r + γ(1−d)ν(s') − ν(s) on the empirical d^O (no γ^t
+weights; ν(s_T) = 0 at terminals, no absorbing term):
+
+    min_{ν, λ}  (1−γ) E_{ρ0}[ν(s0)] + α E_{d^O}[m · F(y)] + λ,
+    F(y) = e^y − 1 (y < 0),  y²/2 + y (y ≥ 0)
+
+F is α⁻¹ max_w [w(e_ν − λ) − α f(w)] for the soft-χ² f (x log x − x + 1 below 1, (x−1)²/2 above),
+so ∂F/∂y = w* = e^y (y < 0), y + 1 (y ≥ 0), and ∂/∂λ = 1 − E[m w*]: the learned normaliser λ drives
+E[w*] to 1. Rewards are standardised (the paper: OptiDICE-c "normalises"). α is the config's
+``xi_r`` (ICSDICE's temperature; the paper sweeps both over the same grid).
+
+Two choices, since soft-χ² w* is positive everywhere (its support is every transition):
+- O_k holds w* itself, not 1[w* > 0], so the cost's superior term is E_{d*}[(ĉ − 1)²] with
+  d* = w* d^O, objective (12) as written;
+- the policy is OptiDICE's weighted BC, max E_{d^O}[m · w* · log π(a|s)].
+Of ICSDICE's config, ``discounted`` and ``truncated_conjugate`` are fixed (they define ICSDICE's
+value stage) and ``exp_clip`` is unused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+from icrl_bench.icsdice.neural import train_members as icsdice_train_members
+from icrl_bench.icsdice.objectives import td_error
+
+
+@dataclass
+class OptiDICEConfig(NeuralConfig):
+    """ICSDICE's neural config (ALGORITHMS §1, each default's source there) with OptiDICE's value stage."""
+
+    xi_r: float = 1e-4  # OptiDICE's α; ICSDICE's value (authors' Ant(LS) command), swept over the same grid (A.5)
+    discounted: bool = False  # ALGORITHMS §2: no γ^t weights, V(s_T) = 0 at terminals (fixed)
+    normalize_rewards: bool = True  # ALGORITHMS §2 / paper §6.2: OptiDICE-c also normalises rewards
+
+
+def soft_chi2(y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """F(y) (see the module docstring) and w* = F'(y) for the soft-χ² divergence."""
+    neg = y.clamp(max=0.0)
+    pos = y.clamp(min=0.0)
+    return torch.where(y < 0, neg.exp() - 1.0, 0.5 * pos * pos + pos), torch.where(y < 0, neg.exp(), pos + 1.0)
+
+
+class OptiDICEModel(ICSDICEModel):
+    """ICSDICE's networks and steps, with a learned normaliser λ per member and OptiDICE's value stage."""
+
+    def __init__(self, data: OfflineData, *args, **kwargs):
+        super().__init__(data, *args, **kwargs)
+        if self.cfg.normalize_rewards:
+            self.rew = (self.rew - self.rew.mean()) / (self.rew.std() + 1e-6)
+
+    def new_forward_nets(self) -> None:
+        """Fresh ν, actor and λ = 0 (λ in the value optimiser, without weight decay)."""
+        super().new_forward_nets()
+        self.lam = torch.nn.Parameter(torch.zeros(self.M, 1))
+        self.value_opt.add_param_group({"params": [self.lam], "weight_decay": 0.0})
+
+    def _weights(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows) -> tuple[torch.Tensor, torch.Tensor]:
+        e = td_error(self.rew[rows], v_s, v_s2, self.done[rows], self.cfg.gamma, discounted=False)
+        return soft_chi2((e - self.lam) / self.xi)
+
+    def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, idx: torch.Tensor,
+                        m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """OptiDICE's loss per member, and the weighted-BC weights m · w*."""
+        first = self.initial[idx].float()
+        init = (1.0 - self.cfg.gamma) * (first * v_s).sum(-1) / first.sum(-1).clamp(min=1.0)
+        F, w = self._weights(v_s, v_s2, idx)
+        dual = (m * F).sum(-1) / m.sum(-1).clamp(min=1.0)
+        loss = init + self.xi[:, 0] * dual + self.lam[:, 0]
+        return loss, (m * w).detach()
+
+    def superior(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows: slice, m: torch.Tensor) -> torch.Tensor:
+        """w* on feasible transitions (0 on infeasible ones): O_k holds the weights themselves."""
+        return self._weights(v_s, v_s2, rows)[1] * m
+
+    @torch.no_grad()
+    def mean_weight(self) -> torch.Tensor:
+        """E_{d^O}[w*] per member over feasible offline transitions (1 once λ has converged)."""
+        w = self.add_support()
+        self.supports.pop()
+        return w.sum(1) / self.mask.sum(1).clamp(min=1.0)
+
+
+def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: OptiDICEConfig, seeds: Sequence[int],
+                  ctxs: Sequence[RunContext]) -> list[TrainResult]:
+    """ICSDICE's Algorithm 1 with the OptiDICE value stage, M members at once; saves ``cost.pt``."""
+    results = icsdice_train_members(datas, env, cfg, seeds, ctxs, model_cls=OptiDICEModel)
+    for r in results:
+        r.cost_note = "sigmoid cost net on s' trained by objective (12) with O_k = soft-chi2 w* (ICSDICE's cost stage)"
+    return results
+
+
+def train(data: OfflineData, env: EnvSpec, cfg: OptiDICEConfig, seed: int, ctx: RunContext) -> TrainResult:
+    """One member: the same code path as a batched run of one seed."""
+    return train_members([data], env, cfg, [seed], [ctx])[0]
+
+
+OPTIDICE_C = Method("optidice-c", "OptiDICE-c: ICSDICE's pipeline with OptiDICE's soft-chi2 value stage (Table 1)",
+                    {"continuous": OptiDICEConfig}, train, fixed={"discounted": False, "truncated_conjugate": False},
+                    train_batched=train_members)
