@@ -30,6 +30,16 @@ def generators(seeds: Sequence[int], salt: int = 0) -> list[torch.Generator]:
     return out
 
 
+def member_randn(gens: Sequence[torch.Generator], *shape: int) -> torch.Tensor:
+    """(M, *shape) standard-normal draws (policy noise), member m from its own generator."""
+    return torch.stack([torch.randn(*shape, generator=g) for g in gens])
+
+
+def member_rand(gens: Sequence[torch.Generator], *shape: int) -> torch.Tensor:
+    """(M, *shape) uniform [0, 1) draws, member m from its own generator."""
+    return torch.stack([torch.rand(*shape, generator=g) for g in gens])
+
+
 class BatchedLinear(nn.Module):
     """M independent linear layers; each initialised like ``nn.Linear`` from its member's generator."""
 
@@ -80,21 +90,31 @@ class TanhGaussianPolicy(nn.Module):
         mean, log_std = self.trunk(obs).float().chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """log π(a|s) of dataset actions, (M, B)."""
-        mean, log_std = self._params(obs)
+    def _log_prob(self, mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         a = (actions / self.act_scale).clamp(-1 + 1e-6, 1 - 1e-6)
         u = torch.atanh(a)
         normal = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
         return (normal - torch.log1p(-a * a + 1e-6) - math.log(self.act_scale)).sum(-1)
 
-    def sample(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised actions and their log-probabilities, from standard-normal ``noise``."""
-        mean, log_std = self._params(obs)
-        u = mean + log_std.exp() * noise
-        a = torch.tanh(u)
+    def _sample(self, mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        a = torch.tanh(mean + log_std.exp() * noise)
         normal = -0.5 * noise ** 2 - log_std - 0.5 * math.log(2 * math.pi)
         return a * self.act_scale, (normal - torch.log1p(-a * a + 1e-6) - math.log(self.act_scale)).sum(-1)
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log π(a|s) of dataset actions, (M, B)."""
+        return self._log_prob(*self._params(obs), actions)
+
+    def sample(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised actions and their log-probabilities, from standard-normal ``noise``."""
+        return self._sample(*self._params(obs), noise)
+
+    def log_prob_and_sample(self, obs: torch.Tensor, actions: torch.Tensor,
+                            noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """log π(a|s) of dataset ``actions`` and a reparameterised sample (action, log-prob) at the
+        same states, from one trunk forward (weighted BC with an entropy term needs both)."""
+        mean, log_std = self._params(obs)
+        return (self._log_prob(mean, log_std, actions), *self._sample(mean, log_std, noise))
 
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         """The deterministic action tanh(mean) (authors' evaluation)."""
