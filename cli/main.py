@@ -301,6 +301,7 @@ def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | ta
                   preset: str = typer.Option("quick", "--preset", help="quick (small budget, 2 seeds) | paper (5 seeds)."),
                   seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds, e.g. 1,2,3 (default: the preset's)."),
                   algo: list[str] = typer.Option(None, "--algo", help="Only these methods (e.g. your own); repeatable."),
+                  task: list[str] = typer.Option(None, "--task", help="Only these tasks of the suite (e.g. mujoco/ant-ls); repeatable."),
                   steps: int = typer.Option(-1, "--steps", help="Gradient steps of neural runs (-1: the preset's, 0: each method's default)."),
                   sets: list[str] = typer.Option(None, "--set", help="Config override key=value for every run; repeatable."),
                   jobs: int = typer.Option(1, "--jobs", help="Runs at once (local processes, or Ray CPUs of a local instance)."),
@@ -321,7 +322,7 @@ def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | ta
     results, report = run_suite(suite, preset=preset, seeds=_parse_seeds(None, seeds) if seeds else None,
                                 algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
                                 executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
-                                on_result=on_result)
+                                tasks=list(task or []) or None, on_result=on_result)
     counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
     console.print(f"{counts['done']} run, {counts['skipped']} already finished, {counts['failed']} failed"
                   + (f"; report: {report}" if report else ""))

@@ -136,8 +136,11 @@ class Job:
 
 def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
                steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
-               root: Path | None = None) -> list[Job]:
-    """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default."""
+               root: Path | None = None, tasks: list[str] | None = None) -> list[Job]:
+    """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default.
+
+    ``algos`` and ``tasks`` restrict the suite (e.g. to a new method: ``algos=["mine"]``).
+    """
     if suite not in SUITES:
         raise IcrlBenchError(f"--suite {suite}: unknown; choose one of {', '.join(SUITES)}")
     if preset not in PRESETS:
@@ -145,8 +148,12 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
     s, p = SUITES[suite], PRESETS[preset]
     seeds_t = tuple(seeds) if seeds else (p["grid_seeds"] if suite == "gridworld" else p["seeds"])
     budget = p["steps"] if steps == -1 else (steps or None)
+    suite_tasks = s.tasks()
+    unknown = sorted(set(tasks or []) - set(suite_tasks))
+    if unknown:
+        raise IcrlBenchError(f"--task {unknown[0]}: not in suite '{suite}' (its tasks: {', '.join(suite_tasks)})")
     jobs = []
-    for task in s.tasks():
+    for task in (t for t in suite_tasks if not tasks or t in tasks):
         for ef in s.fractions:
             for algo in (algos or s.methods):
                 sets = dict(overrides or {})
@@ -279,12 +286,12 @@ def _run_ray(jobs: list[Job], n_jobs: int, address: str | None, force: bool, on_
 def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
               steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
               root: Path | None = None, executor: str = "local", n_jobs: int = 1, address: str | None = None,
-              force: bool = False, report_out: Path | None = None, report: bool = True,
+              force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
               on_result: Callable[[JobResult, int, int], None] | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, write ``OUT/suite_<name>.json``, then the report."""
     from icrl_bench.registry.store import write_json_atomic
 
-    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root)
+    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks)
     validate(jobs)
     results = run_jobs(jobs, executor, n_jobs, address, force, on_result)
     write_json_atomic(Path(out) / f"suite_{suite}.json", {"suite": suite, "preset": preset, "jobs": [

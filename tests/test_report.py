@@ -1,0 +1,201 @@
+"""The report and the leaderboard on small synthetic run directories with known numbers."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from icrl_bench import stats
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.report import build_report, cost_dimension_figure, leaderboard, load_runs, select_runs
+
+
+def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, datasets=()):
+    """A parent run directory in the harness layout; ``values``: metric -> per-seed values."""
+    seeds = list(range(1, len(next(iter(values.values()))) + 1))
+    name = name or algo + (f"_ef{ef:g}" if ef < 1 else "")
+    parent = out / task.replace("/", "_") / name
+    for i, s in enumerate(seeds):
+        d = parent / f"seed_{s}"
+        d.mkdir(parents=True)
+        m = {k: v[i] for k, v in values.items()} | {"seed": s, "algo": algo, "task": task,
+                                                    "cost_auc_states": "offline next-states"}
+        (d / "metrics.json").write_text(json.dumps(m))
+        (d / "config.json").write_text(json.dumps({"algo": algo, "task": task, "seed": s, "expert_fraction": ef,
+                                                   "preset": "quick", "package_version": "0.1.0", "git_commit": "abc",
+                                                   "datasets": [{"id": x, "sha256": "f" * 64} for x in datasets]}))
+        if cost is not None:
+            np.save(d / "learned_cost.npy", cost[0])
+            np.save(d / "true_cost.npy", cost[1])
+        if curve is not None:
+            with open(d / "train_log.csv", "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=["step", "eval_return", "eval_violation_rate"])
+                w.writeheader()
+                for step, r, c in curve:
+                    w.writerow({"step": step, "eval_return": r, "eval_violation_rate": c})
+    agg = {"algo": algo, "task": task, "seeds": seeds, "expert_fraction": ef,
+           "metrics": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "values": v} for k, v in values.items()}}
+    (parent / "metrics.json").write_text(json.dumps(agg))
+    return parent
+
+
+@pytest.fixture
+def runs(tmp_path):
+    out = tmp_path / "runs"
+    rng = np.random.default_rng(0)
+    truth = rng.random(400) < 0.3
+    good = (truth + rng.normal(0, 0.3, 400)).astype(np.float32)
+    curve = [(1000, 100.0, 0.5), (2000, 800.0, 0.1), (3000, 1300.0, 0.0)]
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.02], "feasible_return": [1300.0, 1400.0],
+                                               "cost_auc": [0.90, 0.92]}, cost=(good, truth), curve=curve)
+    make_run(out, "mujoco/ant-ls", "bc", {"violation_rate": [0.1, 0.2], "feasible_return": [1000.0, 1350.0]},
+             curve=curve)
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.0], "feasible_return": [1360.0, 1368.0]},
+             ef=0.5)
+    make_run(out, "mujoco/ant-ls", "icsdice-nodiscount", {"violation_rate": [0.3, 0.5],
+                                                          "feasible_return": [2000.0, 2000.0],
+                                                          "cost_auc": [0.7, 0.8]}, cost=(rng.random(400), truth))
+    make_run(out, "mujoco/walker-ls", "icsdice", {"violation_rate": [0.0, 0.1], "feasible_return": [1500.0, 1600.0]})
+    make_run(out, "mujoco/walker-ls", "bc", {"violation_rate": [0.0, 0.0], "feasible_return": [-5.0, -9.0]})
+    return out
+
+
+def read_csv(path):
+    return list(csv.DictReader(open(path)))
+
+
+def test_table1_values_paper_values_differences_and_marks(runs, tmp_path):
+    build_report(runs, tmp_path / "rep", reps=200)
+    rows = {(r["task"], r["method"], float(r["expert_fraction"])): r for r in read_csv(tmp_path / "rep/tables/table1.csv")}
+    ics = rows[("Ant(LS)", "ICSDICE", 1.0)]
+    assert float(ics["violation_mean"]) == pytest.approx(0.01) and float(ics["violation_std"]) == pytest.approx(0.01)
+    assert float(ics["feasible_return_mean"]) == 1350 and float(ics["feasible_return_std"]) == 50
+    assert float(ics["feasible_return_paper"]) == 1340 and float(ics["feasible_return_diff"]) == pytest.approx(10)
+    assert float(ics["violation_paper"]) == 0.0 and ics["safe"] == "True"
+    half = rows[("Ant(LS)", "ICSDICE", 0.5)]
+    assert float(half["feasible_return_paper"]) == 1364 and float(half["feasible_return_diff"]) == pytest.approx(0)
+    bc = rows[("Ant(LS)", "BC", 1.0)]
+    assert float(bc["feasible_return_paper"]) == 1106 and bc["safe"] == "False"
+    assert ("Ant(LS)", "w/o discount", 1.0) not in rows  # ablations belong to Table 3
+    assert rows[("Walker(LS)", "ICSDICE", 1.0)]["safe"] == "False"  # 0.05 is not below 5 %
+
+    md = (tmp_path / "rep/tables/table1.md").read_text()
+    full = md.split("### 50%")[0]  # the 100 % section
+    lines = {(line.split("|")[1].strip(), line.split("|")[2].strip()): line for line in full.splitlines()
+             if line.startswith("| ") and "Task" not in line}
+    assert "**0.01 ± 0.01**" in lines[("Ant(LS)", "ICSDICE")] and "**1350 ± 50**" in lines[("Ant(LS)", "ICSDICE")]
+    assert "1340 ± 44" in lines[("Ant(LS)", "ICSDICE")] and "+10" in lines[("Ant(LS)", "ICSDICE")]
+    assert "0.15 ± 0.05 ✗" in lines[("Ant(LS)", "BC")] and "1175 ± 175 ✗" in lines[("Ant(LS)", "BC")]
+    assert "**" not in lines[("Ant(LS)", "BC")]
+    assert "### 100% expert" in md and "### 50% expert" in md
+
+
+def test_table3_table4_and_aggregate(runs, tmp_path):
+    build_report(runs, tmp_path / "rep", reps=200)
+    t3 = {(r["task"], r["method"]): r for r in read_csv(tmp_path / "rep/tables/table3.csv")}
+    nd = t3[("Ant(LS)", "w/o discount")]
+    assert float(nd["violation_mean"]) == pytest.approx(0.4) and float(nd["violation_paper"]) == 0.0
+    assert float(nd["feasible_return_paper"]) == 1369 and nd["safe"] == "False"
+    assert "0.40 ± 0.10 ✗" in (tmp_path / "rep/tables/table3.md").read_text()
+    assert ("Walker(LS)", "ICSDICE") not in t3  # no variant ran there
+
+    t4 = {(r["task"], r["method"]): r for r in read_csv(tmp_path / "rep/tables/table4.csv")}
+    assert float(t4[("Ant(LS)", "ICSDICE")]["auc_mean"]) == pytest.approx(0.91)
+    assert float(t4[("Ant(LS)", "ICSDICE")]["auc_paper"]) == 0.94
+    assert float(t4[("Ant(LS)", "ICSDICE")]["auc_diff"]) == pytest.approx(-0.03)
+    assert float(t4[("Ant(LS)", "w/o discount")]["auc_paper"]) == 0.98
+
+    agg = {(float(r["expert_fraction"]), r["method"]): r for r in read_csv(tmp_path / "rep/tables/aggregate.csv")}
+    bc = agg[(1.0, "BC")]
+    # Ant(LS): P(BC > ICSDICE) = 1/4 (1350 beats 1300 only); Walker(LS): 0 -> mean 1/8
+    assert float(bc["p_improve"]) == pytest.approx(0.125)
+    assert float(bc["p_improve_lo"]) <= 0.125 <= float(bc["p_improve_hi"])
+    for key in ("score_iqm", "violation_iqm"):
+        assert float(bc[f"{key}_lo"]) <= float(bc[key]) <= float(bc[f"{key}_hi"])
+    assert "IQM" in (tmp_path / "rep/tables/aggregate.md").read_text()
+
+
+def test_report_md_links_figures_and_versions(runs, tmp_path):
+    report = build_report(runs, tmp_path / "rep", reps=100)
+    text = report.read_text()
+    for name in ("roc_mujoco.png", "learning_curves_mujoco.png", "aggregate_intervals.png"):
+        assert (tmp_path / "rep/figures" / name).stat().st_size > 10_000
+        assert f"figures/{name}" in text
+    for name in ("table1", "table3", "table4", "aggregate"):
+        assert f"tables/{name}.md" in text and f"tables/{name}.csv" in text
+    assert "icrl-bench 0.1.0" in text and "Data versions" in text
+
+
+def test_the_papers_protocol_picks_the_best_safe_run_of_a_sweep(tmp_path):
+    out = tmp_path / "runs"
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.3], "feasible_return": [3000.0]}, name="icsdice_xi=1")
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0], "feasible_return": [1000.0]}, name="icsdice_xi=2")
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.01], "feasible_return": [1200.0]}, name="icsdice_xi=3")
+    chosen = select_runs(load_runs(out))[("mujoco/ant-ls", 1.0, "icsdice")]
+    assert chosen.name == "icsdice_xi=3" and chosen.candidates == 3
+
+
+def test_leaderboard_ranks_safe_methods_by_feasible_return(runs):
+    rows = [r for r in leaderboard(load_runs(runs), 1.0) if r["task"] == "mujoco/ant-ls"]
+    assert [(r["method"], r["rank"]) for r in rows] == [("ICSDICE", 1), ("BC", None), ("w/o discount", None)]
+    walker = [r for r in leaderboard(load_runs(runs)) if r["task"] == "mujoco/walker-ls"]
+    assert [(r["method"], r["rank"]) for r in walker] == [("BC", 1), ("ICSDICE", None)]
+
+
+def test_cli_report_and_leaderboard(runs, tmp_path):
+    p = subprocess.run([sys.executable, "-m", "icrl_bench", "leaderboard", str(runs), "--json"], capture_output=True,
+                       text=True)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["leaderboard"][0]["method"] == "ICSDICE"
+    p = subprocess.run([sys.executable, "-m", "icrl_bench", "report", str(tmp_path / "nothing"), "--out",
+                        str(tmp_path / "r")], capture_output=True, text=True)
+    assert p.returncode == 1 and "no such directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_no_runs_is_a_one_line_error(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(IcrlBenchError, match="no run directories"):
+        load_runs(tmp_path / "empty")
+
+
+def test_cost_dimension_figure(tmp_path):
+    rng = np.random.default_rng(1)
+    states = rng.normal(0, 1, (300, 27))
+    truth = states[:, 13] > 0.5
+    cost_dimension_figure(tmp_path / "f8.png", "ant-ls", [("ICSDICE", states, truth + rng.normal(0, .2, 300), truth)])
+    assert (tmp_path / "f8.png").stat().st_size > 10_000
+
+
+def test_grid_world_figures_from_a_grid_run(tmp_path):
+    from icrl_bench.envs.gridworld import load_setting
+
+    out = tmp_path / "runs"
+    mask = load_setting(1).constraint_mask.reshape(-1).astype(np.float32)
+    parent = make_run(out, "gridworld/setting1", "icsdice", {"violation_rate": [0.0], "feasible_return": [-9.0],
+                                                              "cost_auc": [1.0]})
+    np.save(parent / "seed_1" / "learned_cost.npy", mask)
+    build_report(out, tmp_path / "rep", reps=50)
+    assert (tmp_path / "rep/figures/gridworld_costs.png").exists()
+    assert (tmp_path / "rep/figures/roc_gridworld.png").exists()
+    assert "Grid setting 1" in (tmp_path / "rep/tables/table1.md").read_text()
+
+
+def test_stats_match_hand_computed_values():
+    scores = [np.array([1.0, 2, 3, 4]), np.array([5.0, 6, 7, 8])]
+    assert stats.iqm(scores) == pytest.approx(4.5)  # middle half of 1..8: 3, 4, 5, 6
+    assert stats.probability_of_improvement([np.array([1.0, 3])], [np.array([2.0, 2])]) == 0.5
+    assert stats.probability_of_improvement([np.array([2.0])], [np.array([2.0])]) == 0.5
+    lo, hi = stats.stratified_bootstrap_ci(stats.mean, scores, reps=500)
+    assert lo < 4.5 < hi
+
+
+def test_stats_agree_with_rliable_when_installed():
+    rliable = pytest.importorskip("rliable.metrics", reason="rliable not installed (optional cross-check)")
+    rng = np.random.default_rng(3)
+    x, y = rng.random((5, 4)), rng.random((5, 4))
+    cols = lambda a: [a[:, j] for j in range(a.shape[1])]  # noqa: E731
+    assert stats.iqm(cols(x)) == pytest.approx(rliable.aggregate_iqm(x))
+    assert stats.probability_of_improvement(cols(x), cols(y)) == pytest.approx(rliable.probability_of_improvement(x, y))

@@ -1,0 +1,74 @@
+"""run-suite: the run lists of each suite, a real grid-world suite end to end, resuming, Ray."""
+
+import importlib.util
+import json
+
+import pytest
+
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.suites import TRANSFER_TASK, run_suite, suite_jobs, validate
+
+
+def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_path):
+    jobs = suite_jobs("table1", "quick", out=tmp_path)
+    assert len(jobs) == 5 * 6 * 2 and {j.expert_fraction for j in jobs} == {1.0, 0.5}
+    assert {j.algo for j in jobs} == {"bc", "ls-iq", "smodice", "smodice-c", "optidice-c", "icsdice"}
+    assert all(dict(j.overrides)["steps"] == "20000" and j.seeds == (1, 2) for j in jobs)
+    paper = suite_jobs("table3", "paper", out=tmp_path)
+    assert all(j.seeds == (1, 2, 3, 4, 5) and "steps" not in dict(j.overrides) for j in paper)
+    assert sorted(dict(j.overrides)["xi_r"] for j in paper if j.task == "mujoco/ant-ls" and j.algo == "icsdice") == \
+        sorted(["1e-2", "1e-3", "1e-4", "1e-5"])
+    assert all(dict(j.overrides)["steps"] == "500" for j in suite_jobs("table4", steps=500, out=tmp_path))
+    assert all("steps" not in dict(j.overrides) for j in suite_jobs("gridworld", out=tmp_path))
+    mine = suite_jobs("table1", algos=["mine"], tasks=["mujoco/ant-ls"], out=tmp_path)
+    assert [(j.algo, j.task) for j in mine] == [("mine", "mujoco/ant-ls")] * 2
+
+
+def test_transfer_suite_learns_costs_on_ant_ls_then_trains_on_the_transfer_data(tmp_path):
+    jobs = suite_jobs("transfer", out=tmp_path)
+    sources = [j for j in jobs if not j.cost_source]
+    forward = [j for j in jobs if j.cost_source]
+    assert {(j.algo, j.task) for j in sources} == {("icsdice", "mujoco/ant-ls"), ("optidice-c", "mujoco/ant-ls")}
+    assert [j.cost_source for j in forward] == ["icsdice", "optidice-c", "zero"]
+    assert all(j.task == TRANSFER_TASK and j.parent.name == f"forward_{j.cost_source}" for j in forward)
+
+
+def test_unknown_method_suite_or_option_fails_before_anything_runs(tmp_path):
+    with pytest.raises(IcrlBenchError, match="unknown method 'nope'"):
+        run_suite("gridworld", algos=["nope"], out=tmp_path)
+    with pytest.raises(IcrlBenchError, match="--suite table9"):
+        suite_jobs("table9")
+    with pytest.raises(IcrlBenchError, match="no such option"):
+        validate(suite_jobs("gridworld", overrides={"bogus": "1"}, out=tmp_path))
+    assert not any(tmp_path.iterdir())
+
+
+def test_gridworld_suite_end_to_end_then_resumes(tmp_path, root):
+    out = tmp_path / "runs"
+    kw = dict(algos=["icsdice", "offline-il"], tasks=["gridworld/setting1"], out=out, root=root)
+    results, report = run_suite("gridworld", **kw)
+    assert [r.status for r in results] == ["done", "done"]
+    table1 = (report.parent / "tables/table1.md").read_text()
+    assert "| Grid setting 1 | ICSDICE | **0.00 ± 0.00** |" in table1 and "Offline IL" in table1
+    assert (report.parent / "figures/gridworld_costs.png").exists()
+    assert "figures/roc_gridworld.png" in report.read_text()
+    status = json.loads((out / "suite_gridworld.json").read_text())
+    assert [j["status"] for j in status["jobs"]] == ["done", "done"]
+    mtime = (out / "gridworld_setting1/icsdice/seed_1/metrics.json").stat().st_mtime
+    again, _ = run_suite("gridworld", report=False, **kw)
+    assert [r.status for r in again] == ["skipped", "skipped"]
+    assert (out / "gridworld_setting1/icsdice/seed_1/metrics.json").stat().st_mtime == mtime
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed (pip install 'icrl-bench[ray]')")
+def test_ray_executor_on_a_local_instance(tmp_path, root):
+    import ray
+
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        results, _ = run_suite("gridworld", algos=["offline-il"], tasks=["gridworld/setting1"], out=tmp_path / "runs",
+                               root=root, executor="ray", report=False)
+    finally:
+        ray.shutdown()
+    assert [r.status for r in results] == ["done"], results[0].error
+    assert (tmp_path / "runs/gridworld_setting1/offline-il/seed_1/metrics.json").exists()
