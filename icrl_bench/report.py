@@ -887,7 +887,8 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
 def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> list[dict[str, Any]]:
     """Per task and expert fraction: safe methods ranked by feasible return, then the unsafe ones.
 
-    Unsafe methods (violation rate ≥ 5 %) get no rank and follow, fewest violations first.
+    Ties go to fewer violations, then the higher cost AUC. Unsafe methods (violation rate ≥ 5 %)
+    get no rank and follow, fewest violations first.
     """
     chosen = select_runs(runs)
     out = []
@@ -897,7 +898,9 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
             groups.setdefault((task, ef), []).append(r)
     for task, ef in sorted(groups, key=lambda k: (_task_order(k[0]), -k[1])):
         rs = groups[(task, ef)]
-        safe = sorted([r for r in rs if r.safe], key=lambda r: -(r.mean("feasible_return") or -math.inf))
+        safe = sorted([r for r in rs if r.safe], key=lambda r: (  # ties: fewer violations, then the better cost
+            -(r.mean("feasible_return") if r.mean("feasible_return") is not None else -math.inf),
+            r.mean("violation_rate"), -(r.mean("cost_auc") or 0.0), _method_order(r.algo)))
         unsafe = sorted([r for r in rs if not r.safe],
                         key=lambda r: math.inf if r.mean("violation_rate") is None else r.mean("violation_rate"))
         for i, r in enumerate(safe + unsafe):
