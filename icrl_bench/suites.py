@@ -361,11 +361,11 @@ def run_forward(job: Job, force: bool = False) -> Path:
         if job.cost_source == "zero":
             cost = lambda x: torch.zeros(len(x))  # noqa: E731
         else:
-            source = Path(job.out) / TRANSFER_SOURCE_TASK.replace("/", "_")
-            source_dirs = sorted(source.glob(f"{job.cost_source}*/seed_{seed}"))
-            if not source_dirs:
-                raise IcrlBenchError(f"transfer: no {job.cost_source} run on Ant(LS) for seed {seed} under {source}")
-            raw_cost = load_cost_function(source_dirs[0])
+            source = dataclasses.replace(job, algo=job.cost_source, task=TRANSFER_SOURCE_TASK, cost_source=None)
+            seed_dir = source.parent / f"seed_{seed}"  # the cost-source run with the same overrides
+            if not (seed_dir / "metrics.json").exists():
+                raise IcrlBenchError(f"transfer: no finished {job.cost_source} run on Ant(LS) at {seed_dir}")
+            raw_cost = load_cost_function(seed_dir)
             mt, st = torch.tensor(p.norm.mean), torch.tensor(p.norm.std)
             cost = lambda x, f=raw_cost, mt=mt, st=st: f(torch.as_tensor(x) * st + mt)  # noqa: E731
         t0 = time.perf_counter()
