@@ -1,0 +1,151 @@
+"""The MuJoCo baselines of Table 1: each learns what it should on tiny synthetic data, batched
+members equal separate runs, and every method runs end to end through the CLI."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from sklearn.metrics import roc_auc_score
+from test_nets import _data, _env
+
+from icrl_bench.algorithms import RunContext
+from icrl_bench.baselines import bc, ls_iq, optidice_c, smodice
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.nets import MemberPolicy
+
+TINY = (32, 32)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def _expert_shifted(shift=3.0):
+    """Synthetic data whose labelled expert states sit apart from the unlabelled ones along x0."""
+    data = _data()
+    data.observations[data.is_expert, 0] += shift
+    return data
+
+
+def test_bc_reproduces_a_deterministic_expert():
+    data = _data()
+    e = data.is_expert
+    W = np.random.default_rng(5).standard_normal((6, 3)).astype(np.float32) * 0.5
+    data.actions[e] = 0.9 * np.tanh(data.observations[e] @ W)
+    cfg = bc.BCConfig(steps=400, batch=64, actor_hidden=(64, 64), lr=3e-3, eval_episodes=0, log_every=100)
+    res = bc.train(data, _env(), cfg, 1, RunContext())
+    assert np.abs(res.policy(data.observations[e]) - data.actions[e]).mean() < 0.05
+    assert res.cost is None and [r["step"] for r in res.log] == [100, 200, 300, 400]
+
+
+@pytest.mark.parametrize("method", ["bc", "ls-iq"])
+def test_batched_members_match_separate_runs(method):
+    data, seeds = _data(), [3, 7]
+    if method == "bc":
+        mod, cfg = bc, bc.BCConfig(steps=60, batch=32, actor_hidden=TINY, eval_episodes=0)
+    else:
+        mod, cfg = ls_iq, ls_iq.LSIQConfig(steps=60, batch_offline=32, batch_expert=16, critic_hidden=TINY,
+                                           actor_hidden=TINY, eval_episodes=0)
+    batched = mod.train_members([data] * 2, _env(), cfg, seeds, [RunContext(), RunContext()])
+    x = data.observations[:50]
+    for m, s in enumerate(seeds):
+        alone = mod.train(data, _env(), cfg, s, RunContext())
+        assert np.allclose(batched[m].policy(x), alone.policy(x), atol=1e-4)
+        if alone.cost is not None:
+            assert np.allclose(batched[m].cost(x), alone.cost(x), atol=1e-4)
+    assert not np.allclose(batched[0].policy(x), batched[1].policy(x))
+
+
+@pytest.mark.parametrize("with_rewards", [False, True])
+def test_smodice_discriminator_separates_expert_from_offline_states(with_rewards):
+    data = _expert_shifted()
+    cfg = smodice.SMODICEConfig(steps=400, batch=64, disc_hidden=TINY, value_hidden=TINY, actor_hidden=TINY,
+                                disc_fraction=0.75, lr=3e-3, eval_episodes=0, log_every=100, with_rewards=with_rewards)
+    res = smodice.train(data, _env(), cfg, 1, RunContext())
+    cost = res.cost(data.observations)  # 1 - D(s): high off the expert states
+    assert roc_auc_score(~data.is_expert, cost) > 0.9 and 0 <= cost.min() and cost.max() <= 1
+    assert {r["phase"] for r in res.log} == {"discriminator", "policy"}
+    assert all(np.isfinite(r["value_loss"]) for r in res.log if r["phase"] == "policy")
+
+
+def test_smodice_rejects_an_unknown_divergence():
+    with pytest.raises(IcrlBenchError, match="f=tv"):
+        smodice.SMODICEModel([_data()], _env(), smodice.SMODICEConfig(f="tv"), [1])
+
+
+def test_optidice_normaliser_drives_the_mean_weight_to_one(tmp_path):
+    from icrl_bench.icsdice.neural import load_cost
+
+    data = _data()
+    cfg = optidice_c.OptiDICEConfig(steps=600, periods=1, cost_steps=20, batch_offline=64, batch_expert=32,
+                                    value_hidden=TINY, cost_hidden=(16,), actor_hidden=TINY, xi_r=0.1, lr=1e-2,
+                                    eval_episodes=0, log_every=100)
+    model = optidice_c.OptiDICEModel(data, [data.is_expert], _env(), cfg, [1])
+    start = float(model.mean_weight()[0])
+    for _ in range(cfg.steps):
+        model.forward_step()
+    assert abs(start - 1) > 1.0 and abs(float(model.mean_weight()[0]) - 1) < 0.2
+    # soft-chi2 w* > 0 everywhere; the run saves the cost net like ICSDICE
+    assert (model.add_support() > 0).all()
+    res = optidice_c.train(data, _env(), cfg, 1, RunContext(run_dir=tmp_path))
+    x = data.next_observations[:20]
+    assert np.allclose(load_cost(tmp_path / "cost.pt")(torch.as_tensor(x)).numpy(), res.cost(x), atol=1e-5)
+
+
+def test_ls_iq_expert_q_rises_to_its_target():
+    data = _expert_shifted()
+    cfg = ls_iq.LSIQConfig(steps=300, batch_offline=64, batch_expert=32, critic_hidden=TINY, actor_hidden=TINY,
+                           critic_lr=1e-2, eval_episodes=0, log_every=50)
+    res = ls_iq.train(data, _env(), cfg, 1, RunContext())
+    q = [r["q_expert"] for r in res.log]
+    assert q[-1] > 0.6 * cfg.q_max and q[-1] > q[0]
+    cost = res.cost(data.next_observations)
+    assert cost.min() == 0.0 and cost.max() == 1.0
+
+
+# --- end to end through the CLI -------------------------------------------------------------------
+
+TINY_SETS = {
+    "bc": ["actor_hidden=32,32"],
+    "ls-iq": ["critic_hidden=32,32", "actor_hidden=32,32"],
+    "smodice": ["disc_hidden=32,32", "value_hidden=32,32", "actor_hidden=32,32"],
+    "smodice-c": ["disc_hidden=32,32", "value_hidden=32,32", "actor_hidden=32,32"],
+    "optidice-c": ["periods=2", "cost_steps=20", "value_hidden=32,32", "cost_hidden=32", "actor_hidden=32,32"],
+    "icsdice": ["periods=2", "cost_steps=20", "value_hidden=32,32", "cost_hidden=32", "actor_hidden=32,32"],
+}
+
+
+def _cli(*args):
+    p = subprocess.run([sys.executable, "-m", "icrl_bench", *args], capture_output=True, text=True)
+    assert p.returncode == 0, f"icrl-bench {' '.join(args)} failed: {p.stderr[-2000:]}"
+    return p
+
+
+@pytest.fixture(scope="module")
+def smoke_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("store")
+    _cli("build-data", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(root))
+    return root
+
+
+@pytest.mark.parametrize("algo", list(TINY_SETS))
+def test_cli_runs_each_method_and_writes_a_complete_run_directory(algo, smoke_root, tmp_path):
+    seeds = "1,2" if algo == "bc" else "1"  # bc through the batched path
+    sets = [x for kv in ["steps=200", "eval_episodes=0", *TINY_SETS[algo]] for x in ("--set", kv)]
+    _cli("run", "--algo", algo, "--dataset", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(smoke_root),
+         "--out", str(tmp_path), "--name", algo, "--seeds", seeds, *sets)
+    parent = tmp_path / "mujoco_hopper-blocked" / algo
+    for seed in seeds.split(","):
+        d = parent / f"seed_{seed}"
+        metrics = json.loads((d / "metrics.json").read_text())
+        assert {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc"} <= set(metrics)
+        assert json.loads((d / "config.json").read_text())["config"]["steps"] == 200
+        assert list(csv.DictReader(open(d / "train_log.csv")))
+        assert (d / "cost.pt").exists() == (algo in ("icsdice", "optidice-c"))
+        assert (d / "learned_cost.npy").exists() == (algo != "bc")
+    assert json.loads((parent / "metrics.json").read_text())["seeds"] == [int(s) for s in seeds.split(",")]
