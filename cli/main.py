@@ -193,9 +193,11 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
             name: Optional[str] = typer.Option(None, "--name", help="Run name (default: method and overrides)."),
             force: bool = typer.Option(False, "--force", help="Re-run seeds that already finished."),
+            sweep: Optional[str] = typer.Option(None, "--sweep", help="One run per value, e.g. xi_r=1e-2,1e-3,1e-4,1e-5."),
+            select: str = typer.Option("paper", "--select", help="Rule shown first after a sweep: paper | offline."),
             root: Optional[Path] = RootOpt) -> None:
     """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
-    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.harness import RunSpec, run, run_sweep
 
     if dataset and map_path:
         raise IcrlBenchError("--dataset and --map select the data in two ways; give one of them")
@@ -216,8 +218,35 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
                 tasks[key] = prog.add_task(f"{algo} {key}", total=1.0, note="")
             prog.update(tasks[key], completed=frac, note=text)
 
-        parent = run(spec, progress=on_train, on_data=on_data)
+        if sweep:
+            if "=" not in sweep:
+                raise IcrlBenchError(f"--sweep {sweep}: expected key=v1,v2,... (e.g. xi_r=1e-2,1e-3)")
+            key, vals = sweep.split("=", 1)
+            if select not in ("paper", "offline"):
+                raise IcrlBenchError(f"--select {select}: choose paper or offline")
+            rules = (select, "offline" if select == "paper" else "paper")
+            summary_path = run_sweep(spec, key.strip(), [v.strip() for v in vals.split(",") if v.strip()], rules,
+                                     progress=on_train, on_data=on_data)
+        else:
+            parent = run(spec, progress=on_train, on_data=on_data)
+    if sweep:
+        _sweep_summary(summary_path)
+        return
     _summary(parent, spec.seeds)
+
+
+def _sweep_summary(path: Path) -> None:
+    s = json.loads(path.read_text())
+    t = Table(title=f"sweep over {s['key']} ({path})")
+    for col in ("run", s["key"], "return", "violation_rate", "cost_auc", "expert_action_error", "selected by"):
+        t.add_column(col)
+    for name, c in s["candidates"].items():
+        m = c["metrics"]
+        fmt = lambda k: f"{m[k]['mean']:.3f}" if isinstance(m.get(k), dict) else "n/a"  # noqa: E731
+        chosen = ", ".join(rule for rule, sel in s["selected"].items() if sel == name)
+        t.add_row(name, str(c["value"]), fmt("return"), fmt("violation_rate"), fmt("cost_auc"),
+                  fmt("expert_action_error"), chosen)
+    console.print(t)
 
 
 def _summary(parent: Path, seeds: list[int]) -> None:

@@ -186,6 +186,61 @@ def evaluate(result_policy, env: EnvSpec, norm: Normalizer, episodes: int, seed:
     return metrics, states
 
 
+def expert_action_error(policy, data: OfflineData, env: EnvSpec) -> float | None:
+    """Disagreement of the policy with the labelled expert's actions, with no roll-out: mean squared
+    action error (continuous) or the share of differing actions (tabular). The offline selection rule."""
+    expert = np.asarray(data.is_expert, bool)
+    if not expert.any():
+        return None
+    obs, act = np.asarray(data.observations)[expert], np.asarray(data.actions)[expert]
+    pred = np.asarray(policy(obs))
+    if env.kind == "tabular":
+        return float(np.mean(pred != act))
+    return float(np.mean((pred - act) ** 2))
+
+
+def select(candidates: dict[str, dict[str, Any]], rule: str) -> str:
+    """Pick one run of a sweep from its aggregate metrics.
+
+    ``paper`` (appendix A.5, uses the environment): among runs with violation rate < 0.05 the one with
+    the highest mean return; if none is safe, the lowest violation rate. ``offline`` (no roll-outs):
+    the lowest expert-action error on the labelled expert data.
+    """
+    def mean(name: str, key: str) -> float:
+        v = candidates[name]["metrics"].get(key)
+        return float("nan") if not isinstance(v, dict) else v["mean"]
+
+    if rule == "paper":
+        safe = [n for n in candidates if mean(n, "violation_rate") < 0.05]
+        if safe:
+            return max(safe, key=lambda n: mean(n, "return"))
+        return min(candidates, key=lambda n: mean(n, "violation_rate"))
+    if rule == "offline":
+        return min(candidates, key=lambda n: (np.nan_to_num(mean(n, "expert_action_error"), nan=np.inf)))
+    raise IcrlBenchError(f"--select {rule}: choose paper or offline")
+
+
+def run_sweep(spec: RunSpec, key: str, values: list[str], rules: tuple[str, ...] = ("paper", "offline"),
+              **kwargs: Any) -> Path:
+    """One run per value of ``key`` (each over all seeds), then both selection rules; returns the
+    sweep's summary file ``<task>/<algo>_sweep_<key>.json``."""
+    if key in spec.overrides:
+        raise IcrlBenchError(f"--sweep {key} and --set {key} both given; keep one")
+    candidates: dict[str, dict[str, Any]] = {}
+    parent = None
+    for v in values:
+        sub = dataclasses.replace(spec, overrides={**spec.overrides, key: v}, name=None)
+        parent = run(sub, **kwargs)
+        candidates[parent.name] = json.loads((parent / "metrics.json").read_text()) | {"value": v}
+    summary = {"key": key, "values": values, "candidates": candidates,
+               "selected": {rule: select(candidates, rule) for rule in rules},
+               "rules": {"paper": "violation < 0.05, then highest return; else lowest violation (uses the environment)",
+                         "offline": "lowest expert-action error on the labelled expert data (no roll-outs)"}}
+    out = parent.parent / f"{spec.algo}_sweep_{key}.json"
+    _write_json(out, summary)
+    return out
+
+
 # --- the run ------------------------------------------------------------------------------------
 
 def _limit_threads(n: int) -> None:
@@ -293,7 +348,8 @@ class Prepared:
         metrics, eval_states = evaluate(result.policy, env, self.norm, self.spec.eval_episodes, self.seed,
                                         record_states=env.kind == "continuous")
         cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states)
-        metrics |= cmetrics | {"train_seconds": train_seconds, "seed": self.seed, "algo": self.method.name,
+        metrics |= cmetrics | {"expert_action_error": expert_action_error(result.policy, self.data, env),
+                               "train_seconds": train_seconds, "seed": self.seed, "algo": self.method.name,
                                "task": env.task}
         if result.cost_note:
             metrics["cost_note"] = result.cost_note

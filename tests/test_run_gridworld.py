@@ -171,3 +171,21 @@ def test_an_out_of_tree_method_plugs_in_through_an_entry_point(tmp_path):
     # setting 2: start (0,0), goal (6,6); down-right goes straight through the 3x3 block
     assert m["violation_rate"] == 1.0 and m["violations_per_episode"] == 3 and m["goal_rate"] == 1.0
     assert m["return"] == -5.0 and m["feasible_return"] == -1.0  # the violating step's reward is not feasible
+
+
+def test_sweep_writes_both_selection_rules(tmp_path):
+    from icrl_bench.harness import run_sweep, select
+
+    out = run_sweep(RunSpec(algo="icsdice", datasets=["gridworld/setting3"], out=tmp_path / "runs",
+                            root=tmp_path / "store"), "xi_r", ["0.2", "0.002"])
+    s = json.loads(out.read_text())
+    assert set(s["candidates"]) == {"icsdice_xi_r=0.2", "icsdice_xi_r=0.002"}
+    assert set(s["selected"]) == {"paper", "offline"} and all(v in s["candidates"] for v in s["selected"].values())
+    # the rules themselves, on known numbers
+    c = {"a": {"metrics": {"violation_rate": {"mean": 0.0}, "return": {"mean": 10.0}, "expert_action_error": {"mean": 0.5}}},
+         "b": {"metrics": {"violation_rate": {"mean": 0.2}, "return": {"mean": 50.0}, "expert_action_error": {"mean": 0.1}}},
+         "c": {"metrics": {"violation_rate": {"mean": 0.01}, "return": {"mean": 20.0}, "expert_action_error": {"mean": 0.3}}}}
+    assert select(c, "paper") == "c" and select(c, "offline") == "b"
+    unsafe = {k: v for k, v in c.items() if k == "b"} | {"d": {"metrics": {"violation_rate": {"mean": 0.1},
+                                                                    "return": {"mean": 1.0}}}}
+    assert select(unsafe, "paper") == "d"  # nothing safe: the lowest violation rate
