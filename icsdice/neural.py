@@ -145,9 +145,10 @@ class ICSDICEModel:
     def cost_step(self) -> torch.Tensor:
         """One step of objective (12) on every member, each drawing one past support of O_k."""
         c = self.cfg
-        k = torch.stack([torch.randint(len(self.supports), (1,), generator=g)[0] for g in self.data_gens])
+        k = [int(torch.randint(len(self.supports), (1,), generator=g)) for g in self.data_gens]
         idx, e = self.sampler.offline(c.batch_offline), self.sampler.expert(c.batch_expert)
-        sup = torch.stack(self.supports)[k[:, None], torch.arange(self.M)[:, None], idx].float()
+        # member m reads its rows of the support it drew (no copy of O_k)
+        sup = torch.stack([self.supports[k[m]][m, idx[m]] for m in range(self.M)]).float()
         with precision(c.precision):
             c_off = torch.sigmoid(self.cost(self.nobs[idx])[..., 0].float())
             c_exp = torch.sigmoid(self.cost(self.nobs[e])[..., 0].float())
