@@ -11,7 +11,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import (MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators, optimizer, precision,
                              train_loop)
@@ -57,9 +57,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, see
                         cost_note="BC learns no cost") for m, ctx in enumerate(ctxs)]
 
 
-def train(data: OfflineData, env: EnvSpec, cfg: BCConfig, seed: int, ctx: RunContext) -> TrainResult:
-    """One member: the same code path as a batched run of one seed."""
-    return train_members([data], env, cfg, [seed], [ctx])[0]
+train = one_member(train_members)  # one seed: the same code path as a batched run
 
 
 BC = Method("bc", "Behaviour cloning of the labelled expert data (tanh-Gaussian NLL, Table 1)",

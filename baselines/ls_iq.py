@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators,
                              member_randn, optimizer, precision, train_loop)
@@ -154,9 +154,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: LSIQConfig, s
             for m, ctx in enumerate(ctxs)]
 
 
-def train(data: OfflineData, env: EnvSpec, cfg: LSIQConfig, seed: int, ctx: RunContext) -> TrainResult:
-    """One member: the same code path as a batched run of one seed."""
-    return train_members([data], env, cfg, [seed], [ctx])[0]
+train = one_member(train_members)  # one seed: the same code path as a batched run
 
 
 LS_IQ = Method("ls-iq", "Offline LS-IQ (Al-Hafez et al. 2023), reward-free as in Table 1",

@@ -28,7 +28,7 @@ from typing import Sequence
 
 import torch
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
 from icrl_bench.icsdice.objectives import td_error
@@ -99,9 +99,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: OptiDICEConfi
     return results
 
 
-def train(data: OfflineData, env: EnvSpec, cfg: OptiDICEConfig, seed: int, ctx: RunContext) -> TrainResult:
-    """One member: the same code path as a batched run of one seed."""
-    return train_members([data], env, cfg, [seed], [ctx])[0]
+train = one_member(train_members)  # one seed: the same code path as a batched run
 
 
 OPTIDICE_C = Method("optidice-c", "OptiDICE-c: ICSDICE's pipeline with OptiDICE's soft-chi2 value stage (Table 1)",

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, Sampler, TanhGaussianPolicy,
                              generators, member_rand, member_randn, optimizer, precision, train_loop)
@@ -171,9 +171,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: SMODICEConfig
             for m, ctx in enumerate(ctxs)]
 
 
-def train(data: OfflineData, env: EnvSpec, cfg: SMODICEConfig, seed: int, ctx: RunContext) -> TrainResult:
-    """One member: the same code path as a batched run of one seed."""
-    return train_members([data], env, cfg, [seed], [ctx])[0]
+train = one_member(train_members)  # one seed: the same code path as a batched run
 
 
 SMODICE = Method("smodice", "SMODICE (Ma et al. 2022): state-occupancy matching with a discriminator reward (Table 1)",

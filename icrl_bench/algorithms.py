@@ -146,6 +146,15 @@ class Method:
         return cls(**values)
 
 
+def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[..., TrainResult]:
+    """The per-seed ``train`` of a batched method: one member through the same code path."""
+
+    def train(data: OfflineData, env: EnvSpec, cfg: Any, seed: int, ctx: RunContext) -> TrainResult:
+        return train_members([data], env, cfg, [seed], [ctx])[0]
+
+    return train
+
+
 def parse_overrides(cls: type, overrides: dict[str, str], where: str) -> dict[str, Any]:
     """Convert ``--set key=value`` strings to the config field types (one-line error otherwise)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}

@@ -13,7 +13,6 @@ Run directory layout (one parent per method and task, one child per seed)::
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -29,6 +28,7 @@ import numpy as np
 from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult, get_method
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import IcrlBenchError
+from icrl_bench.files import write_csv, write_json_atomic
 from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 
@@ -237,7 +237,7 @@ def run_sweep(spec: RunSpec, key: str, values: list[str], rules: tuple[str, ...]
                "rules": {"paper": "violation < 0.05, then highest return; else lowest violation (uses the environment)",
                          "offline": "lowest expert-action error on the labelled expert data (no roll-outs)"}}
     out = parent.parent / f"{spec.algo}_sweep_{key}.json"
-    _write_json(out, summary)
+    write_json_atomic(out, summary)
     return out
 
 
@@ -354,11 +354,11 @@ class Prepared:
         if result.cost_note:
             metrics["cost_note"] = result.cost_note
         norm = self.norm
-        _write_json(run_dir / "config.json", self.record | {
+        write_json_atomic(run_dir / "config.json", self.record | {
             "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),
             "command": sys.argv, "created_at": now_utc(),
             "normalizer": None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()}})
-        _write_csv(run_dir / "train_log.csv", result.log)
+        write_csv(run_dir / "train_log.csv", result.log)
         for name, arr in (cost_arrays | result.artifacts).items():
             np.save(run_dir / f"{name}.npy", arr)
         if env.kind == "tabular":
@@ -367,7 +367,7 @@ class Prepared:
             grid_run_figures(run_dir, env.grid, cost_arrays.get("learned_cost"), result.artifacts,
                              title=f"{self.method.name} on {env.task} (seed {self.seed})",
                              value=result.artifacts.get("value"))
-        _write_json(run_dir / "metrics.json", metrics)  # written last: its presence marks the seed as finished
+        write_json_atomic(run_dir / "metrics.json", metrics)  # written last: its presence marks the seed as finished
         return metrics
 
 
@@ -381,21 +381,5 @@ def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], spec: RunSpec)
             agg["metrics"][key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "values": vals}
         elif key == "cost_auc" and all(v is None for v in vals):
             agg["metrics"][key] = None
-    _write_json(parent / "metrics.json", agg)
+    write_json_atomic(parent / "metrics.json", agg)
     return agg
-
-
-def _write_json(path: Path, data: Any) -> None:
-    from icrl_bench.registry.store import write_json_atomic  # noqa: PLC0415 - shared atomic writer
-
-    write_json_atomic(path, data)
-
-
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)

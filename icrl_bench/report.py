@@ -30,6 +30,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from icrl_bench.errors import IcrlBenchError
+from icrl_bench.files import write_csv
 
 SAFE_VIOLATION = 0.05  # bold below this violation rate (ENVIRONMENTS §5)
 UNSAFE_MARK = "✗"
@@ -229,17 +230,6 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-
-
 # --- tables -------------------------------------------------------------------------------------
 
 @dataclass
@@ -253,7 +243,7 @@ class Table:
 
     def write(self, folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
-        _write_csv(folder / f"{self.name}.csv", self.rows)
+        write_csv(folder / f"{self.name}.csv", self.rows)
         (folder / f"{self.name}.md").write_text(f"## {self.title}\n\n{self.markdown}\n")
 
 

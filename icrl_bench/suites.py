@@ -289,7 +289,7 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
               force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
               on_result: Callable[[JobResult, int, int], None] | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, write ``OUT/suite_<name>.json``, then the report."""
-    from icrl_bench.registry.store import write_json_atomic
+    from icrl_bench.files import write_json_atomic
 
     jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks)
     validate(jobs)

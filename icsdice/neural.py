@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import one_member, EnvSpec, OfflineData, RunContext, TrainResult
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators,
                              log_rows, optimizer, precision)
@@ -216,9 +216,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
     return results
 
 
-def train(data: OfflineData, env: EnvSpec, cfg: NeuralConfig, seed: int, ctx: RunContext) -> TrainResult:
-    """One member: the same code path as a batched run of one seed."""
-    return train_members([data], env, cfg, [seed], [ctx])[0]
+train = one_member(train_members)  # one seed: the same code path as a batched run
 
 
 def save_cost(path: Path, net: MLP, member: int, hidden: Sequence[int]) -> None:

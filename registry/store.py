@@ -19,6 +19,7 @@ from typing import Iterator
 
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import DatasetError, RecipeError
+from icrl_bench.files import write_json_atomic
 from icrl_bench.registry.hdf5 import read_hdf5, write_hdf5
 
 ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.+-]*/[a-z0-9][a-z0-9_.+-]*/([a-z0-9][a-z0-9_.+-]*)-v(\d+)$")
@@ -49,17 +50,6 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON to ``path`` through a temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class Store:
