@@ -179,16 +179,15 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
     model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_cost)
     learn = cfg.learn_cost and fixed_cost is None
     per_period = max(1, cfg.steps // cfg.periods)
-    done_steps = 0
-    for k in range(cfg.periods):
+    ckpt = Checkpoint(ctxs, seeds, cfg, xi)
+    start = ckpt.restore(model)
+    done_steps = start * per_period
+    for k in range(start, cfg.periods):
         if k > 0:
             model.new_forward_nets()
-        lv, lp = [], []
         for i in range(per_period):
             v, p = model.forward_step()
             if (i + 1) % cfg.log_every == 0 or i == per_period - 1:
-                lv.append(v)
-                lp.append(p)
                 log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v, policy_loss=p)
             if i % 200 == 0:
                 ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
@@ -205,6 +204,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
                 res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.eval_episodes)
                 if res:
                     ctx.log(step=done_steps, period=k + 1, **{f"eval_{key}": val for key, val in res.items()})
+        ckpt.save(model, k + 1)
+    ckpt.remove()
     results = []
     for m, ctx in enumerate(ctxs):
         cost = MemberFunction(model.cost, m, squash="sigmoid") if learn else None
@@ -217,6 +218,54 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
 
 
 train = one_member(train_members)  # one seed: the same code path as a batched run
+
+
+class Checkpoint:
+    """Period-level checkpoints: a killed run resumes after its last finished period.
+
+    Saved in the first member's ``checkpoints/`` folder after every period: the cost net and its
+    optimiser, O_k, the mask, the forward nets, every generator's state and the training log;
+    used only by a run with the same seeds, ξ_r values and config, removed when the run ends.
+    """
+
+    def __init__(self, ctxs: Sequence[RunContext], seeds: Sequence[int], cfg: NeuralConfig,
+                 xi: Sequence[float] | None):
+        folder = ctxs[0].checkpoint_dir
+        self.path = None if folder is None else folder / "icsdice.pt"
+        self.ctxs = ctxs
+        self.key = {"seeds": list(seeds), "config": repr(cfg), "xi": None if xi is None else list(xi)}
+
+    def save(self, model: ICSDICEModel, period: int) -> None:
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        blob = {"key": self.key, "period": period, "supports": model.supports, "mask": model.mask,
+                "nets": {n: getattr(model, n).state_dict() for n in ("cost", "cost_opt", "value", "value_opt", "actor", "actor_opt")},
+                "gens": [g.get_state() for g in model.data_gens + model.init_gens],
+                "rows": [ctx.rows for ctx in self.ctxs]}
+        tmp = self.path.with_suffix(".tmp")
+        torch.save(blob, tmp)
+        tmp.replace(self.path)
+
+    def restore(self, model: ICSDICEModel) -> int:
+        """Load a matching checkpoint into ``model``; returns the number of finished periods."""
+        if self.path is None or not self.path.exists():
+            return 0
+        blob = torch.load(self.path, weights_only=False)
+        if blob["key"] != self.key:
+            return 0
+        model.supports, model.mask = blob["supports"], blob["mask"]
+        for n, state in blob["nets"].items():
+            getattr(model, n).load_state_dict(state)
+        for g, state in zip(model.data_gens + model.init_gens, blob["gens"]):
+            g.set_state(state)
+        for ctx, rows in zip(self.ctxs, blob["rows"]):
+            ctx.rows[:] = rows
+        return int(blob["period"])
+
+    def remove(self) -> None:
+        if self.path is not None:
+            self.path.unlink(missing_ok=True)
 
 
 def save_cost(path: Path, net: MLP, member: int, hidden: Sequence[int]) -> None:

@@ -94,3 +94,33 @@ def test_mixture_sampler_draws_half_expert_and_respects_labels():
     assert labelled[idx[0, 20:]].all() and not labelled[idx[0, :20]].any()
     assert (~labelled)[idx[1, 20:]].all()
     assert labelled[s.expert(8)[0]].all()
+
+
+def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
+    """Interrupt period 3 of 3; the rerun resumes from the checkpoint of period 2 and ends where an
+    uninterrupted run ends."""
+    from icrl_bench.icsdice.neural import NeuralConfig, train_members
+
+    torch.set_num_threads(1)
+    cfg = NeuralConfig(steps=90, periods=3, cost_steps=10, batch_offline=32, batch_expert=16, value_hidden=(16,),
+                       cost_hidden=(16,), actor_hidden=(16,), eval_episodes=0, log_every=10)
+    data = _data()
+    x = data.observations[:40]
+    whole = train_members([data], _env(), cfg, [5], [RunContext(tmp_path / "a")])[0]
+
+    class Killed(Exception):
+        pass
+
+    def kill(fraction, text):
+        if text.startswith("period 3/3"):
+            raise Killed
+
+    with pytest.raises(Killed):
+        train_members([data], _env(), cfg, [5], [RunContext(tmp_path / "b", progress=kill)])
+    assert (tmp_path / "b" / "checkpoints" / "icsdice.pt").exists()
+    ctx = RunContext(tmp_path / "b")
+    resumed = train_members([data], _env(), cfg, [5], [ctx])[0]
+    assert np.allclose(resumed.policy(x), whole.policy(x), atol=1e-6)
+    assert np.allclose(resumed.cost(x), whole.cost(x), atol=1e-6)
+    assert [r.get("step") for r in ctx.rows] == [r.get("step") for r in whole.log]
+    assert not (tmp_path / "b" / "checkpoints" / "icsdice.pt").exists()  # removed once finished
