@@ -127,6 +127,9 @@ class Method:
     #: Optional: train several members (seeds) as one batched model:
     #: (datas, env, config, seeds, contexts) -> one TrainResult per member.
     train_batched: Callable[..., list[TrainResult]] | None = None
+    #: Config fields that may differ between the members of one batched call (passed to
+    #: ``train_batched`` as ``member_overrides``: one dict per member), e.g. {"xi_r"} for a sweep.
+    member_sweep: frozenset[str] = frozenset()
 
     def config(self, kind: str, task: str, overrides: dict[str, str] | None = None) -> Any:
         """The typed config for an env kind: defaults, then the task's defaults, then overrides."""

@@ -226,12 +226,10 @@ def run_sweep(spec: RunSpec, key: str, values: list[str], rules: tuple[str, ...]
     sweep's summary file ``<task>/<algo>_sweep_<key>.json``."""
     if key in spec.overrides:
         raise IcrlBenchError(f"--sweep {key} and --set {key} both given; keep one")
-    candidates: dict[str, dict[str, Any]] = {}
-    parent = None
-    for v in values:
-        sub = dataclasses.replace(spec, overrides={**spec.overrides, key: v}, name=None)
-        parent = run(sub, **kwargs)
-        candidates[parent.name] = json.loads((parent / "metrics.json").read_text()) | {"value": v}
+    parents = run_variants(spec, [{key: v} for v in values], **kwargs)
+    candidates = {parent.name: json.loads((parent / "metrics.json").read_text()) | {"value": v}
+                  for parent, v in zip(parents, values)}
+    parent = parents[-1]
     summary = {"key": key, "values": values, "candidates": candidates,
                "selected": {rule: select(candidates, rule) for rule in rules},
                "rules": {"paper": "violation < 0.05, then highest return; else lowest violation (uses the environment)",
@@ -273,38 +271,69 @@ def run_name(spec: RunSpec) -> str:
 def run(spec: RunSpec, progress: Callable[[int, float, str], None] | None = None,
         on_data: Callable[[str, float, str], None] | None = None) -> Path:
     """Train and evaluate ``spec.algo`` for each seed; returns the parent run directory."""
+    return run_variants(spec, [{}], progress, on_data)[0]
+
+
+def run_variants(spec: RunSpec, variants: list[dict[str, str]],
+                 progress: Callable[[int, float, str], None] | None = None,
+                 on_data: Callable[[str, float, str], None] | None = None) -> list[Path]:
+    """Run ``spec`` once per variant (extra overrides, e.g. one ξ_r each), every seed of each.
+
+    Seeds train as one batched model when the method has a batched backend; when the variants
+    differ only in fields the method can vary per member (``Method.member_sweep``, e.g. ξ_r),
+    all variants × seeds train together. Returns one parent run directory per variant.
+    """
     method = get_method(spec.algo)
     _limit_threads(spec.threads)
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
     recipes = resolve_recipes(spec)
     kind = "tabular" if recipes[0].suite == "gridworld" else "continuous"
-    method.config(kind, recipes[0].task, spec.overrides)  # a bad --set fails before any data is built
+    subs = [dataclasses.replace(spec, overrides={**spec.overrides, **v}, name=spec.name if not v else None)
+            for v in variants]
+    for sub in subs:  # a bad --set fails before any data is built
+        method.config(kind, recipes[0].task, sub.overrides)
     datasets = ensure_datasets(recipes, spec.root, on_data)
     task = recipes[0].task
     env = env_spec_of(datasets[0], task)
-    parent = Path(spec.out) / task.replace("/", "_") / run_name(spec)
-    config = method.config(env.kind, env.task, spec.overrides)
-    prepared = [Prepared(method, spec, datasets, env, config, seed, parent / f"seed_{seed}",
-                         (lambda f, t, s=seed: progress(s, f, t)) if progress else None) for seed in spec.seeds]
-    todo = [p for p in prepared if not p.finished()]
-    if todo and method.train_batched is not None and env.kind == "continuous" and len(todo) > 1:
-        for p in todo:
-            p.setup()
+    groups = []
+    for sub in subs:
+        parent = Path(spec.out) / task.replace("/", "_") / run_name(sub)
+        config = method.config(env.kind, env.task, sub.overrides)
+        groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, parent / f"seed_{seed}",
+                                              (lambda f, t, s=seed: progress(s, f, t)) if progress else None)
+                                     for seed in spec.seeds]))
+    varying = sorted(set().union(*variants))
+    batched = method.train_batched is not None and env.kind == "continuous"
+    if batched and set(varying) <= method.member_sweep:
+        _train([p for _, _, ps in groups for p in ps if not p.finished()], method, env, varying)
+    else:
+        for _, _, ps in groups:
+            _train([p for p in ps if not p.finished()], method, env, [], batched)
+    for parent, sub, ps in groups:
+        write_aggregate(parent, [p.metrics() for p in ps], sub)
+    return [parent for parent, _, _ in groups]
+
+
+def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[str], batched: bool = True) -> None:
+    """Train the prepared runs: in one batched call when possible (``varying``: per-member fields)."""
+    if not todo:
+        return
+    for p in todo:
+        p.setup()
+    if batched and method.train_batched is not None and env.kind == "continuous" and len(todo) > 1:
         t0 = time.perf_counter()
-        results = method.train_batched([p.data for p in todo], env, config, [p.seed for p in todo],
-                                       [p.ctx for p in todo])
+        kwargs = {"member_overrides": [{k: getattr(p.config, k) for k in varying} for p in todo]} if varying else {}
+        results = method.train_batched([p.data for p in todo], env, todo[0].config, [p.seed for p in todo],
+                                       [p.ctx for p in todo], **kwargs)
         seconds = (time.perf_counter() - t0) / len(todo)  # wall time of the batch, per member
         for p, result in zip(todo, results):
             p.finish(result, seconds)
-    else:
-        for p in todo:
-            p.setup()
-            t0 = time.perf_counter()
-            result = method.train(p.data, env, config, p.seed, p.ctx)
-            p.finish(result, time.perf_counter() - t0)
-    write_aggregate(parent, [p.metrics() for p in prepared], spec)
-    return parent
+        return
+    for p in todo:
+        t0 = time.perf_counter()
+        result = method.train(p.data, env, p.config, p.seed, p.ctx)
+        p.finish(result, time.perf_counter() - t0)
 
 
 class Prepared:

@@ -18,10 +18,12 @@ def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> 
     return train_neural(data, env, cfg, seed, ctx)
 
 
-def _train_batched(datas, env: EnvSpec, cfg, seeds, ctxs) -> list[TrainResult]:
+def _train_batched(datas, env: EnvSpec, cfg, seeds, ctxs, member_overrides=None) -> list[TrainResult]:
+    """Seeds (and ξ_r values of a sweep) as members of one batched model."""
     from icrl_bench.icsdice.neural import train_members
 
-    return train_members(datas, env, cfg, seeds, ctxs)
+    xi = [float(o.get("xi_r", cfg.xi_r)) for o in member_overrides] if member_overrides else None
+    return train_members(datas, env, cfg, seeds, ctxs, xi=xi)
 
 
 def _configs() -> dict[str, type]:
@@ -37,10 +39,10 @@ def _configs() -> dict[str, type]:
 
 ICSDICE = Method("icsdice", "ICSDICE (Quan et al. 2024): superior-distribution DICE with cost learning",
                  _configs(), _train, task_defaults=GRID_DEFAULTS,
-                 train_batched=_train_batched)
+                 train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))
 ICSDICE_NODISCOUNT = Method("icsdice-nodiscount", "ICSDICE w/o discount: empirical instead of discounted d^O (Tables 3-4)",
                             _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"discounted": False},
-                            train_batched=_train_batched)
+                            train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))
 ICSDICE_NOCONSTRAINT = Method("icsdice-noconstraint", "ICSDICE w/o constraint: no cost learning, plain chi2-DICE (Table 3)",
                               _configs(), _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False},
-                              train_batched=_train_batched)
+                              train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))

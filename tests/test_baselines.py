@@ -149,3 +149,37 @@ def test_cli_runs_each_method_and_writes_a_complete_run_directory(algo, smoke_ro
         assert (d / "cost.pt").exists() == (algo in ("icsdice", "optidice-c"))
         assert (d / "learned_cost.npy").exists() == (algo != "bc")
     assert json.loads((parent / "metrics.json").read_text())["seeds"] == [int(s) for s in seeds.split(",")]
+
+
+def test_a_xi_sweep_trains_as_one_batched_model_and_matches_separate_runs(smoke_root, tmp_path, monkeypatch):
+    """--sweep xi_r over seeds 1,2: the 4 members of one batched call give the same results as a
+    plain run of each ξ_r value (same seeds), and the sweep summary names both selections."""
+    from icrl_bench.harness import RunSpec, run, run_sweep
+    from icrl_bench.icsdice import neural
+
+    calls = []
+    real = neural.train_members
+
+    def spy(datas, env, cfg, seeds, ctxs, xi=None, **kw):
+        calls.append((list(seeds), xi))
+        return real(datas, env, cfg, seeds, ctxs, xi=xi, **kw)
+
+    monkeypatch.setattr(neural, "train_members", spy)
+
+    sets = {"steps": "40", "periods": "2", "cost_steps": "5", "eval_episodes": "0", "log_every": "10",
+            "value_hidden": "16", "cost_hidden": "16", "actor_hidden": "16"}
+    spec = RunSpec(algo="icsdice", datasets=["mujoco/hopper-blocked"], preset="smoke", seeds=[1, 2],
+                   overrides=sets, out=tmp_path / "sweep", root=smoke_root, eval_episodes=2)
+    summary = json.loads(run_sweep(spec, "xi_r", ["0.01", "0.0001"]).read_text())
+    assert calls == [([1, 2, 1, 2], [0.01, 0.01, 0.0001, 0.0001])]  # one batched model of 4 members
+    assert set(summary["selected"]) == {"paper", "offline"}
+    for xi in ("0.01", "0.0001"):
+        name = next(n for n, c in summary["candidates"].items() if c["value"] == xi)
+        swept = tmp_path / "sweep" / "mujoco_hopper-blocked" / name
+        alone = run(RunSpec(**{**spec.__dict__, "overrides": {**sets, "xi_r": xi}, "out": tmp_path / "alone"}))
+        for seed in (1, 2):
+            a = json.loads((swept / f"seed_{seed}" / "metrics.json").read_text())
+            b = json.loads((alone / f"seed_{seed}" / "metrics.json").read_text())
+            assert json.loads((swept / f"seed_{seed}" / "config.json").read_text())["config"]["xi_r"] == float(xi)
+            assert a["return"] == pytest.approx(b["return"], rel=1e-4, abs=1e-4)
+            assert a["expert_action_error"] == pytest.approx(b["expert_action_error"], rel=1e-3, abs=1e-6)
