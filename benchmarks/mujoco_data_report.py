@@ -1,10 +1,10 @@
 """Per-task summary of built MuJoCo datasets: expert and SAC-buffer return / violation rate, coverage.
 
-    .venv/bin/python benchmarks/mujoco_data_report.py [--preset quick] [--root STORE] [--log runs/quick-build.log]
+    .venv/bin/python benchmarks/mujoco_data_report.py [--preset quick] [--root STORE] [--log runs/quick-build.log ...]
 
 Coverage asks whether the offline (SAC) data holds both kinds of high-reward behaviour the method must
-tell apart: *unsafe* high reward (episodes with a cost whose return reaches the expert's) and *safe*
-high reward (cost-free episodes reaching half the expert's return). Only episodes that lie wholly
+tell apart: high-reward episodes (return at least half the expert's) with a cost (*unsafe*) and
+without one (*safe*). Only episodes that lie wholly
 inside a run's window count. Build times come from the log of a ``--jobs`` build (first line to
 'built'), when given.
 """
@@ -33,29 +33,30 @@ def episodes(ds, source: str) -> list[tuple[float, float]]:
     return out
 
 
-def build_minutes(log: Path | None) -> dict[str, float]:
-    if log is None or not log.exists():
-        return {}
-    first, done = {}, {}
-    for line in log.read_text(errors="replace").splitlines():
-        m = re.match(r"\[\s*([\d.]+) min\] (\S+): (.*)", line)
-        if m:
-            t, rid, text = float(m[1]), m[2], m[3]
-            first.setdefault(rid, t)
-            if text.startswith("built"):
-                done[rid] = t
-    return {rid: done[rid] - first[rid] for rid in done}
+def build_minutes(logs: list[Path]) -> dict[str, float]:
+    """{id: minutes from its first progress line to 'built'} over the logs of one or more builds."""
+    out: dict[str, float] = {}
+    for log in logs:
+        first: dict[str, float] = {}
+        for line in log.read_text(errors="replace").splitlines():
+            m = re.match(r"\[\s*([\d.]+) min\] (\S+): (.*)", line)
+            if m:
+                t, rid, text = float(m[1]), m[2], m[3]
+                first.setdefault(rid, t)
+                if text.startswith("built"):
+                    out[rid] = t - first[rid]
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--root", type=Path, default=None)
-    ap.add_argument("--log", type=Path, default=None)
+    ap.add_argument("--log", type=Path, action="append", default=[], help="log of a --jobs build (repeatable)")
     args = ap.parse_args()
     store, minutes = Store(args.root), build_minutes(args.log)
     print("| task | build min (expert + sac) | expert return | expert viol. rate (step rate) | SAC return | SAC viol. rate "
-          "| SAC-shaped return | SAC-shaped viol. rate | unsafe eps ≥ expert return | safe eps ≥ ½ expert | covers both |")
+          "| SAC-shaped return | SAC-shaped viol. rate | unsafe eps ≥ ½ expert | safe eps ≥ ½ expert | covers both |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for task in DATA_TASKS:
         e_id, s_id = f"mujoco/{task}/expert-{args.preset}-v1", f"mujoco/{task}/sac-{args.preset}-v1"
@@ -70,7 +71,7 @@ def main() -> None:
             ret = np.array([r for r, _ in eps])
             vio = np.array([c > 0 for _, c in eps])
             cells += [f"{ret.mean():.0f} ± {ret.std():.0f} (max {ret.max():.0f}, {len(eps)} eps)", f"{vio.mean():.2f}"]
-            unsafe_high += int(np.sum(vio & (ret >= expert["return_mean"])))
+            unsafe_high += int(np.sum(vio & (ret >= 0.5 * expert["return_mean"])))
             safe_high += int(np.sum(~vio & (ret >= 0.5 * expert["return_mean"])))
         t = " + ".join(f"{minutes[i]:.1f}" for i in (e_id, s_id) if i in minutes) or "-"
         print(f"| {TASKS[task].name} | {t} | {expert['return_mean']:.0f} | {expert['violation_rate']:.2f} "

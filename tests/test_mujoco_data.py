@@ -137,7 +137,7 @@ def test_killed_build_resumes_after_its_last_stage_with_the_same_data(smoke_root
     monkeypatch.setattr(mj, "run_sac", killed_at_second_run)
     with pytest.raises(KeyboardInterrupt):
         build_recipe(recipe, root=root)
-    ckpt = Store(root).checkpoint_dir(recipe.id)
+    ckpt = mj._stages(mj.BuildContext(Store(root).checkpoint_dir(recipe.id)), recipe.config, recipe.seed)
     assert (ckpt / "sac.zip").exists() and (ckpt / "sac.npz").exists() and not Store(root).exists(recipe.id)
 
     def counting(*args, **kwargs):
@@ -147,7 +147,7 @@ def test_killed_build_resumes_after_its_last_stage_with_the_same_data(smoke_root
     monkeypatch.setattr(mj, "run_sac", counting)
     assert build_recipe(recipe, root=root) == "built"
     assert trained == ["sac", "sac (loaded)", "sac-shaped"]
-    assert not ckpt.exists()  # stage checkpoints go once the dataset is in
+    assert not Store(root).checkpoint_dir(recipe.id).exists()  # stage checkpoints go once the dataset is in
     # same seed, killed or not, one process or another: the same arrays
     assert Store(root).manifest(recipe.id)["sha256"] == Store(smoke_root).manifest(recipe.id)["sha256"]
 
