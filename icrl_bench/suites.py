@@ -73,10 +73,31 @@ SUITES: dict[str, Suite] = {s.name: s for s in [
 
 #: Seeds and the neural budget (``steps``, gradient steps of a run) per preset. ``None``: the
 #: method's own default (the authors' 1e6 for ICSDICE). The paper preset also sweeps ξ_r.
+#: ``sets``: further overrides of the preset, applied to each method whose config has the field.
+#: The quick budget fits this 2-core machine (about a minute a run): 3000 steps, ICSDICE's
+#: schedule shrunk to 5 periods of 600 steps with 200 cost steps, one periodic evaluation episode.
 PRESETS: dict[str, dict[str, Any]] = {
-    "quick": {"seeds": (1, 2), "grid_seeds": (1,), "steps": 20_000, "xi_sweep": False},
-    "paper": {"seeds": (1, 2, 3, 4, 5), "grid_seeds": (1, 2, 3), "steps": None, "xi_sweep": True},
+    "quick": {"seeds": (1, 2), "grid_seeds": (1,), "steps": 3_000, "xi_sweep": False,
+              "sets": {"periods": "5", "cost_steps": "200", "eval_episodes": "1", "log_every": "100"}},
+    "paper": {"seeds": (1, 2, 3, 4, 5), "grid_seeds": (1, 2, 3), "steps": None, "xi_sweep": True, "sets": {}},
 }
+
+
+def _preset_sets(algo: str, task: str, preset_sets: dict[str, str]) -> dict[str, str]:
+    """The preset's overrides that ``algo``'s config for ``task`` has a field for."""
+    import dataclasses
+
+    from icrl_bench.algorithms import get_method
+
+    kind = "tabular" if task.startswith("gridworld") else "continuous"
+    try:
+        configs = get_method(algo).configs
+    except IcrlBenchError:  # not installed (yet): the run itself reports it
+        return {}
+    if not preset_sets or kind not in configs:
+        return {}
+    fields = {f.name for f in dataclasses.fields(configs[kind])}
+    return {k: v for k, v in preset_sets.items() if k in fields}
 
 
 @dataclass(frozen=True)
@@ -159,6 +180,8 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                 sets = dict(overrides or {})
                 if s.budget and budget is not None:
                     sets.setdefault("steps", str(budget))
+                    for k, v in _preset_sets(algo, task, p["sets"] if steps == -1 else {}).items():
+                        sets.setdefault(k, v)
                 sweep = [None]
                 if p["xi_sweep"] and algo.startswith("icsdice") and "xi_r" not in sets and not task.startswith("gridworld"):
                     sweep = list(XI_SWEEP)

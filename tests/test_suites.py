@@ -13,7 +13,11 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
     jobs = suite_jobs("table1", "quick", out=tmp_path)
     assert len(jobs) == 5 * 6 * 2 and {j.expert_fraction for j in jobs} == {1.0, 0.5}
     assert {j.algo for j in jobs} == {"bc", "ls-iq", "smodice", "smodice-c", "optidice-c", "icsdice"}
-    assert all(dict(j.overrides)["steps"] == "20000" and j.seeds == (1, 2) for j in jobs)
+    assert all(dict(j.overrides)["steps"] == "3000" and j.seeds == (1, 2) for j in jobs)
+    # the preset's schedule reaches only the methods that have those fields
+    assert all(dict(j.overrides)["periods"] == "5" for j in jobs if j.algo in ("icsdice", "optidice-c"))
+    assert all("periods" not in dict(j.overrides) and dict(j.overrides)["eval_episodes"] == "1"
+               for j in jobs if j.algo == "bc")
     paper = suite_jobs("table3", "paper", out=tmp_path)
     assert all(j.seeds == (1, 2, 3, 4, 5) and "steps" not in dict(j.overrides) for j in paper)
     assert sorted(dict(j.overrides)["xi_r"] for j in paper if j.task == "mujoco/ant-ls" and j.algo == "icsdice") == \
