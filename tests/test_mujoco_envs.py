@@ -37,9 +37,9 @@ def test_table1_names_match_the_paper_table():
     import csv
     from pathlib import Path
 
-    ref = Path("/work/shared/reference/paper_table1_mujoco.csv")
-    if not ref.exists():
-        pytest.skip("paper reference table not available")
+    import icrl_bench
+
+    ref = Path(icrl_bench.__file__).parent / "data" / "reference" / "paper_table1_mujoco.csv"  # shipped copy
     names = {row["task"] for row in csv.DictReader(line for line in ref.open() if not line.startswith("#"))}
     assert names == {t.name for t in TASKS.values() if t.in_table1}
 
