@@ -121,6 +121,15 @@ class TanhGaussianPolicy(nn.Module):
         return torch.tanh(self._params(obs)[0]) * self.act_scale
 
 
+def member_forward(net: nn.Sequential, member: int, x: torch.Tensor) -> torch.Tensor:
+    """Run one member's slice of a batched network on (B, n_in) inputs -> (B, n_out)."""
+    h = x[None]
+    for layer in net:
+        h = torch.baddbmm(layer.bias[member : member + 1], h, layer.weight[member : member + 1]) \
+            if isinstance(layer, BatchedLinear) else layer(h)
+    return h[0]
+
+
 class MemberPolicy:
     """One member of a batched policy as the harness's numpy policy (normalised observations in)."""
 
@@ -129,14 +138,9 @@ class MemberPolicy:
 
     @torch.no_grad()
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(observations, np.float32))
-        m = self.policy.trunk.net
-        h = x[None]
-        for layer in m:  # run only this member's slice
-            h = torch.baddbmm(layer.bias[self.member : self.member + 1], h, layer.weight[self.member : self.member + 1]) \
-                if isinstance(layer, BatchedLinear) else layer(h)
-        mean = h.float().chunk(2, dim=-1)[0]
-        return (torch.tanh(mean) * self.policy.act_scale)[0].numpy()
+        out = member_forward(self.policy.trunk.net, self.member, torch.as_tensor(np.asarray(observations, np.float32)))
+        mean = out.float().chunk(2, dim=-1)[0]
+        return (torch.tanh(mean) * self.policy.act_scale).numpy()
 
 
 class MemberFunction:
@@ -147,11 +151,7 @@ class MemberFunction:
 
     @torch.no_grad()
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        h = torch.as_tensor(np.asarray(observations, np.float32))[None]
-        for layer in self.net.net:
-            h = torch.baddbmm(layer.bias[self.member : self.member + 1], h, layer.weight[self.member : self.member + 1]) \
-                if isinstance(layer, BatchedLinear) else layer(h)
-        out = h[0, :, 0].float()
+        out = member_forward(self.net.net, self.member, torch.as_tensor(np.asarray(observations, np.float32)))[:, 0].float()
         return (torch.sigmoid(out) if self.squash == "sigmoid" else out).numpy()
 
 
