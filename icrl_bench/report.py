@@ -846,7 +846,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
         figures.append(("Aggregate interval estimates", p))
 
     datasets, packages = _versions(runs)
-    lines = [f"# icrl-bench report", "",
+    lines = ["# icrl-bench report", "",
              f"Built {now_utc()} by icrl-bench {package_version()} (git {git_commit() or 'unknown'}) from "
              f"{len(runs)} run directories under `{Path(runs_dir)}`.", "",
              "Runs made with: " + ("; ".join(packages) or "unknown") + ".", "",

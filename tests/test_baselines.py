@@ -15,7 +15,6 @@ from test_nets import _data, _env
 from icrl_bench.algorithms import RunContext
 from icrl_bench.baselines import bc, ls_iq, optidice_c, smodice
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import MemberPolicy
 
 TINY = (32, 32)
 

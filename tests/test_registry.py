@@ -15,7 +15,7 @@ import pytest
 from icrl_bench import build_dataset, export_dataset, import_dataset, list_datasets, load_dataset, verify_dataset
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.registry.api import build_recipe
-from icrl_bench.registry.builders import BUILDERS, BuildOutput, builder
+from icrl_bench.registry.builders import BUILDERS, builder
 from icrl_bench.registry.catalog import CATALOGUE, LOCK_FILE, find, lock_entries
 from icrl_bench.registry.store import Store
 
@@ -149,7 +149,6 @@ def test_foreign_and_corrupt_inputs_fail_with_one_line_and_change_nothing(root, 
     from mcap.writer import Writer
 
     build_dataset(EXPERT)
-    before = sorted(p.relative_to(root) for p in root.rglob("*") if ".locks" not in p.parts)
     foreign = tmp_path / "foreign.mcap"
     with open(foreign, "wb") as f:  # a valid MCAP log from elsewhere, without our schema
         w = Writer(f)

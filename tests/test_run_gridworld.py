@@ -8,7 +8,6 @@ import sys
 import numpy as np
 import pytest
 
-from icrl_bench.envs.gridworld import load_setting
 from icrl_bench.harness import RunSpec, run
 
 METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc", "cost_iou",
@@ -50,7 +49,6 @@ def test_icsdice_recovers_the_constraint_and_its_policy_is_safe(tmp_path, settin
     # measured on the v1 datasets: AUC 0.95 / 1.00 / 1.00 / 0.95, IoU 0.62 / 1.00 / 1.00 / 0.71
     assert m["cost_auc"] >= 0.9 and m["cost_iou"] >= 0.6, m
     cost = np.load(parent / "seed_1" / "learned_cost.npy")
-    truth = load_setting(setting).constraint_mask.reshape(-1)
     assert np.all(cost[list(_expert_cells(setting, tmp_path / 'store'))] < 0.5)  # no cost where the expert walks
 
 
