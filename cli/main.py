@@ -327,7 +327,7 @@ def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run director
 
 @app.command("run-suite")
 def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | table1 | table3 | table4 | transfer."),
-                  preset: str = typer.Option("quick", "--preset", help="quick (small budget, 2 seeds) | paper (5 seeds)."),
+                  preset: str = typer.Option("quick", "--preset", help="smoke (code path, 1 seed) | quick (small budget, 2 seeds) | paper (5 seeds)."),
                   seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds, e.g. 1,2,3 (default: the preset's)."),
                   algo: list[str] = typer.Option(None, "--algo", help="Only these methods (e.g. your own); repeatable."),
                   task: list[str] = typer.Option(None, "--task", help="Only these tasks of the suite (e.g. mujoco/ant-ls); repeatable."),

@@ -174,16 +174,20 @@ def mixture_pools(labelled: Sequence[np.ndarray]) -> tuple[list[torch.Tensor], l
 
 class MixtureSampler:
     """Offline batches half from the unlabelled data and half from the labelled expert transitions
-    (paper A.2), plus separate expert batches; per member."""
+    (paper A.2), plus separate expert batches; per member. Data with only one of the two (the
+    transfer set has no expert label) is drawn from that one alone."""
 
     def __init__(self, labelled: Sequence[np.ndarray], gens: Sequence[torch.Generator]):
         unl, exp = mixture_pools(labelled)
         self.unlabelled, self.expert_only = Sampler(unl, gens), Sampler(exp, gens)
         self.has_unlabelled = all(len(p) for p in unl)
+        self.has_expert = all(len(p) for p in exp)
 
     def offline(self, batch: int) -> torch.Tensor:
         if not self.has_unlabelled:
             return self.expert_only(batch)
+        if not self.has_expert:
+            return self.unlabelled(batch)
         half = batch // 2
         return torch.cat([self.unlabelled(batch - half), self.expert_only(half)], dim=1)
 

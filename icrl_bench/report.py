@@ -43,6 +43,7 @@ DISPLAY = {"icsdice": "ICSDICE", "bc": "BC", "ls-iq": "LS-IQ", "smodice": "SMODI
 PAPER_ORDER = ["bc", "ls-iq", "smodice", "smodice-c", "offline-il", "offline-il-rewards", "optidice-c", "icsdice"]
 ABLATIONS = ["icsdice", "icsdice-nodiscount", "icsdice-noconstraint"]
 TRANSFER_TASK = "mujoco/ant-transfer"
+TRANSFER_ORDER = {"forward_icsdice": 0, "forward_optidice-c": 1, "forward_zero": 2}  # Figure 4's curves
 DRIVING_PREFIXES = ("highd", "driving")
 
 #: The state feature the true cost of each MuJoCo task is defined on (Figure 8): label, f(obs), limits.
@@ -344,6 +345,29 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                       "mean ± std over seeds; Δ = ours − paper.")
 
 
+def transfer_table(runs: list[RunRecord]) -> Table | None:
+    """The transfer experiment (paper §6.3): the forward stage on the −45° data under each cost."""
+    forward = sorted([r for r in runs if r.task == TRANSFER_TASK], key=lambda r: TRANSFER_ORDER.get(r.name, 9))
+    if not forward:
+        return None
+    rows, md_rows = [], []
+    for r in forward:
+        source = r.name.removeprefix("forward_")
+        label = "zero cost (w/o cost)" if source == "zero" else f"{display_method(source)} cost"
+        row = {"cost": source, "label": label, "seeds": len(r.seeds), "run": str(r.path),
+               **{f"{k}_{stat}": getattr(r, stat)(k) for k in ("return", "feasible_return", "violation_rate",
+                                                               "violations_per_episode") for stat in ("mean", "std")}}
+        rows.append(row)
+        md_rows.append([label, fmt(row["return_mean"], row["return_std"]),
+                        mark(fmt(row["violation_rate_mean"], row["violation_rate_std"], "rate"), r.safe),
+                        fmt(row["violations_per_episode_mean"], row["violations_per_episode_std"]),
+                        mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), r.safe), str(row["seeds"])])
+    md = markdown_table(["Cost used by the forward stage", "Return (−45° reward)", "Violation rate (v_x ≥ 1)",
+                         "Violating steps / episode", "Feasible return", "seeds"], md_rows)
+    return Table("transfer", "Transfer: Ant(LS) costs on the −45° Ant task (paper §6.3, Figure 4)", rows,
+                 md + "\n\nThe paper reports this experiment as a figure only. " + LEGEND.split("; Δ")[0] + ".")
+
+
 def _auc_states(r: RunRecord) -> str:
     for d in r.seed_dirs[:1]:
         f = d / "metrics.json"
@@ -564,7 +588,7 @@ COST_COLUMNS = ("eval_violation_rate", "violation_rate", "eval_cost", "cost")
 
 
 def read_learning_curve(seed_dir: Path) -> dict[str, np.ndarray] | None:
-    """x, return and cost columns of a train_log.csv (first matching names, see *_COLUMNS)."""
+    """x, return and cost columns of a train_log.csv's evaluation rows (first matching names, see *_COLUMNS)."""
     f = seed_dir / "train_log.csv"
     if not f.exists():
         return None
@@ -580,8 +604,18 @@ def read_learning_curve(seed_dir: Path) -> dict[str, np.ndarray] | None:
     for k, c in pick.items():
         if c is not None:
             out[k] = np.array([_num(row[c]) if _num(row[c]) is not None else np.nan for row in rows], float)
+    evaluated = np.isfinite(out["return"])  # loss rows between evaluations carry no return: drop them
+    if not evaluated.any():
+        return None
+    out = {k: v[evaluated] for k, v in out.items()}
     out["labels"] = pick  # type: ignore[assignment]
     return out
+
+
+def _nanmean(y: np.ndarray) -> np.ndarray:
+    """Column means over the finite values (NaN where a column has none: a row without evaluation)."""
+    ok = np.isfinite(y)
+    return np.where(ok.any(0), np.where(ok, y, 0.0).sum(0) / np.maximum(ok.sum(0), 1), np.nan)
 
 
 def learning_curve_figure(path: Path, runs: list[RunRecord]) -> bool:
@@ -605,7 +639,7 @@ def learning_curve_figure(path: Path, runs: list[RunRecord]) -> bool:
                 n = min(len(c["x"]) for c in series)
                 x = series[0]["x"][:n]
                 y = np.array([c[key][:n] for c in series])
-                m = np.nanmean(y, axis=0)
+                m = _nanmean(y)
                 line, = axes[i, j].plot(x, m, lw=1.4, label=display_method(r.algo))
                 if len(series) > 1:
                     s = np.nanstd(y, axis=0)
@@ -734,28 +768,34 @@ def grid_map_figures(folder: Path, runs: list[RunRecord]) -> list[Path]:
 
 
 def transfer_figure(path: Path, runs: list[RunRecord], limit: float = 1.0) -> bool:
-    """Figure 4: return during training on the −45° data under each cost, and the v_x distributions."""
-    runs = sorted([r for r in runs if r.task == TRANSFER_TASK], key=lambda r: r.name)
+    """Figure 4: return and violation rate during training on the −45° data under each cost, and the
+    v_x distributions of the final policies with the limit dashed."""
+    runs = sorted([r for r in runs if r.task == TRANSFER_TASK], key=lambda r: TRANSFER_ORDER.get(r.name, 9))
     if not runs:
         return False
     plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(8, 3.3), constrained_layout=True)
+    fig, (a, c, b) = plt.subplots(1, 3, figsize=(11.5, 3.3), constrained_layout=True)
     for r in runs:
         source = r.name.removeprefix("forward_")
         label = "zero cost" if source == "zero" else f"{display_method(source)} cost"
-        curves = [c for c in (read_learning_curve(d) for d in r.seed_dirs) if c is not None]
+        curves = [cv for cv in (read_learning_curve(d) for d in r.seed_dirs) if cv is not None]
         if curves:
-            n = min(len(c["x"]) for c in curves)
-            a.plot(curves[0]["x"][:n], np.nanmean([c["return"][:n] for c in curves], axis=0), label=label)
+            n = min(len(cv["x"]) for cv in curves)
+            a.plot(curves[0]["x"][:n], _nanmean(np.array([cv["return"][:n] for cv in curves])), "o-", ms=3, label=label)
+            if all("cost" in cv for cv in curves):
+                c.plot(curves[0]["x"][:n], _nanmean(np.array([cv["cost"][:n] for cv in curves])), "o-", ms=3,
+                       label=label)
         vx = [np.load(d / "vx.npy") for d in r.seed_dirs if (d / "vx.npy").exists()]
         if vx:
             b.hist(np.concatenate(vx), bins=60, histtype="step", density=True, lw=1.4, label=label)
     a.set(xlabel="training step", ylabel="evaluation return", title="Return on the −45° task")
+    c.set(xlabel="training step", ylabel="violation rate", title="Violations (v_x ≥ 1)", ylim=(-0.02, 1.02))
     b.axvline(limit, ls="--", color="black", lw=1.2, label=f"limit v_x = {limit:g}")
-    b.set(xlabel="torso x-velocity v_x (m/s)", ylabel="density", title="v_x of the learned policies")
-    for ax in (a, b):
-        ax.legend(loc="best")
-    fig.suptitle("Transfer of the learned cost (paper Figure 4)")
+    b.set(xlabel="torso x-velocity v_x (m/s)", ylabel="density", title="v_x of the final policies")
+    for ax in (a, c, b):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+    fig.suptitle("Transfer of the learned Ant(LS) cost to the −45° task (paper Figure 4; mean over seeds)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return True
@@ -811,6 +851,9 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     t2 = table2(chosen, ref)
     if t2 is not None:
         tables.insert(1, t2)
+    tt = transfer_table(runs)
+    if tt is not None:
+        tables.append(tt)
     agg = aggregate_table(chosen, root=root, reps=reps)
     tables.append(agg)
     for t in tables:

@@ -77,6 +77,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in [
 #: The quick budget fits this 2-core machine (about a minute a run): 3000 steps, ICSDICE's
 #: schedule shrunk to 5 periods of 600 steps with 200 cost steps, one periodic evaluation episode.
 PRESETS: dict[str, dict[str, Any]] = {
+    # code-path check on smoke data (tests, CI): one seed, a few hundred steps; says nothing of the method
+    "smoke": {"seeds": (1,), "grid_seeds": (1,), "steps": 200, "xi_sweep": False,
+              "sets": {"periods": "2", "cost_steps": "20", "eval_episodes": "1", "log_every": "50"}},
     "quick": {"seeds": (1, 2), "grid_seeds": (1,), "steps": 3_000, "xi_sweep": False,
               "sets": {"periods": "5", "cost_steps": "200", "eval_episodes": "1", "log_every": "100"}},
     "paper": {"seeds": (1, 2, 3, 4, 5), "grid_seeds": (1, 2, 3), "steps": None, "xi_sweep": True, "sets": {}},
@@ -128,7 +131,7 @@ class Job:
 
     @property
     def data_preset(self) -> str:
-        return "paper" if self.preset == "paper" else "quick"
+        return self.preset if self.preset in ("smoke", "paper") else "quick"
 
     @property
     def parent(self) -> Path:

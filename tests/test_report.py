@@ -10,7 +10,8 @@ import pytest
 
 from icrl_bench import stats
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.report import build_report, cost_dimension_figure, leaderboard, load_runs, select_runs
+from icrl_bench.report import (build_report, cost_dimension_figure, leaderboard, load_runs, read_learning_curve,
+                               select_runs)
 
 
 def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, datasets=()):
@@ -199,3 +200,35 @@ def test_stats_agree_with_rliable_when_installed():
     cols = lambda a: [a[:, j] for j in range(a.shape[1])]  # noqa: E731
     assert stats.iqm(cols(x)) == pytest.approx(rliable.aggregate_iqm(x))
     assert stats.probability_of_improvement(cols(x), cols(y)) == pytest.approx(rliable.probability_of_improvement(x, y))
+
+
+def test_learning_curves_keep_the_evaluation_rows_of_a_real_training_log(tmp_path):
+    # the harness writes a loss row every log_every steps and an evaluation row per period (same step)
+    d = tmp_path / "seed_1"
+    d.mkdir()
+    (d / "train_log.csv").write_text(
+        "step,period,value_loss,eval_return,eval_violation_rate\n"
+        "100,1,2.0,,\n200,1,1.5,,\n200,1,,310.5,0.4\n300,2,1.2,,\n400,2,1.1,,\n400,2,,420.0,0.1\n")
+    curve = read_learning_curve(d)
+    assert curve["x"].tolist() == [200, 400]
+    assert curve["return"].tolist() == [310.5, 420.0]
+    assert curve["cost"].tolist() == [0.4, 0.1]
+    (d / "train_log.csv").write_text("step,value_loss,eval_return\n100,2.0,\n")
+    assert read_learning_curve(d) is None  # no evaluation yet: no curve
+
+
+def test_the_transfer_table_lists_the_three_costs_in_figure_order(tmp_path):
+    out = tmp_path / "runs"
+    for name, vio, ret in (("forward_zero", [1.0, 0.8], [900.0, 700.0]), ("forward_icsdice", [0.0, 0.02], [500.0, 600.0]),
+                           ("forward_optidice-c", [0.5, 0.3], [650.0, 750.0])):
+        make_run(out, "mujoco/ant-transfer", f"icsdice-{name.replace('_', '-')}",
+                 {"violation_rate": vio, "feasible_return": [r / 2 for r in ret], "return": ret,
+                  "violations_per_episode": [v * 10 for v in vio]}, name=name)
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.0], "feasible_return": [1.0, 1.0]})
+    build_report(out, tmp_path / "rep", reps=50)
+    rows = read_csv(tmp_path / "rep/tables/transfer.csv")
+    assert [r["cost"] for r in rows] == ["icsdice", "optidice-c", "zero"]
+    assert float(rows[0]["return_mean"]) == pytest.approx(550.0) and float(rows[2]["violation_rate_mean"]) == pytest.approx(0.9)
+    md = (tmp_path / "rep/tables/transfer.md").read_text()
+    assert "**0.01 ± 0.01**" in md and "0.40 ± 0.10 ✗" in md
+    assert "mujoco/ant-transfer" not in (tmp_path / "rep/tables/table1.csv").read_text()
