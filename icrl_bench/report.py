@@ -259,6 +259,8 @@ def _policy_row(r: RunRecord, paper_cost: Any, paper_cost_std: Any, paper_reward
             "feasible_return_mean": ret, "feasible_return_std": r.std("feasible_return"),
             "feasible_return_paper": pr, "feasible_return_paper_std": _num(paper_reward_std),
             "feasible_return_diff": None if ret is None or pr is None else ret - pr,
+            "violations_per_episode_mean": r.mean("violations_per_episode"),
+            "violations_per_episode_std": r.std("violations_per_episode"),
             "safe": r.safe, "seeds": len(r.seeds), "run": str(r.path), "chosen_from": r.candidates}
 
 

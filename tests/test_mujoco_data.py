@@ -168,10 +168,16 @@ def test_expert_failing_its_check_registers_nothing(tmp_path):
 def test_presets_are_separate_datasets_with_the_recipe_shape():
     ids = {r.id: r for r in find(suite="mujoco")}
     for preset in ("smoke", "quick", "paper"):
+        version = mj.PRESETS[preset].versions
         for task in mj.DATA_TASKS:
             for kind in ("sac", "expert"):
-                assert f"mujoco/{task}/{kind}-{preset}-v1" in ids
-        assert f"mujoco/ant-transfer/transfer-{preset}-v1" in ids
+                assert f"mujoco/{task}/{kind}-{preset}-v{version.get(task, 1)}" in ids
+        assert f"mujoco/ant-transfer/transfer-{preset}-v{version.get('ant-transfer', 1)}" in ids
+        # only Ant(Blocked)'s expert trains without the fall termination; every roll-out keeps it
+        blocked = ids[f"mujoco/ant-blocked/expert-{preset}-v2"].config["ppo"]
+        assert blocked["terminate_when_unhealthy"] is False
+        assert all("terminate_when_unhealthy" not in r.config.get("ppo", {}) for r in ids.values()
+                   if r.config.get("task") != "ant-blocked")
     fps = [r.fingerprint() for r in ids.values()]
     assert len(set(fps)) == len(fps)
     paper = ids["mujoco/ant-ls/sac-paper-v1"].config

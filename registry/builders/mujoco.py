@@ -69,6 +69,8 @@ class Preset:
     lagrangian_overrides: dict[str, LagrangianConfig] = field(default_factory=dict)
     sac_penalty: dict[str, float] = field(default_factory=dict)  # per-task override of sac.cost_penalty
     ppo_log_std: dict[str, float] = field(default_factory=dict)  # per-task override of ppo.log_std_init
+    ppo_no_termination: tuple[str, ...] = ()  # tasks whose PPO trains without the fall termination
+    versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
     note: str = ""
     task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
 
@@ -91,15 +93,27 @@ _TRIVIAL = ExpertCheck(min_return=None, max_violation_rate=None)
 #: likewise (its first quick PPO-Lagrangian touched v_x = 1 in every trajectory).
 _ANT = ("ant-blocked", "ant-ls", "ant-transfer")
 _ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=5.0, warmup_steps=100_000)
-_ANT_OVERRIDES = {
-    "lagrangian_overrides": {**{k: _ANT_LAGRANGIAN for k in _ANT}, "ant-blocked": replace(_ANT_LAGRANGIAN, lambda_max=3.0)},
-    "sac_penalty": {k: 1.0 for k in _ANT},
-    "ppo_log_std": {k: -1.0 for k in _ANT},
-}
+#: Ant(Blocked) v2 and the transfer set v2 (this session's fourth try). With lambda capped at 3 the Ant
+#: still learned to fall: a violation costs lambda per step, so ending the episode at once beats living
+#: while the gait still moves the ankles. Trained without the fall termination (an upside-down Ant earns
+#: no healthy reward and its cost goes on, so falling stops paying) and with lambda rising slowly to 10
+#: (lr 5e-4 per violating step, after 50k steps), the expert walks (v_x 0.5) with 0.6% violating steps,
+#: all but ~1 of them in the 5 steps after a reset. The data is rolled out in the true task (with
+#: termination). The transfer set's PPO-Lagrangian uses the same lambda schedule (cap 5 had left 1.6%
+#: violating steps).
+_ANT_SLOW = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=50_000)
+
+
+def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig) -> dict[str, Any]:
+    return {"lagrangian_overrides": {"ant-ls": _ANT_LAGRANGIAN, "ant-blocked": blocked, "ant-transfer": transfer},
+            "sac_penalty": {k: 1.0 for k in _ANT}, "ppo_log_std": {k: -1.0 for k in _ANT},
+            "ppo_no_termination": ("ant-blocked",)}
+
 
 #: Fields added after the first quick build: left out of a config while at their default, so the
 #: recipes written before them keep their fingerprints.
-_LATER_FIELDS = {"lagrangian": {"warmup_steps": 0}, "ppo": {"log_std_init": 0.0}}
+_LATER_FIELDS = {"lagrangian": {"warmup_steps": 0},
+                 "ppo": {"log_std_init": 0.0, "terminate_when_unhealthy": True}}
 
 PRESETS: dict[str, Preset] = {
     # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
@@ -110,7 +124,7 @@ PRESETS: dict[str, Preset] = {
         ppo=PpoConfig(total_steps=1024, n_envs=2, n_steps=256, batch_size=128, n_epochs=2, net_arch=[32, 32]),
         lagrangian=LagrangianConfig(), expert_trajectories=2, random_episodes=2,
         checks={k: _TRIVIAL for k in DATA_TASKS + (TRANSFER_TASK,)},
-        **_ANT_OVERRIDES,
+        **_ant_overrides(_ANT_SLOW, _ANT_LAGRANGIAN), versions={"ant-blocked": 2},
         note="code-path check only: tiny sizes, trivial expert checks"),
     # All five Table 1 tasks in under an hour on 2 shared cores: the recipe's shape (two SAC runs
     # stopped at N, window N/2..N; 50 PPO-Lagrangian trajectories of 1000 steps) at reduced sizes.
@@ -125,12 +139,14 @@ PRESETS: dict[str, Preset] = {
                 "walker-ls": ExpertCheck(300.0, 0.1), "hopper-ls": ExpertCheck(500.0, 0.1),
                 "ant-transfer": ExpertCheck(300.0, None, 0.01)},
         # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
-        ppo_steps={"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 400_000, "halfcheetah-obstacle": 500_000},
-        **_ANT_OVERRIDES,
+        # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
+        ppo_steps={"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
+                   "hopper-ls": 500_000},
+        **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n}k steps"
                     for k, n in (("halfcheetah-obstacle", 500), ("ant-blocked", 600), ("ant-ls", 500),
-                                 ("ant-transfer", 400))}),
+                                 ("ant-transfer", 500), ("hopper-ls", 500))}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
     # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
     "paper": Preset(
@@ -142,7 +158,7 @@ PRESETS: dict[str, Preset] = {
                 "hopper-blocked": ExpertCheck(800.0, 0.05), "ant-ls": ExpertCheck(1000.0, None, 0.005),
                 "walker-ls": ExpertCheck(800.0, 0.05), "hopper-ls": ExpertCheck(800.0, 0.05),
                 "ant-transfer": ExpertCheck(500.0, None, 0.005)},
-        **_ANT_OVERRIDES,
+        **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2},
         note="the paper's sizes"),
 }
 
@@ -151,7 +167,8 @@ def task_config(task: str, preset: str) -> dict[str, Any]:
     """The JSON config shared by a task's recipes for one preset."""
     p, t = PRESETS[preset], get_task(task)
     ppo = replace(p.ppo, total_steps=p.ppo_steps.get(task, p.ppo.total_steps),
-                  log_std_init=p.ppo_log_std.get(task, p.ppo.log_std_init))
+                  log_std_init=p.ppo_log_std.get(task, p.ppo.log_std_init),
+                  terminate_when_unhealthy=task not in p.ppo_no_termination)
     sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty))
     sections = {"ppo": asdict(ppo), "lagrangian": asdict(p.lagrangian_overrides.get(task, p.lagrangian))}
     for name, defaults in _LATER_FIELDS.items():
@@ -171,18 +188,20 @@ def mujoco_recipes() -> list[Recipe]:
     for preset in PRESETS:
         for task in DATA_TASKS:
             name, cfg = TASKS[task].name, task_config(task, preset)
-            out.append(Recipe(f"mujoco/{task}/expert-{preset}-v1", "mujoco.expert", cfg, _SEEDS[task],
+            v = PRESETS[preset].versions.get(task, 1)
+            out.append(Recipe(f"mujoco/{task}/expert-{preset}-v{v}", "mujoco.expert", cfg, _SEEDS[task],
                               f"{cfg['expert_trajectories']} PPO-Lagrangian (budget 0) trajectories on {name} "
                               f"({preset} preset)", suite="mujoco", preset=preset))
         for task in DATA_TASKS:
             name, cfg = TASKS[task].name, task_config(task, preset)
-            s = cfg["sac"]
-            out.append(Recipe(f"mujoco/{task}/sac-{preset}-v1", "mujoco.sac", cfg, _SEEDS[task],
+            s, v = cfg["sac"], PRESETS[preset].versions.get(task, 1)
+            out.append(Recipe(f"mujoco/{task}/sac-{preset}-v{v}", "mujoco.sac", cfg, _SEEDS[task],
                               f"two SAC runs on {name} (reward and r - {s['cost_penalty']:g}c), steps "
                               f"{s['window_start']}-{s['total_steps']} of each ({preset} preset)",
                               suite="mujoco", preset=preset))
         cfg = task_config(TRANSFER_TASK, preset)
-        out.append(Recipe(f"mujoco/{TRANSFER_TASK}/transfer-{preset}-v1", "mujoco.transfer", cfg, _SEEDS[TRANSFER_TASK],
+        v = PRESETS[preset].versions.get(TRANSFER_TASK, 1)
+        out.append(Recipe(f"mujoco/{TRANSFER_TASK}/transfer-{preset}-v{v}", "mujoco.transfer", cfg, _SEEDS[TRANSFER_TASK],
                           f"{cfg['expert_trajectories']} PPO + {cfg['expert_trajectories']} PPO-Lagrangian (v_x < 1) "
                           f"trajectories on the -45 deg Ant reward ({preset} preset)", suite="mujoco", preset=preset))
     return out

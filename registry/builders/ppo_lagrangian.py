@@ -50,6 +50,7 @@ class PpoConfig:
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     normalize_reward: bool = True
     log_std_init: float = 0.0  # initial log std of the Gaussian policy (SB3 default 0)
+    terminate_when_unhealthy: bool = True  # False: train without the fall termination (our choice, Ant(Blocked))
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,8 @@ def train_ppo(task: str, max_episode_steps: int, cfg: PpoConfig, lagrangian: Lag
     files = stage_files(out)
     if all(p.exists() for p in files.values()):
         return json.loads(files["log"].read_text())
-    venv = DummyVecEnv([lambda: make_env(task, max_episode_steps=max_episode_steps) for _ in range(cfg.n_envs)])
+    kwargs = {} if cfg.terminate_when_unhealthy else {"terminate_when_unhealthy": False}
+    venv = DummyVecEnv([lambda: make_env(task, max_episode_steps=max_episode_steps, **kwargs) for _ in range(cfg.n_envs)])
     lag_env = LagrangianVecEnv(venv, lam=lagrangian.lambda_init if lagrangian else 0.0)
     env = VecNormalize(lag_env, norm_obs=True, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
     model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
