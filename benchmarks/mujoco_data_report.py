@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from icrl_bench.registry.api import load_dataset
-from icrl_bench.registry.builders.mujoco import DATA_TASKS, TASKS
+from icrl_bench.registry.builders.mujoco import DATA_TASKS, PRESETS, TASKS
 from icrl_bench.registry.store import Store
 
 
@@ -59,7 +59,8 @@ def main() -> None:
           "| SAC-shaped return | SAC-shaped viol. rate | unsafe eps ≥ ½ expert | safe eps ≥ ½ expert | covers both |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for task in DATA_TASKS:
-        e_id, s_id = f"mujoco/{task}/expert-{args.preset}-v1", f"mujoco/{task}/sac-{args.preset}-v1"
+        v = PRESETS[args.preset].versions.get(task, 1)
+        e_id, s_id = f"mujoco/{task}/expert-{args.preset}-v{v}", f"mujoco/{task}/sac-{args.preset}-v{v}"
         if not (store.exists(e_id) and store.exists(s_id)):
             print(f"| {TASKS[task].name} | not built | | | | | | | | | |")
             continue

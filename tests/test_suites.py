@@ -64,6 +64,26 @@ def test_gridworld_suite_end_to_end_then_resumes(tmp_path, root):
     assert (out / "gridworld_setting1/icsdice/seed_1/metrics.json").stat().st_mtime == mtime
 
 
+def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
+    """Costs learned on Ant(LS), then the forward stage on the unlabelled −45° data under each cost."""
+    import numpy as np
+
+    out = tmp_path / "runs"
+    results, report = run_suite("transfer", preset="smoke", out=out, root=root)
+    assert [(r.job.cost_source, r.status) for r in results] == \
+        [(None, "done"), (None, "done"), ("icsdice", "done"), ("optidice-c", "done"), ("zero", "done")]
+    for cost in ("icsdice", "optidice-c", "zero"):
+        seed_dir = out / "mujoco_ant-transfer" / f"forward_{cost}" / "seed_1"
+        metrics = json.loads((seed_dir / "metrics.json").read_text())
+        assert len(np.load(seed_dir / "vx.npy")) == round(metrics["eval_episodes"] * metrics["episode_length"])
+        assert 0.0 <= metrics["violation_rate"] <= 1.0
+    rows = (report.parent / "tables/transfer.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["icsdice", "optidice-c", "zero"]
+    assert "figures/transfer.png" in report.read_text()
+    again, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
+    assert {r.status for r in again} == {"skipped"}
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed (pip install 'icrl-bench[ray]')")
 def test_ray_executor_on_a_local_instance(tmp_path, root):
     import ray
