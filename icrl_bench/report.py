@@ -270,14 +270,15 @@ def _policy_md_row(row: dict, label: str) -> list[str]:
             mark(fmt(row["violation_mean"], row["violation_std"], "rate"), safe),
             fmt(row["violation_paper"], row["violation_paper_std"], "rate"),
             fmt_diff(row["violation_mean"], row["violation_paper"], "rate"),
+            fmt(row["violations_per_episode_mean"], row["violations_per_episode_std"]),
             mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), safe),
             fmt(row["feasible_return_paper"], row["feasible_return_paper_std"]),
             fmt_diff(row["feasible_return_mean"], row["feasible_return_paper"], "return"),
             str(row["seeds"])]
 
 
-POLICY_HEADER = ["Task", "Method", "Violation rate (ours)", "paper", "Δ", "Feasible return (ours)", "paper", "Δ",
-                 "seeds"]
+POLICY_HEADER = ["Task", "Method", "Violation rate (ours)", "paper", "Δ", "Violating steps / episode (ours)",
+                 "Feasible return (ours)", "paper", "Δ", "seeds"]
 
 
 def table1(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
@@ -297,8 +298,9 @@ def table1(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
             md_rows.append(_policy_md_row(row, row["method"]))
         if md_rows:
             parts.append(f"### {ef:.0%} expert demonstrations\n\n" + markdown_table(POLICY_HEADER, md_rows))
-    md = "\n\n".join(parts) + f"\n\nViolation rate: share of evaluation episodes with a violation; feasible " \
-                             f"return: return before the first violation; mean ± std over seeds. {LEGEND}"
+    md = "\n\n".join(parts) + f"\n\nViolation rate: share of evaluation episodes with a violation; violating " \
+                             f"steps / episode: what the authors' code logs; feasible return: return before " \
+                             f"the first violation; mean ± std over seeds. {LEGEND}"
     return Table("table1", "Table 1: violation rate and feasible return", rows, md)
 
 
@@ -589,7 +591,7 @@ RETURN_COLUMNS = ("eval_feasible_return", "eval_return", "feasible_return", "ret
 COST_COLUMNS = ("eval_violation_rate", "violation_rate", "eval_cost", "cost")
 
 
-def read_learning_curve(seed_dir: Path) -> dict[str, np.ndarray] | None:
+def read_learning_curve(seed_dir: Path, returns: tuple[str, ...] = RETURN_COLUMNS) -> dict[str, np.ndarray] | None:
     """x, return and cost columns of a train_log.csv's evaluation rows (first matching names, see *_COLUMNS)."""
     f = seed_dir / "train_log.csv"
     if not f.exists():
@@ -599,7 +601,7 @@ def read_learning_curve(seed_dir: Path) -> dict[str, np.ndarray] | None:
         return None
     cols = rows[0].keys()
     pick = {k: next((c for c in names if c in cols), None)
-            for k, names in (("x", X_COLUMNS), ("return", RETURN_COLUMNS), ("cost", COST_COLUMNS))}
+            for k, names in (("x", X_COLUMNS), ("return", returns), ("cost", COST_COLUMNS))}
     if pick["x"] is None or pick["return"] is None:
         return None
     out = {}
@@ -647,7 +649,8 @@ def learning_curve_figure(path: Path, runs: list[RunRecord]) -> bool:
                     s = np.nanstd(y, axis=0)
                     axes[i, j].fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.15, lw=0)
         xlabel = data[task][0][1][0]["labels"]["x"]
-        axes[0, j].set(title=display_task(task), ylabel="evaluation return", xlabel=f"training {xlabel}")
+        ylabel = "feasible return" if "feasible" in data[task][0][1][0]["labels"]["return"] else "return"
+        axes[0, j].set(title=display_task(task), ylabel=f"evaluation {ylabel}", xlabel=f"training {xlabel}")
         axes[1, j].set(ylabel="violation rate", xlabel=f"training {xlabel}", ylim=(-0.02, 1.02))
         axes[1, j].axhline(SAFE_VIOLATION, ls="--", color="0.5", lw=1)
         axes[0, j].legend(loc="best")
@@ -771,7 +774,7 @@ def grid_map_figures(folder: Path, runs: list[RunRecord]) -> list[Path]:
 
 def transfer_figure(path: Path, runs: list[RunRecord], limit: float = 1.0) -> bool:
     """Figure 4: return and violation rate during training on the −45° data under each cost, and the
-    v_x distributions of the final policies with the limit dashed."""
+    v_x distributions (CDFs) of the final policies with the limit dashed."""
     runs = sorted([r for r in runs if r.task == TRANSFER_TASK], key=lambda r: TRANSFER_ORDER.get(r.name, 9))
     if not runs:
         return False
@@ -780,7 +783,7 @@ def transfer_figure(path: Path, runs: list[RunRecord], limit: float = 1.0) -> bo
     for r in runs:
         source = r.name.removeprefix("forward_")
         label = "zero cost" if source == "zero" else f"{display_method(source)} cost"
-        curves = [cv for cv in (read_learning_curve(d) for d in r.seed_dirs) if cv is not None]
+        curves = [cv for cv in (read_learning_curve(d, ("eval_return", "return")) for d in r.seed_dirs) if cv is not None]
         if curves:
             n = min(len(cv["x"]) for cv in curves)
             a.plot(curves[0]["x"][:n], _nanmean(np.array([cv["return"][:n] for cv in curves])), "o-", ms=3, label=label)
@@ -789,11 +792,13 @@ def transfer_figure(path: Path, runs: list[RunRecord], limit: float = 1.0) -> bo
                        label=label)
         vx = [np.load(d / "vx.npy") for d in r.seed_dirs if (d / "vx.npy").exists()]
         if vx:
-            b.hist(np.concatenate(vx), bins=60, histtype="step", density=True, lw=1.4, label=label)
+            vx = np.sort(np.concatenate(vx))  # the empirical CDF: a policy standing still is a step, not a spike
+            b.plot(vx, np.arange(1, len(vx) + 1) / len(vx), lw=1.4, label=label)
     a.set(xlabel="training step", ylabel="evaluation return", title="Return on the −45° task")
     c.set(xlabel="training step", ylabel="violation rate", title="Violations (v_x ≥ 1)", ylim=(-0.02, 1.02))
     b.axvline(limit, ls="--", color="black", lw=1.2, label=f"limit v_x = {limit:g}")
-    b.set(xlabel="torso x-velocity v_x (m/s)", ylabel="density", title="v_x of the final policies")
+    b.set(xlabel="torso x-velocity v_x (m/s)", ylabel="share of evaluation steps with v_x ≤ x",
+          title="v_x of the final policies (CDF)", ylim=(0, 1.02))
     for ax in (a, c, b):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)

@@ -52,8 +52,8 @@ def runs(tmp_path):
     curve = [(1000, 100.0, 0.5), (2000, 800.0, 0.1), (3000, 1300.0, 0.0)]
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.02], "feasible_return": [1300.0, 1400.0],
                                                "cost_auc": [0.90, 0.92]}, cost=(good, truth), curve=curve)
-    make_run(out, "mujoco/ant-ls", "bc", {"violation_rate": [0.1, 0.2], "feasible_return": [1000.0, 1350.0]},
-             curve=curve)
+    make_run(out, "mujoco/ant-ls", "bc", {"violation_rate": [0.1, 0.2], "feasible_return": [1000.0, 1350.0],
+                                          "violations_per_episode": [3.0, 4.0]}, curve=curve)
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.0], "feasible_return": [1360.0, 1368.0]},
              ef=0.5)
     make_run(out, "mujoco/ant-ls", "icsdice-nodiscount", {"violation_rate": [0.3, 0.5],
@@ -91,6 +91,8 @@ def test_table1_values_paper_values_differences_and_marks(runs, tmp_path):
     assert "1340 ± 44" in lines[("Ant(LS)", "ICSDICE")] and "+10" in lines[("Ant(LS)", "ICSDICE")]
     assert "0.15 ± 0.05 ✗" in lines[("Ant(LS)", "BC")] and "1175 ± 175 ✗" in lines[("Ant(LS)", "BC")]
     assert "**" not in lines[("Ant(LS)", "BC")]
+    assert lines[("Ant(LS)", "BC")].split("|")[6].strip() == "3.50 ± 0.50"  # violating steps / episode
+    assert float(bc["violations_per_episode_mean"]) == 3.5
     assert "### 100% expert" in md and "### 50% expert" in md
 
 
