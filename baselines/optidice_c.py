@@ -15,7 +15,10 @@ E[w*] to 1. Rewards are standardised (the paper: OptiDICE-c "normalises"). α is
 
 Two choices, since soft-χ² w* is positive everywhere (its support is every transition):
 - O_k holds w* itself, not 1[w* > 0], so the cost's superior term is E_{d*}[(ĉ − 1)²] with
-  d* = w* d^O, objective (12) as written;
+  d* = w* d^O, objective (12) as written, estimated self-normalised on each batch (Σ w*(ĉ−1)² / Σ w*).
+  The first version used the raw batch mean of w*(ĉ−1)²: at the quick budget λ had not brought E[w*]
+  to 1, the cost passed 0.9 on every transition after one period on four of five tasks, the mask
+  emptied the data and the actor never trained (the report now flags such runs);
 - the policy is OptiDICE's weighted BC, max E_{d^O}[m · w* · log π(a|s)].
 Of ICSDICE's config, ``discounted`` and ``truncated_conjugate`` are fixed (they define ICSDICE's
 value stage) and ``exp_clip`` is unused.
@@ -77,6 +80,11 @@ class OptiDICEModel(ICSDICEModel):
         dual = (m * F).sum(-1) / m.sum(-1).clamp(min=1.0)
         loss = init + self.xi[:, 0] * dual + self.lam[:, 0]
         return loss, (m * w).detach()
+
+    def superior_targets(self, sup: torch.Tensor) -> torch.Tensor:
+        """w* / mean(w*) over the batch: the self-normalised estimate of E_{d*}[(ĉ − 1)²]. Unnormalised,
+        w* (up to ~1e4 at α = 1e-4 before λ settles) outweighed the expert term on every state."""
+        return sup / sup.mean(-1, keepdim=True).clamp(min=1e-12)
 
     def superior(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows: slice, m: torch.Tensor) -> torch.Tensor:
         """w* on feasible transitions (0 on infeasible ones): O_k holds the weights themselves."""

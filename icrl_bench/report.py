@@ -843,6 +843,27 @@ def _versions(runs: list[RunRecord]) -> tuple[list[dict], list[str]]:
     return [{"id": k, "sha256": v} for k, v in sorted(datasets.items())], sorted(packages)
 
 
+def masked_out_notes(runs: list[RunRecord]) -> list[str]:
+    """Runs whose feasibility mask removed every transition at the end (``masked_fraction`` 1 in the
+    training log): their policy never trained, whatever its numbers say."""
+    notes = []
+    for r in sorted(runs, key=lambda r: (_task_order(r.task), _method_order(r.algo), r.name)):
+        dead = []
+        for d in r.seed_dirs:
+            f = d / "train_log.csv"
+            if not f.exists():
+                continue
+            masked = [_num(row.get("masked_fraction")) for row in csv.DictReader(open(f))]
+            masked = [m for m in masked if m is not None]
+            if masked and masked[-1] >= 0.999:
+                dead.append(d.name.removeprefix("seed_"))
+        if dead:
+            notes.append(f"{display_task(r.task)}/{display_method(r.algo)} (`{r.name}`, ef {r.expert_fraction:g}): "
+                         f"the learned cost masks every transition at the end of training (seeds {', '.join(dead)}), "
+                         f"so the policy's weights were all zero and it is its initialisation, not a trained policy.")
+    return notes
+
+
 def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int = 2000) -> Path:
     """Tables, figures and report.md for every run under ``runs_dir``; returns the report.md path."""
     from icrl_bench.provenance import git_commit, now_utc, package_version
@@ -895,6 +916,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     if aggregate_figure(p, agg):
         figures.append(("Aggregate interval estimates", p))
 
+    notes += masked_out_notes(runs)
     datasets, packages = _versions(runs)
     lines = ["# icrl-bench report", "",
              f"Built {now_utc()} by icrl-bench {package_version()} (git {git_commit() or 'unknown'}) from "

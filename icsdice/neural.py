@@ -128,6 +128,10 @@ class ICSDICEModel:
         delta = td_error(self.rew[rows], v_s, v_s2, self.done[rows], c.gamma, c.discounted)
         return (superior_weights(delta, self.xi) > 0) & (m > 0)
 
+    def superior_targets(self, sup: torch.Tensor) -> torch.Tensor:
+        """The weight of each offline sample in the cost's superior term: ICSDICE's 1[w* > 0] as is."""
+        return sup
+
     def add_support(self) -> torch.Tensor:
         """The superior distribution over all offline transitions (see :meth:`superior`), added to O_k."""
         parts = []
@@ -148,7 +152,7 @@ class ICSDICEModel:
         k = [int(torch.randint(len(self.supports), (1,), generator=g)) for g in self.data_gens]
         idx, e = self.sampler.offline(c.batch_offline), self.sampler.expert(c.batch_expert)
         # member m reads its rows of the support it drew (no copy of O_k)
-        sup = torch.stack([self.supports[k[m]][m, idx[m]] for m in range(self.M)]).float()
+        sup = self.superior_targets(torch.stack([self.supports[k[m]][m, idx[m]] for m in range(self.M)]).float())
         with precision(c.precision):
             c_off = torch.sigmoid(self.cost(self.nobs[idx])[..., 0].float())
             c_exp = torch.sigmoid(self.cost(self.nobs[e])[..., 0].float())
@@ -182,6 +186,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
     ckpt = Checkpoint(ctxs, seeds, cfg, xi)
     start = ckpt.restore(model)
     done_steps = start * per_period
+    if fixed_cost is not None and start == 0:  # what the given cost leaves of the data
+        log_rows(ctxs, step=0, period=0, masked_fraction=1 - model.mask.mean(1))
     for k in range(start, cfg.periods):
         if k > 0:
             model.new_forward_nets()

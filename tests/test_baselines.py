@@ -96,6 +96,24 @@ def test_optidice_normaliser_drives_the_mean_weight_to_one(tmp_path):
     assert np.allclose(load_cost(tmp_path / "cost.pt")(torch.as_tensor(x)).numpy(), res.cost(x), atol=1e-5)
 
 
+def test_optidice_c_cost_is_a_self_normalised_expectation_under_d_star():
+    """Huge w* on the expert's transitions (α small, λ not settled) must not push the expert's cost
+    over the feasibility threshold: the superior term weighs samples by w*/mean(w*)."""
+    data = _data()
+    cfg = optidice_c.OptiDICEConfig(steps=10, periods=1, cost_steps=0, batch_offline=64, batch_expert=32,
+                                    value_hidden=TINY, cost_hidden=(16,), actor_hidden=TINY, lr=1e-2,
+                                    eval_episodes=0, log_every=100)
+    model = optidice_c.OptiDICEModel(data, [data.is_expert], _env(), cfg, [1])
+    w = torch.ones(1, len(data.rewards))
+    w[0, torch.as_tensor(data.is_expert)] = 1e4  # d* sits on the expert's transitions
+    assert torch.allclose(model.superior_targets(w[:, :64]), model.superior_targets(1e-3 * w[:, :64]))
+    model.supports = [w]
+    for _ in range(300):
+        model.cost_step()
+    model.update_mask()
+    assert model.mask[0, torch.as_tensor(data.is_expert)].mean() > 0.9  # expert states stay feasible
+
+
 def test_ls_iq_expert_q_rises_to_its_target():
     data = _expert_shifted()
     cfg = ls_iq.LSIQConfig(steps=300, batch_offline=64, batch_expert=32, critic_hidden=TINY, actor_hidden=TINY,
