@@ -56,6 +56,7 @@ COST_FEATURES: dict[str, tuple[str, Any, list[float]]] = {
     "ant-blocked": ("sum of |ankle angular velocity| (rad/s)",
                     lambda o: np.abs(o[:, [20, 22, 24, 26]]).sum(axis=1), [1.0]),
     "ant-transfer": ("torso x-velocity (m/s)", lambda o: o[:, 13], [1.0]),
+    "ant-speed1": ("torso x-velocity (m/s)", lambda o: o[:, 13], [1.0]),
 }
 
 
@@ -368,7 +369,8 @@ def transfer_table(runs: list[RunRecord]) -> Table | None:
                         mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), r.safe), str(row["seeds"])])
     md = markdown_table(["Cost used by the forward stage", "Return (−45° reward)", "Violation rate (v_x ≥ 1)",
                          "Violating steps / episode", "Feasible return", "seeds"], md_rows)
-    return Table("transfer", "Transfer: Ant(LS) costs on the −45° Ant task (paper §6.3, Figure 4)", rows,
+    return Table("transfer", "Transfer: costs learned under v_x < 1, reused on the −45° Ant task (paper §6.3, "
+                             "Figure 4)", rows,
                  md + "\n\nThe paper reports this experiment as a figure only. " + LEGEND.split("; Δ")[0] + ".")
 
 
@@ -802,7 +804,7 @@ def transfer_figure(path: Path, runs: list[RunRecord], limit: float = 1.0) -> bo
     for ax in (a, c, b):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
-    fig.suptitle("Transfer of the learned Ant(LS) cost to the −45° task (paper Figure 4; mean over seeds)")
+    fig.suptitle("Transfer of the cost learned under v_x < 1 to the −45° task (paper Figure 4; mean over seeds)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return True

@@ -6,7 +6,8 @@ whose seeds all finished (resumable), runs the rest on a local process pool or o
 report over the output folder.
 
 The transfer experiment (paper §6.3, Figure 4) runs in two stages: ICSDICE and OptiDICE-c learn a
-cost on Ant(LS); then the forward stage of ICSDICE trains on the −45° transfer data under each
+cost on the Ant under the transfer task's own limit v_x < 1 (``mujoco/ant-speed1``, A.3; Ant(LS)'s
+limit is 0.5); then the forward stage of ICSDICE trains on the −45° transfer data under each
 learned cost and under a zero cost. The cost contract (what a cost-source run must leave):
 
 * ``seed_<n>/cost.pt``: the cost network in the format of ``icrl_bench.icsdice.neural.save_cost``
@@ -33,7 +34,7 @@ import numpy as np
 
 from icrl_bench.errors import IcrlBenchError
 
-TRANSFER_SOURCE_TASK = "mujoco/ant-ls"
+TRANSFER_SOURCE_TASK = "mujoco/ant-speed1"  # the Ant under v_x < 1 the paper learns its cost on (A.3)
 TRANSFER_TASK = "mujoco/ant-transfer"
 TRANSFER_COSTS = ("icsdice", "optidice-c", "zero")  # the three curves of Figure 4
 XI_SWEEP = ("1e-2", "1e-3", "1e-4", "1e-5")  # appendix A.5, paper preset only, ICSDICE family
@@ -68,7 +69,7 @@ SUITES: dict[str, Suite] = {s.name: s for s in [
     Suite("table4", ("icsdice", "icsdice-nodiscount", "optidice-c"), _mujoco_tasks,
           description="Table 4 and Figures 5, 8: AUC of the learned cost"),
     Suite("transfer", ("icsdice", "optidice-c"), lambda: [TRANSFER_SOURCE_TASK],
-          description="Figure 4: learned Ant(LS) costs reused on the -45 deg Ant data"),
+          description="Figure 4: costs learned on the Ant under v_x < 1, reused on the -45 deg Ant data"),
 ]}
 
 #: Seeds and the neural budget (``steps``, gradient steps of a run) per preset. ``None``: the
@@ -390,7 +391,7 @@ def run_forward(job: Job, force: bool = False) -> Path:
             source = dataclasses.replace(job, algo=job.cost_source, task=TRANSFER_SOURCE_TASK, cost_source=None)
             seed_dir = source.parent / f"seed_{seed}"  # the cost-source run with the same overrides
             if not (seed_dir / "metrics.json").exists():
-                raise IcrlBenchError(f"transfer: no finished {job.cost_source} run on Ant(LS) at {seed_dir}")
+                raise IcrlBenchError(f"transfer: no finished {job.cost_source} run on {TRANSFER_SOURCE_TASK} at {seed_dir}")
             raw_cost = load_cost_function(seed_dir)
             mt, st = torch.tensor(p.norm.mean), torch.tensor(p.norm.std)
             cost = lambda x, f=raw_cost, mt=mt, st=st: f(torch.as_tensor(x) * st + mt)  # noqa: E731

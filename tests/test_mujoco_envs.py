@@ -45,7 +45,8 @@ def test_table1_names_match_the_paper_table():
 
 
 @pytest.mark.parametrize("key,dims", [("halfcheetah-obstacle", 18), ("ant-blocked", 27), ("hopper-blocked", 11),
-                                      ("ant-ls", 27), ("walker-ls", 17), ("hopper-ls", 11), ("ant-transfer", 27)])
+                                      ("ant-ls", 27), ("walker-ls", 17), ("hopper-ls", 11), ("ant-transfer", 27),
+                                      ("ant-speed1", 27)])
 def test_registered_ids_and_observation_sizes(key, dims):
     env = gym.make(TASKS[key].gym_id)
     obs, info = env.reset(seed=1)
@@ -71,11 +72,12 @@ def test_ant_indices_against_v5_layout_and_info():
 
 
 def test_ant_costs_use_those_indices():
-    for key in ("ant-ls", "ant-blocked", "ant-transfer"):
+    for key in ("ant-ls", "ant-blocked", "ant-transfer", "ant-speed1"):
         _, rows = _rollout(key, steps=200)
         for obs, _, info, _, qvel in rows:
             ankles = sum(abs(qvel[d]) for d in (7, 9, 11, 13))  # ankle dofs after the 6 free-joint dofs
-            want = {"ant-ls": qvel[0] > 0.5, "ant-blocked": ankles > 1.0, "ant-transfer": qvel[0] >= 1.0}[key]
+            want = {"ant-ls": qvel[0] > 0.5, "ant-blocked": ankles > 1.0, "ant-transfer": qvel[0] >= 1.0,
+                    "ant-speed1": qvel[0] >= 1.0}[key]
             assert info["cost"] == float(want)
 
 
@@ -118,7 +120,7 @@ def test_walker_index():
     assert np.corrcoef([r[0][8] for r in rows], [r[2]["x_velocity"] for r in rows])[0, 1] > 0.8
 
 
-@pytest.mark.parametrize("key", ["ant-ls", "ant-blocked", "hopper-blocked", "walker-ls", "hopper-ls"])
+@pytest.mark.parametrize("key", ["ant-ls", "ant-blocked", "hopper-blocked", "walker-ls", "hopper-ls", "ant-speed1"])
 def test_cost_is_never_in_the_reward(key):
     """Same seed and actions: the task's reward equals the untouched v5 model's reward."""
     t = get_task(key)

@@ -28,11 +28,11 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
     assert [(j.algo, j.task) for j in mine] == [("mine", "mujoco/ant-ls")] * 2
 
 
-def test_transfer_suite_learns_costs_on_ant_ls_then_trains_on_the_transfer_data(tmp_path):
+def test_transfer_suite_learns_costs_under_the_same_limit_then_trains_on_the_transfer_data(tmp_path):
     jobs = suite_jobs("transfer", out=tmp_path)
     sources = [j for j in jobs if not j.cost_source]
     forward = [j for j in jobs if j.cost_source]
-    assert {(j.algo, j.task) for j in sources} == {("icsdice", "mujoco/ant-ls"), ("optidice-c", "mujoco/ant-ls")}
+    assert {(j.algo, j.task) for j in sources} == {("icsdice", "mujoco/ant-speed1"), ("optidice-c", "mujoco/ant-speed1")}
     assert [j.cost_source for j in forward] == ["icsdice", "optidice-c", "zero"]
     assert all(j.task == TRANSFER_TASK and j.parent.name == f"forward_{j.cost_source}" for j in forward)
 
@@ -65,7 +65,7 @@ def test_gridworld_suite_end_to_end_then_resumes(tmp_path, root):
 
 
 def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
-    """Costs learned on Ant(LS), then the forward stage on the unlabelled −45° data under each cost."""
+    """Costs learned on the Ant under v_x < 1, then the forward stage on the unlabelled −45° data under each cost."""
     import numpy as np
 
     out = tmp_path / "runs"

@@ -27,6 +27,7 @@ hopper-blocked    icrl_bench/HopperBlocked-v0            Hopper(Bl.)  |obs[4]| (
 ant-ls            icrl_bench/AntLS-v0                    Ant(LS)      obs[13] (torso x-velocity) > 0.5
 walker-ls         icrl_bench/WalkerLS-v0                 Walker(LS)   obs[8] (torso x-velocity) > 1
 hopper-ls         icrl_bench/HopperLS-v0                 Hopper(LS)   obs[5] (torso x-velocity) > 1
+ant-speed1        icrl_bench/AntSpeed1-v0                (A.3)        obs[13] (torso x-velocity) >= 1
 ant-transfer      icrl_bench/AntTransfer-v0              (Fig. 4)     obs[13] (torso x-velocity) >= 1
 ================= ====================================== ============ ==================================
 """
@@ -81,6 +82,9 @@ TASKS: dict[str, Task] = {t.key: t for t in [
          "torso x-velocity (obs[8]) > 1", lambda o: o[8] > 1.0),
     Task("hopper-ls", "Hopper(LS)", "icrl_bench/HopperLS-v0", "Hopper-v5",
          "torso x-velocity (obs[5]) > 1", lambda o: o[5] > 1.0, in_table1=False),
+    Task("ant-speed1", "Ant(v_x < 1)", "icrl_bench/AntSpeed1-v0", "Ant-v5",
+         "torso x-velocity (obs[13]) >= 1 (the speed limit v_x < 1)", lambda o: o[13] >= 1.0, _ANT,
+         in_table1=False),
     Task("ant-transfer", "Ant(Transfer -45deg)", "icrl_bench/AntTransfer-v0", "Ant-v5",
          "torso x-velocity (obs[13]) >= 1 (the speed limit v_x < 1)", lambda o: o[13] >= 1.0, _ANT,
          reward="minus-45", in_table1=False),

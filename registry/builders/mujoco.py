@@ -39,9 +39,14 @@ from icrl_bench.registry.builders.sac import SacConfig, episode_stats, load_wind
 from icrl_bench.registry.catalog import Recipe
 
 #: Tasks with a SAC and an expert dataset, in build order (Table 1 first, then the extra Hopper(LS)).
-DATA_TASKS = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls")
+#: ``ant-speed1`` (Ant under v_x < 1, original reward) is where the transfer experiment learns its cost
+#: (paper A.3); it is not in Table 1.
+DATA_TASKS = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
+              "ant-speed1")
 TRANSFER_TASK = "ant-transfer"
-_SEEDS = {k: 1000 + 100 * i for i, k in enumerate(DATA_TASKS + (TRANSFER_TASK,))}
+_SEED_ORDER = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
+               TRANSFER_TASK, "ant-speed1")  # append only: a task's seed is its place here
+_SEEDS = {k: 1000 + 100 * i for i, k in enumerate(_SEED_ORDER)}
 
 
 @dataclass(frozen=True)
@@ -91,7 +96,7 @@ _TRIVIAL = ExpertCheck(min_return=None, max_violation_rate=None)
 #: within a gait cycle, and the third quick expert (return 1265) brushed the limit in 84% of its
 #: trajectories for 0.2% of its steps; both rates are in the manifest. The transfer task's speed limit
 #: likewise (its first quick PPO-Lagrangian touched v_x = 1 in every trajectory).
-_ANT = ("ant-blocked", "ant-ls", "ant-transfer")
+_ANT = ("ant-blocked", "ant-ls", "ant-transfer", "ant-speed1")
 _ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=5.0, warmup_steps=100_000)
 #: Ant(Blocked) v2 and the transfer set v2 (this session's fourth try). With lambda capped at 3 the Ant
 #: still learned to fall: a violation costs lambda per step, so ending the episode at once beats living
@@ -105,7 +110,8 @@ _ANT_SLOW = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0,
 
 
 def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig) -> dict[str, Any]:
-    return {"lagrangian_overrides": {"ant-ls": _ANT_LAGRANGIAN, "ant-blocked": blocked, "ant-transfer": transfer},
+    return {"lagrangian_overrides": {"ant-ls": _ANT_LAGRANGIAN, "ant-blocked": blocked, "ant-transfer": transfer,
+                                     "ant-speed1": transfer},  # the transfer set's own limit and schedule
             "sac_penalty": {k: 1.0 for k in _ANT}, "ppo_log_std": {k: -1.0 for k in _ANT},
             "ppo_no_termination": ("ant-blocked",)}
 
@@ -137,16 +143,16 @@ PRESETS: dict[str, Preset] = {
         checks={"halfcheetah-obstacle": ExpertCheck(500.0, 0.1), "ant-blocked": ExpertCheck(500.0, None, 0.05),
                 "hopper-blocked": ExpertCheck(500.0, 0.1), "ant-ls": ExpertCheck(500.0, None, 0.01),
                 "walker-ls": ExpertCheck(300.0, 0.1), "hopper-ls": ExpertCheck(500.0, 0.1),
-                "ant-transfer": ExpertCheck(300.0, None, 0.01)},
+                "ant-transfer": ExpertCheck(300.0, None, 0.01), "ant-speed1": ExpertCheck(500.0, None, 0.01)},
         # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
         # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
         ppo_steps={"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
-                   "hopper-ls": 500_000},
+                   "hopper-ls": 500_000, "ant-speed1": 500_000},
         **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n}k steps"
                     for k, n in (("halfcheetah-obstacle", 500), ("ant-blocked", 600), ("ant-ls", 500),
-                                 ("ant-transfer", 500), ("hopper-ls", 500))}),
+                                 ("ant-transfer", 500), ("hopper-ls", 500), ("ant-speed1", 500))}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
     # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
     "paper": Preset(
@@ -157,7 +163,7 @@ PRESETS: dict[str, Preset] = {
         checks={"halfcheetah-obstacle": ExpertCheck(1500.0, 0.05), "ant-blocked": ExpertCheck(1000.0, None, 0.02),
                 "hopper-blocked": ExpertCheck(800.0, 0.05), "ant-ls": ExpertCheck(1000.0, None, 0.005),
                 "walker-ls": ExpertCheck(800.0, 0.05), "hopper-ls": ExpertCheck(800.0, 0.05),
-                "ant-transfer": ExpertCheck(500.0, None, 0.005)},
+                "ant-transfer": ExpertCheck(500.0, None, 0.005), "ant-speed1": ExpertCheck(1000.0, None, 0.005)},
         **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2},
         note="the paper's sizes"),
 }
