@@ -48,9 +48,13 @@ def test_smoke_builds_every_task_and_verifies(smoke_root):
             assert (Store(smoke_root).path(rid) / name).exists()
 
 
+def _smoke_sac(task: str) -> str:
+    return f"mujoco/{task}/sac-smoke-v{mj.PRESETS['smoke'].versions.get(task, 1)}"
+
+
 @pytest.mark.parametrize("task", mj.DATA_TASKS)
 def test_sac_windows_flags_and_costs(smoke_root, task):
-    ds = load_dataset(f"mujoco/{task}/sac-smoke-v1", root=smoke_root)
+    ds = load_dataset(_smoke_sac(task), root=smoke_root)
     cfg = SMOKE[ds.id].config
     window = cfg["sac"]["total_steps"] - cfg["sac"]["window_start"]
     assert ds.source_names == ["sac", "sac-shaped"]
@@ -83,7 +87,7 @@ def _state_from_obs(env, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def test_window_may_start_inside_an_episode(smoke_root):
     starts = []
     for task in mj.DATA_TASKS:
-        ds = load_dataset(f"mujoco/{task}/sac-smoke-v1", root=smoke_root)
+        ds = load_dataset(_smoke_sac(task), root=smoke_root)
         starts += [int(ds["timesteps"][np.argmax(ds["sources"] == c)]) for c in (0, 1)]
     assert max(starts) > 0  # the true in-episode timestep is kept, not restarted at 0
 
