@@ -16,6 +16,9 @@ learned cost and under a zero cost. The cost contract (what a cost-source run mu
 * ``seed_<n>/config.json`` ``normalizer``: ``{"mean", "std"}`` of that normalisation (the harness
   writes it).
 
+Each forward-stage seed records where its cost came from in ``cost_source.json``; a forward run
+whose source task is not :data:`TRANSFER_SOURCE_TASK` counts as unfinished and is run again.
+
 The forward stage is :func:`forward_stage`, one small function over
 ``icrl_bench.icsdice.neural.train_members(..., fixed_cost=...)``.
 """
@@ -150,6 +153,8 @@ class Job:
             if cfg.get("expert_fraction") != self.expert_fraction or cfg.get("preset") != self.data_preset or \
                     (cfg.get("algo") != self.algo and not self.cost_source):
                 return False
+            if self.cost_source and _read_json(d / "cost_source.json").get("source_task") != TRANSFER_SOURCE_TASK:
+                return False  # a forward stage under a cost from another source task (or of unknown origin)
         return (self.parent / "metrics.json").exists()
 
     def label(self) -> str:
@@ -196,6 +201,13 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
     if suite == "transfer":
         jobs += transfer_jobs(jobs, algos)
     return jobs
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
 
 
 def transfer_jobs(source_jobs: list[Job], algos: list[str] | None = None) -> list[Job]:
@@ -382,9 +394,10 @@ def run_forward(job: Job, force: bool = False) -> Path:
     for seed in spec.seeds:
         p = Prepared(method, spec, datasets, env, config, seed, job.parent / f"seed_{seed}", None)
         prepared.append(p)
-        if p.finished():
+        if p.finished() and _read_json(p.run_dir / "cost_source.json").get("source_task") == TRANSFER_SOURCE_TASK:
             continue
         p.setup()
+        seed_dir = None
         if job.cost_source == "zero":
             cost = lambda x: torch.zeros(len(x))  # noqa: E731
         else:
@@ -395,6 +408,10 @@ def run_forward(job: Job, force: bool = False) -> Path:
             raw_cost = load_cost_function(seed_dir)
             mt, st = torch.tensor(p.norm.mean), torch.tensor(p.norm.std)
             cost = lambda x, f=raw_cost, mt=mt, st=st: f(torch.as_tensor(x) * st + mt)  # noqa: E731
+        from icrl_bench.files import write_json_atomic
+
+        write_json_atomic(p.run_dir / "cost_source.json", {"cost": job.cost_source, "source_task": TRANSFER_SOURCE_TASK,
+                                                           "source_run": seed_dir and str(seed_dir)})
         t0 = time.perf_counter()
         result = forward_stage(p.data, env, config, seed, p.ctx, cost)
         p.finish(result, time.perf_counter() - t0)
