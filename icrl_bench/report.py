@@ -855,8 +855,8 @@ def masked_out_notes(runs: list[RunRecord]) -> list[str]:
             f = d / "train_log.csv"
             if not f.exists():
                 continue
-            masked = [_num(row.get("masked_fraction")) for row in csv.DictReader(open(f))]
-            masked = [m for m in masked if m is not None]
+            with open(f, newline="") as fh:
+                masked = [m for m in (_num(row.get("masked_fraction")) for row in csv.DictReader(fh)) if m is not None]
             if masked and masked[-1] >= 0.999:
                 dead.append(d.name.removeprefix("seed_"))
         if dead:

@@ -234,3 +234,14 @@ def test_the_transfer_table_lists_the_three_costs_in_figure_order(tmp_path):
     md = (tmp_path / "rep/tables/transfer.md").read_text()
     assert "**0.01 ± 0.01**" in md and "0.40 ± 0.10 ✗" in md
     assert "mujoco/ant-transfer" not in (tmp_path / "rep/tables/table1.csv").read_text()
+
+
+def test_the_report_flags_runs_whose_mask_removed_every_transition(tmp_path):
+    out = tmp_path / "runs"
+    for algo, last in (("optidice-c", 1.0), ("icsdice", 0.27)):
+        parent = make_run(out, "mujoco/ant-ls", algo, {"violation_rate": [0.5], "feasible_return": [900.0]})
+        (parent / "seed_1" / "train_log.csv").write_text(
+            f"step,period,masked_fraction,eval_return\n600,1,0.2,\n600,1,,950\n1200,2,{last},\n1200,2,,960\n")
+    text = build_report(out, tmp_path / "rep", reps=50).read_text()
+    flagged = [line for line in text.splitlines() if "masks every transition" in line]
+    assert len(flagged) == 1 and "OptiDICE-c" in flagged[0] and "seeds 1" in flagged[0]
