@@ -8,13 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
-import numpy as np
 import torch
 
 from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
-from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import (MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators, optimizer, precision,
-                             train_loop)
+from icrl_bench.nets import (MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale, generators, optimizer,
+                             precision, require_expert, train_loop, transitions)
 
 
 @dataclass
@@ -33,14 +31,12 @@ class BCConfig:
 def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, seeds: Sequence[int],
                   ctxs: Sequence[RunContext]) -> list[TrainResult]:
     """BC for M members at once (datas differ only in their expert labels)."""
-    if not all(np.asarray(d.is_expert, bool).any() for d in datas):
-        raise IcrlBenchError("bc: the data has no labelled expert transitions to clone")
-    obs = torch.as_tensor(datas[0].observations, dtype=torch.float32)
-    act = torch.as_tensor(datas[0].actions, dtype=torch.float32)
+    require_expert(datas, "bc", "to clone")
+    obs, _, act, _, _ = transitions(datas[0])
     M = len(seeds)
     sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1))
     actor = TanhGaussianPolicy(M, obs.shape[1], act.shape[1], cfg.actor_hidden, generators(seeds, salt=2),
-                               float(np.max(np.abs(env.action_space.high))))
+                               action_scale(env))
     opt = optimizer(actor.parameters(), cfg.lr)
 
     def step() -> dict[str, torch.Tensor]:

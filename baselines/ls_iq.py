@@ -33,8 +33,9 @@ import torch
 
 from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators,
-                             member_randn, optimizer, precision, train_loop)
+from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
+                             chunked, generators, member_randn, optimizer, precision, require_expert, train_loop,
+                             transitions)
 
 
 @dataclass
@@ -80,23 +81,17 @@ class LSIQModel:
     """Critic, target critic and actor of M members, and one LS-IQ step."""
 
     def __init__(self, datas: Sequence[OfflineData], env: EnvSpec, cfg: LSIQConfig, seeds: Sequence[int]):
-        if not all(np.asarray(d.is_expert, bool).any() for d in datas):
-            raise IcrlBenchError("ls-iq: the data has no labelled expert transitions")
+        require_expert(datas, "ls-iq", "for the expert term")
         if not 0.0 < cfg.c < 1.0:
             raise IcrlBenchError(f"--set c={cfg.c}: must be in (0, 1)")
         data, self.cfg, self.M = datas[0], cfg, len(seeds)
-        self.obs = torch.as_tensor(data.observations, dtype=torch.float32)
-        self.nobs = torch.as_tensor(data.next_observations, dtype=torch.float32)
-        self.act = torch.as_tensor(data.actions, dtype=torch.float32)
-        self.rew = torch.as_tensor(data.rewards, dtype=torch.float32)
-        self.done = torch.as_tensor(data.terminals, dtype=torch.float32)
+        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
         obs_dim, act_dim = self.obs.shape[1], self.act.shape[1]
         self.sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1))
         init_gens, self.noise_gens = generators(seeds, salt=2), generators(seeds, salt=3)
         self.critic = MLP(self.M, obs_dim + act_dim, cfg.critic_hidden, 1, init_gens)
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens,
-                                        float(np.max(np.abs(env.action_space.high))))
+        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens, action_scale(env))
         self.critic_opt = optimizer(self.critic.parameters(), cfg.critic_lr)
         self.actor_opt = optimizer(self.actor.parameters(), cfg.actor_lr)
 
@@ -139,7 +134,7 @@ class LSIQModel:
     def cost(self, member: int) -> LowValue:
         """The state cost of one member, normalised over the offline next-states."""
         f = LowValue(self.critic, self.actor, member, 0.0, 1.0)
-        v = np.concatenate([f.value(self.nobs[i : i + 65_536].numpy()) for i in range(0, len(self.nobs), 65_536)])
+        v = chunked(len(self.nobs), lambda sl: torch.from_numpy(f.value(self.nobs[sl].numpy())), dim=0)
         f.lo, f.hi = float(v.min()), float(v.max())
         return f
 

@@ -34,7 +34,8 @@ from torch import nn
 from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, Sampler, TanhGaussianPolicy,
-                             generators, member_rand, member_randn, optimizer, precision, train_loop)
+                             action_scale, chunked, generators, member_rand, member_randn, optimizer, precision,
+                             require_expert, train_loop, transitions)
 
 
 @dataclass
@@ -76,14 +77,9 @@ class SMODICEModel:
     def __init__(self, datas: Sequence[OfflineData], env: EnvSpec, cfg: SMODICEConfig, seeds: Sequence[int]):
         if cfg.f not in ("kl", "chi2"):
             raise IcrlBenchError(f"--set f={cfg.f}: choose kl or chi2")
-        if not all(np.asarray(d.is_expert, bool).any() for d in datas):
-            raise IcrlBenchError("smodice: the data has no labelled expert transitions for the discriminator")
+        require_expert(datas, "smodice", "for the discriminator")
         data, self.cfg, self.M = datas[0], cfg, len(seeds)
-        self.obs = torch.as_tensor(data.observations, dtype=torch.float32)
-        self.nobs = torch.as_tensor(data.next_observations, dtype=torch.float32)
-        self.act = torch.as_tensor(data.actions, dtype=torch.float32)
-        self.rew = torch.as_tensor(data.rewards, dtype=torch.float32)
-        self.done = torch.as_tensor(data.terminals, dtype=torch.float32)
+        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
         first = torch.from_numpy(np.nonzero(np.asarray(data.timesteps) == 0)[0])
         if not len(first):
             raise IcrlBenchError("smodice: the data has no initial states (timestep 0) for the (1−γ)E[V(s0)] term")
@@ -94,8 +90,7 @@ class SMODICEModel:
         self.initial = Sampler([first] * self.M, self.data_gens)
         self.disc = MLP(self.M, obs_dim, cfg.disc_hidden, 1, init_gens, activation=nn.Tanh)
         self.value = MLP(self.M, obs_dim, cfg.value_hidden, 1, init_gens)
-        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens,
-                                        float(np.max(np.abs(env.action_space.high))))
+        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens, action_scale(env))
         self.log_alpha = nn.Parameter(torch.zeros(self.M, 1))  # entropy coefficient 1 at the start (official)
         self.target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
         self.disc_opt = optimizer(self.disc.parameters(), cfg.lr)
@@ -123,9 +118,8 @@ class SMODICEModel:
     @torch.no_grad()
     def freeze_discriminator(self) -> None:
         """R(s) = logit D(s) on every offline transition (plus r for SMODICE-c), computed once."""
-        parts = [self.disc(self.obs[i : i + 65_536].expand(self.M, -1, -1))[..., 0].float()
-                 for i in range(0, len(self.obs), 65_536)]
-        self.reward = torch.cat(parts, dim=1) + (self.rew if self.cfg.with_rewards else 0.0)
+        logit = chunked(len(self.obs), lambda sl: self.disc(self.obs[sl].expand(self.M, -1, -1))[..., 0].float())
+        self.reward = logit + (self.rew if self.cfg.with_rewards else 0.0)
 
     def policy_step(self) -> dict[str, torch.Tensor]:
         """One value step on the f-dual and one weighted-BC step with the entropy coefficient."""

@@ -195,9 +195,31 @@ class MixtureSampler:
         return self.expert_only(batch)
 
 
-def gather(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Rows ``idx`` (M, B) of a data tensor (N, ...) -> (M, B, ...)."""
-    return t[idx]
+CHUNK = 65_536  # rows per pass over all offline transitions (bounded memory)
+
+
+def chunked(n: int, fn: Callable[[slice], torch.Tensor], dim: int = -1) -> torch.Tensor:
+    """``fn`` over consecutive row slices of 0..n, concatenated along ``dim`` (a pass over all data)."""
+    return torch.cat([fn(slice(i, i + CHUNK)) for i in range(0, n, CHUNK)], dim=dim)
+
+
+def transitions(data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(observations, next_observations, actions, rewards, terminals) of offline data as float32 tensors."""
+    return tuple(torch.as_tensor(getattr(data, k), dtype=torch.float32)  # type: ignore[return-value]
+                 for k in ("observations", "next_observations", "actions", "rewards", "terminals"))
+
+
+def action_scale(env) -> float:
+    """The bound the tanh policy scales its actions to."""
+    return float(np.max(np.abs(env.action_space.high)))
+
+
+def require_expert(datas: Sequence, who: str, why: str) -> None:
+    """One-line error unless every member's data has labelled expert transitions."""
+    if not all(np.asarray(d.is_expert, bool).any() for d in datas):
+        from icrl_bench.errors import IcrlBenchError
+
+        raise IcrlBenchError(f"{who}: the data has no labelled expert transitions {why}")
 
 
 def optimizer(params, lr: float, weight_decay: float = 0.0, decoupled: bool = False) -> torch.optim.Optimizer:

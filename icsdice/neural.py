@@ -19,8 +19,8 @@ import torch
 
 from icrl_bench.algorithms import one_member, EnvSpec, OfflineData, RunContext, TrainResult
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
-from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, generators,
-                             log_rows, optimizer, precision)
+from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
+                             chunked, generators, log_rows, optimizer, precision, transitions)
 
 
 @dataclass
@@ -59,18 +59,14 @@ class ICSDICEModel:
                  seeds: Sequence[int], xi: Sequence[float] | None = None,
                  fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None):
         self.cfg, self.seeds, self.M = cfg, list(seeds), len(seeds)
-        self.obs = torch.as_tensor(data.observations, dtype=torch.float32)
-        self.nobs = torch.as_tensor(data.next_observations, dtype=torch.float32)
-        self.act = torch.as_tensor(data.actions, dtype=torch.float32)
-        self.rew = torch.as_tensor(data.rewards, dtype=torch.float32)
-        self.done = torch.as_tensor(data.terminals, dtype=torch.float32)
+        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
         self.t = torch.as_tensor(data.timesteps, dtype=torch.float32)
         first = np.asarray(data.timesteps) == 0
         if cfg.initial_states == "expert":
             first = first & np.asarray(data.is_expert, bool)
         self.initial = torch.as_tensor(first)
         self.obs_dim, self.act_dim = self.obs.shape[1], self.act.shape[1]
-        self.act_scale = float(np.max(np.abs(env.action_space.high)))
+        self.act_scale = action_scale(env)
         self.xi = torch.tensor(list(xi) if xi is not None else [cfg.xi_r] * self.M, dtype=torch.float32)[:, None]
         self.data_gens = generators(seeds, salt=1)
         self.init_gens = generators(seeds, salt=2)
@@ -134,15 +130,13 @@ class ICSDICEModel:
 
     def add_support(self) -> torch.Tensor:
         """The superior distribution over all offline transitions (see :meth:`superior`), added to O_k."""
-        parts = []
-        for i in range(0, len(self.obs), 65_536):
-            sl = slice(i, i + 65_536)
-            with torch.no_grad():
-                s, s2 = self.obs[sl].expand(self.M, -1, -1), self.nobs[sl].expand(self.M, -1, -1)
-                v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()
-                v_s, v_s2 = v.split(s.shape[1], dim=1)
-                parts.append(self.superior(v_s, v_s2, sl, self.mask[:, sl]))
-        support = torch.cat(parts, dim=1)
+        @torch.no_grad()
+        def rows(sl: slice) -> torch.Tensor:
+            s, s2 = self.obs[sl].expand(self.M, -1, -1), self.nobs[sl].expand(self.M, -1, -1)
+            v_s, v_s2 = self.value(torch.cat([s, s2], dim=1))[..., 0].float().split(s.shape[1], dim=1)
+            return self.superior(v_s, v_s2, sl, self.mask[:, sl])
+
+        support = chunked(len(self.obs), rows)
         self.supports.append(support)
         return support
 
@@ -164,10 +158,8 @@ class ICSDICEModel:
 
     @torch.no_grad()
     def update_mask(self) -> None:
-        costs = []
-        for i in range(0, len(self.nobs), 65_536):
-            costs.append(torch.sigmoid(self.cost(self.nobs[i : i + 65_536].expand(self.M, -1, -1))[..., 0].float()))
-        self.mask = (torch.cat(costs, dim=1) < self.cfg.cost_threshold).float()
+        cost = chunked(len(self.nobs), lambda sl: torch.sigmoid(self.cost(self.nobs[sl].expand(self.M, -1, -1))[..., 0].float()))
+        self.mask = (cost < self.cfg.cost_threshold).float()
 
 
 def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig, seeds: Sequence[int],
