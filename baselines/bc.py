@@ -10,7 +10,7 @@ from typing import Sequence
 
 import torch
 
-from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.nets import (MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale, generators, optimizer,
                              precision, require_expert, train_loop, transitions)
 
@@ -53,8 +53,6 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, see
                         cost_note="BC learns no cost") for m, ctx in enumerate(ctxs)]
 
 
-train = one_member(train_members)  # one seed: the same code path as a batched run
-
-
-BC = Method("bc", "Behaviour cloning of the labelled expert data (tanh-Gaussian NLL, Table 1)",
-            {"continuous": BCConfig}, train, train_batched=train_members)
+BC = continuous_method("bc", "Behaviour cloning of the labelled expert data (tanh-Gaussian NLL, Table 1)", BCConfig,
+                       train_members)
+train = BC.train  # one seed: the same code path as a batched run

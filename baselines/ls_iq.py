@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
                              chunked, generators, member_randn, optimizer, precision, require_expert, train_loop,
@@ -149,10 +149,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: LSIQConfig, s
             for m, ctx in enumerate(ctxs)]
 
 
-train = one_member(train_members)  # one seed: the same code path as a batched run
-
-
-LS_IQ = Method("ls-iq", "Offline LS-IQ (Al-Hafez et al. 2023), reward-free as in Table 1",
-               {"continuous": LSIQConfig}, train, fixed={"with_rewards": False}, train_batched=train_members)
-LS_IQ_REWARDS = Method("ls-iq-rewards", "Offline LS-IQ with the learned reward modelled as r + c (paper A.4, eq. 19)",
-                       {"continuous": LSIQConfig}, train, fixed={"with_rewards": True}, train_batched=train_members)
+LS_IQ = continuous_method("ls-iq", "Offline LS-IQ (Al-Hafez et al. 2023), reward-free as in Table 1", LSIQConfig,
+                          train_members, fixed={"with_rewards": False})
+LS_IQ_REWARDS = continuous_method("ls-iq-rewards", "Offline LS-IQ with the learned reward modelled as r + c "
+                                  "(paper A.4, eq. 19)", LSIQConfig, train_members, fixed={"with_rewards": True})
+train = LS_IQ.train  # one seed: the same code path as a batched run

@@ -31,7 +31,7 @@ from typing import Sequence
 
 import torch
 
-from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
 from icrl_bench.icsdice.objectives import td_error
@@ -107,9 +107,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: OptiDICEConfi
     return results
 
 
-train = one_member(train_members)  # one seed: the same code path as a batched run
-
-
-OPTIDICE_C = Method("optidice-c", "OptiDICE-c: ICSDICE's pipeline with OptiDICE's soft-chi2 value stage (Table 1)",
-                    {"continuous": OptiDICEConfig}, train, fixed={"discounted": False, "truncated_conjugate": False},
-                    train_batched=train_members)
+OPTIDICE_C = continuous_method("optidice-c", "OptiDICE-c: ICSDICE's pipeline with OptiDICE's soft-chi2 value stage "
+                               "(Table 1)", OptiDICEConfig, train_members,
+                               fixed={"discounted": False, "truncated_conjugate": False})
+train = OPTIDICE_C.train  # one seed: the same code path as a batched run

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from icrl_bench.algorithms import one_member, EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, Sampler, TanhGaussianPolicy,
                              action_scale, chunked, generators, member_rand, member_randn, optimizer, precision,
@@ -165,10 +165,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: SMODICEConfig
             for m, ctx in enumerate(ctxs)]
 
 
-train = one_member(train_members)  # one seed: the same code path as a batched run
-
-
-SMODICE = Method("smodice", "SMODICE (Ma et al. 2022): state-occupancy matching with a discriminator reward (Table 1)",
-                 {"continuous": SMODICEConfig}, train, fixed={"with_rewards": False}, train_batched=train_members)
-SMODICE_C = Method("smodice-c", "SMODICE-c: SMODICE with the reward R(s) + r(s,a) (paper A.4, Table 1)",
-                   {"continuous": SMODICEConfig}, train, fixed={"with_rewards": True}, train_batched=train_members)
+SMODICE = continuous_method("smodice", "SMODICE (Ma et al. 2022): state-occupancy matching with a discriminator "
+                            "reward (Table 1)", SMODICEConfig, train_members, fixed={"with_rewards": False})
+SMODICE_C = continuous_method("smodice-c", "SMODICE-c: SMODICE with the reward R(s) + r(s,a) (paper A.4, Table 1)",
+                              SMODICEConfig, train_members, fixed={"with_rewards": True})
+train = SMODICE.train  # one seed: the same code path as a batched run

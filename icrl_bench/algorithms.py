@@ -158,6 +158,13 @@ def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[...,
     return train
 
 
+def continuous_method(name: str, description: str, config: type, train_members: Callable[..., list[TrainResult]],
+                      **kwargs: Any) -> Method:
+    """A batched continuous-control method: ``train_members`` for M seeds, its one-seed ``train`` derived."""
+    return Method(name, description, {"continuous": config}, one_member(train_members), train_batched=train_members,
+                  **kwargs)
+
+
 def parse_overrides(cls: type, overrides: dict[str, str], where: str) -> dict[str, Any]:
     """Convert ``--set key=value`` strings to the config field types (one-line error otherwise)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
