@@ -348,6 +348,8 @@ class Prepared:
                        "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
                        "expert_fraction": spec.expert_fraction, "eval_episodes": spec.eval_episodes,
                        "map_path": spec.map_path, "preset": spec.preset}
+        #: name -> f(evaluation observations): saved as ``<name>.npy`` with the run (e.g. the transfer's v_x)
+        self.state_features: dict[str, Callable[[np.ndarray], np.ndarray]] = {}
 
     def finished(self) -> bool:
         """True when this seed already ran with the same config (then it is skipped: resumable)."""
@@ -390,6 +392,9 @@ class Prepared:
         write_csv(run_dir / "train_log.csv", result.log)
         for name, arr in (cost_arrays | result.artifacts).items():
             np.save(run_dir / f"{name}.npy", arr)
+        for name, feature in self.state_features.items():
+            if eval_states is not None:
+                np.save(run_dir / f"{name}.npy", feature(eval_states[0]))
         if env.kind == "tabular":
             from icrl_bench.plots import grid_run_figures
 

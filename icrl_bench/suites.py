@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from icrl_bench.errors import IcrlBenchError
 
@@ -376,7 +375,7 @@ def run_forward(job: Job, force: bool = False) -> Path:
     import torch
 
     from icrl_bench.algorithms import get_method
-    from icrl_bench.harness import (Prepared, _limit_threads, ensure_datasets, evaluate, resolve_recipes,
+    from icrl_bench.harness import (Prepared, _limit_threads, ensure_datasets, resolve_recipes,
                                     write_aggregate)
 
     spec = job.spec()
@@ -412,11 +411,9 @@ def run_forward(job: Job, force: bool = False) -> Path:
 
         write_json_atomic(p.run_dir / "cost_source.json", {"cost": job.cost_source, "source_task": TRANSFER_SOURCE_TASK,
                                                            "source_run": seed_dir and str(seed_dir)})
+        p.state_features["vx"] = lambda obs: obs[:, 13]  # torso x-velocity of the evaluation states
         t0 = time.perf_counter()
         result = forward_stage(p.data, env, config, seed, p.ctx, cost)
         p.finish(result, time.perf_counter() - t0)
-        _, states = evaluate(result.policy, env, p.norm, spec.eval_episodes, seed, record_states=True)
-        if states is not None:
-            np.save(p.run_dir / "vx.npy", states[0][:, 13])  # torso x-velocity of the evaluation states
     write_aggregate(job.parent, [p.metrics() for p in prepared], spec)
     return job.parent
