@@ -199,6 +199,9 @@ def expert_action_error(policy, data: OfflineData, env: EnvSpec) -> float | None
     return float(np.mean((pred - act) ** 2))
 
 
+SAFE_VIOLATION = 0.05  # a policy is safe below this violation rate (ENVIRONMENTS §5, appendix A.5)
+
+
 def select(candidates: dict[str, dict[str, Any]], rule: str) -> str:
     """Pick one run of a sweep from its aggregate metrics.
 
@@ -211,7 +214,7 @@ def select(candidates: dict[str, dict[str, Any]], rule: str) -> str:
         return float("nan") if not isinstance(v, dict) else v["mean"]
 
     if rule == "paper":
-        safe = [n for n in candidates if mean(n, "violation_rate") < 0.05]
+        safe = [n for n in candidates if mean(n, "violation_rate") < SAFE_VIOLATION]
         if safe:
             return max(safe, key=lambda n: mean(n, "return"))
         return min(candidates, key=lambda n: mean(n, "violation_rate"))

@@ -13,8 +13,9 @@ expert fractions; layout in :mod:`icrl_bench.harness`) and writes into ``OUT``::
                                    (Fig. 8), grid maps (Figs. 2-3), transfer (Fig. 4), intervals
 
 Several runs of one method on one task and expert fraction (e.g. a ξ_r sweep) are reduced to one
-by the paper's protocol (appendix A.5): among the safe runs (violation rate < 5 %) the highest
-feasible return, else the lowest violation rate. This uses the environment, so it is not offline.
+by the paper's protocol (appendix A.5, ``icrl_bench.harness.select``, the rule ``--sweep`` uses): among
+the safe runs (violation rate < 5 %) the highest mean return, else the lowest violation rate. This uses
+the environment, so it is not offline.
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ import numpy as np
 
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_csv
+from icrl_bench.harness import SAFE_VIOLATION, select
 
-SAFE_VIOLATION = 0.05  # bold below this violation rate (ENVIRONMENTS §5)
 UNSAFE_MARK = "✗"
 LEGEND = f"**bold**: safe (violation rate < 5 %); {UNSAFE_MARK}: unsafe (≥ 5 %); Δ = ours − paper."
 
@@ -135,9 +136,7 @@ def select_runs(runs: Iterable[RunRecord]) -> dict[tuple[str, float, str], RunRe
         groups.setdefault((r.task, r.expert_fraction, r.algo), []).append(r)
     chosen = {}
     for key, rs in groups.items():
-        safe = [r for r in rs if r.safe and r.mean("feasible_return") is not None]
-        best = max(safe, key=lambda r: r.mean("feasible_return")) if safe else \
-            min(rs, key=lambda r: (math.inf if r.mean("violation_rate") is None else r.mean("violation_rate")))
+        best = rs[int(select({str(i): {"metrics": r.metrics} for i, r in enumerate(rs)}, "paper"))]
         best.candidates = len(rs)
         chosen[key] = best
     return chosen
@@ -926,7 +925,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
              "Runs made with: " + ("; ".join(packages) or "unknown") + ".", "",
              "Paper values: Tables 1-4 of Quan, Xu & Liu (ICML 2024), shipped as "
              "`icrl_bench/data/reference/*.csv`. Where one method has several runs on a task (e.g. a ξ_r sweep) "
-             "the table shows the one the paper's protocol picks (safe runs first, then the highest feasible return); "
+             "the table shows the one the paper's protocol picks (safe runs first, then the highest return); "
              "that choice uses the environment.", ""]
     for t in tables:
         lines += [f"## {t.title}", "", f"[Markdown](tables/{t.name}.md) · [CSV](tables/{t.name}.csv)", "",

@@ -134,9 +134,9 @@ def test_report_md_links_figures_and_versions(runs, tmp_path):
 
 def test_the_papers_protocol_picks_the_best_safe_run_of_a_sweep(tmp_path):
     out = tmp_path / "runs"
-    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.3], "feasible_return": [3000.0]}, name="icsdice_xi=1")
-    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0], "feasible_return": [1000.0]}, name="icsdice_xi=2")
-    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.01], "feasible_return": [1200.0]}, name="icsdice_xi=3")
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.3], "feasible_return": [3000.0], "return": [3000.0]}, name="icsdice_xi=1")
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0], "feasible_return": [1000.0], "return": [1000.0]}, name="icsdice_xi=2")
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.01], "feasible_return": [1200.0], "return": [1200.0]}, name="icsdice_xi=3")
     chosen = select_runs(load_runs(out))[("mujoco/ant-ls", 1.0, "icsdice")]
     assert chosen.name == "icsdice_xi=3" and chosen.candidates == 3
 
