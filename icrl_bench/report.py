@@ -33,6 +33,7 @@ import numpy as np
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_csv
 from icrl_bench.harness import SAFE_VIOLATION, select
+from icrl_bench.suites import TRANSFER_COSTS, TRANSFER_TASK
 
 UNSAFE_MARK = "✗"
 LEGEND = f"**bold**: safe (violation rate < 5 %); {UNSAFE_MARK}: unsafe (≥ 5 %); Δ = ours − paper."
@@ -43,8 +44,7 @@ DISPLAY = {"icsdice": "ICSDICE", "bc": "BC", "ls-iq": "LS-IQ", "smodice": "SMODI
            "offline-il": "Offline IL", "offline-il-rewards": "Offline IL + rewards"}
 PAPER_ORDER = ["bc", "ls-iq", "smodice", "smodice-c", "offline-il", "offline-il-rewards", "optidice-c", "icsdice"]
 ABLATIONS = ["icsdice", "icsdice-nodiscount", "icsdice-noconstraint"]
-TRANSFER_TASK = "mujoco/ant-transfer"
-TRANSFER_ORDER = {"forward_icsdice": 0, "forward_optidice-c": 1, "forward_zero": 2}  # Figure 4's curves
+TRANSFER_ORDER = {f"forward_{c}": i for i, c in enumerate(TRANSFER_COSTS)}  # Figure 4's curves
 DRIVING_PREFIXES = ("highd", "driving")
 
 #: The state feature the true cost of each MuJoCo task is defined on (Figure 8): label, f(obs), limits.
@@ -130,9 +130,13 @@ def load_runs(runs_dir: Path) -> list[RunRecord]:
 
 
 def select_runs(runs: Iterable[RunRecord]) -> dict[tuple[str, float, str], RunRecord]:
-    """One run per (task, expert fraction, method) by the paper's protocol (see module docstring)."""
+    """One run per (task, expert fraction, method) by the paper's protocol (see module docstring).
+
+    The transfer experiment's forward runs are left out: they are one method under three costs, not
+    methods on a task, and only the transfer table and figure read them.
+    """
     groups: dict[tuple[str, float, str], list[RunRecord]] = {}
-    for r in runs:
+    for r in (r for r in runs if r.task != TRANSFER_TASK):
         groups.setdefault((r.task, r.expert_fraction, r.algo), []).append(r)
     chosen = {}
     for key, rs in groups.items():
@@ -286,7 +290,7 @@ def table1(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
     rows, parts = [], []
     fractions = sorted({ef for (_, ef, _) in chosen}, reverse=True)
     for ef in fractions:
-        keys = sorted(((t, a) for (t, e, a) in chosen if e == ef and a not in ABLATIONS[1:] and t != TRANSFER_TASK
+        keys = sorted(((t, a) for (t, e, a) in chosen if e == ef and a not in ABLATIONS[1:]
                        and not t.startswith(DRIVING_PREFIXES)),
                       key=lambda ta: (_task_order(ta[0]), _method_order(ta[1])))
         md_rows = []
@@ -306,7 +310,7 @@ def table1(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
 
 def table3(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
     """Table 3: ICSDICE without the discount and without the constraint (100 % expert)."""
-    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and a in ABLATIONS and t != TRANSFER_TASK),
+    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and a in ABLATIONS),
                   key=lambda ta: (_task_order(ta[0]), ABLATIONS.index(ta[1])))
     tasks_with_variant = {t for t, a in keys if a != "icsdice"}
     rows, md_rows = [], []
@@ -323,8 +327,8 @@ def table3(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
 
 def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
     """Table 4: AUC of the learned cost against the true cost (and IoU where the harness gives it)."""
-    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and chosen[(t, e, a)].mean("cost_auc") is not None
-                   and t != TRANSFER_TASK), key=lambda ta: (_task_order(ta[0]), _method_order(ta[1])))
+    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and chosen[(t, e, a)].mean("cost_auc") is not None),
+                  key=lambda ta: (_task_order(ta[0]), _method_order(ta[1])))
     rows, md_rows = [], []
     has_iou = any(chosen[(t, 1.0, a)].mean("cost_iou") is not None for t, a in keys)
     for task, algo in keys:
@@ -432,7 +436,7 @@ def normalised_scores(chosen: dict[tuple[str, float, str], RunRecord], ef: float
     Random and expert returns come from the dataset manifests; where the store lacks them the task
     is scaled by the best method's mean instead (100 = best method), said in the returned notes.
     """
-    tasks = sorted({t for (t, e, a) in chosen if e == ef and a not in ABLATIONS[1:] and t != TRANSFER_TASK},
+    tasks = sorted({t for (t, e, a) in chosen if e == ef and a not in ABLATIONS[1:]},
                    key=_task_order)
     scores: dict[str, dict[str, np.ndarray]] = {}
     notes: dict[str, str] = {}
@@ -892,7 +896,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     figures: list[tuple[str, Path]] = []
     notes: list[str] = []
     for family in sorted({_family(r.task) for r in selected}):
-        fam = [r for r in selected if _family(r.task) == family and r.task != TRANSFER_TASK]
+        fam = [r for r in selected if _family(r.task) == family]
         p = fig_dir / f"roc_{family}.png"
         if roc_figure(p, fam):
             figures.append((f"ROC curves of the learned cost, {family} (paper Figure 5)", p))
@@ -902,7 +906,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
         elif family != "gridworld":
             notes.append(f"No learning curves for {family}: no train_log.csv with columns "
                          f"{'/'.join(X_COLUMNS)} and {'/'.join(RETURN_COLUMNS)}.")
-    written, fig8_notes = cost_dimension_figures(fig_dir, [r for r in selected if r.task != TRANSFER_TASK], root)
+    written, fig8_notes = cost_dimension_figures(fig_dir, selected, root)
     figures += [(f"Learned cost against the constrained feature, {p.stem.split('_', 3)[-1]} (paper Figure 8)", p)
                 for p in written]
     notes += fig8_notes

@@ -234,6 +234,7 @@ def test_the_transfer_table_lists_the_three_costs_in_figure_order(tmp_path):
     md = (tmp_path / "rep/tables/transfer.md").read_text()
     assert "**0.01 ± 0.01**" in md and "0.40 ± 0.10 ✗" in md
     assert "mujoco/ant-transfer" not in (tmp_path / "rep/tables/table1.csv").read_text()
+    assert all(r["task"] != "mujoco/ant-transfer" for r in leaderboard(load_runs(out)))  # not a method on a task
 
 
 def test_the_report_flags_runs_whose_mask_removed_every_transition(tmp_path):
