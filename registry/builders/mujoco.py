@@ -121,6 +121,10 @@ def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig) -> dic
 _LATER_FIELDS = {"lagrangian": {"warmup_steps": 0},
                  "ppo": {"log_std_init": 0.0, "terminate_when_unhealthy": True}}
 
+#: Quick PPO-Lagrangian steps where 300k is not enough (each task's note names its own).
+_QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
+                    "hopper-ls": 500_000, "ant-speed1": 500_000}
+
 PRESETS: dict[str, Preset] = {
     # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
     # (nothing learns in 2k steps), so smoke data exercises the code path, not the method.
@@ -146,13 +150,11 @@ PRESETS: dict[str, Preset] = {
                 "ant-transfer": ExpertCheck(300.0, None, 0.01), "ant-speed1": ExpertCheck(500.0, None, 0.01)},
         # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
         # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
-        ppo_steps={"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
-                   "hopper-ls": 500_000, "ant-speed1": 500_000},
+        ppo_steps=_QUICK_PPO_STEPS,
         **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
-        task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n}k steps"
-                    for k, n in (("halfcheetah-obstacle", 500), ("ant-blocked", 600), ("ant-ls", 500),
-                                 ("ant-transfer", 500), ("hopper-ls", 500), ("ant-speed1", 500))}),
+        task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n // 1000}k "
+                       f"steps" for k, n in _QUICK_PPO_STEPS.items()}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
     # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
     "paper": Preset(
