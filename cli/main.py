@@ -194,7 +194,7 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             name: Optional[str] = typer.Option(None, "--name", help="Run name (default: method and overrides)."),
             force: bool = typer.Option(False, "--force", help="Re-run seeds that already finished."),
             sweep: Optional[str] = typer.Option(None, "--sweep", help="One run per value, e.g. xi_r=1e-2,1e-3,1e-4,1e-5."),
-            select: str = typer.Option("paper", "--select", help="Rule shown first after a sweep: paper | offline."),
+            select: str = typer.Option("paper", "--select", help="Rule that picks a sweep's run: paper | offline."),
             root: Optional[Path] = RootOpt) -> None:
     """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
     from icrl_bench.harness import RunSpec, run, run_sweep
@@ -222,10 +222,7 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             if "=" not in sweep:
                 raise IcrlBenchError(f"--sweep {sweep}: expected key=v1,v2,... (e.g. xi_r=1e-2,1e-3)")
             key, vals = sweep.split("=", 1)
-            if select not in ("paper", "offline"):
-                raise IcrlBenchError(f"--select {select}: choose paper or offline")
-            rules = (select, "offline" if select == "paper" else "paper")
-            summary_path = run_sweep(spec, key.strip(), [v.strip() for v in vals.split(",") if v.strip()], rules,
+            summary_path = run_sweep(spec, key.strip(), [v.strip() for v in vals.split(",") if v.strip()], select,
                                      progress=on_train, on_data=on_data)
         else:
             parent = run(spec, progress=on_train, on_data=on_data)
@@ -247,6 +244,7 @@ def _sweep_summary(path: Path) -> None:
         t.add_row(name, str(c["value"]), fmt("return"), fmt("violation_rate"), fmt("cost_auc"),
                   fmt("expert_action_error"), chosen)
     console.print(t)
+    console.print(f"chosen by the {s['rule']} rule (--select): {s['chosen']}")
 
 
 def _summary(parent: Path, seeds: list[int]) -> None:

@@ -223,20 +223,25 @@ def select(candidates: dict[str, dict[str, Any]], rule: str) -> str:
     raise IcrlBenchError(f"--select {rule}: choose paper or offline")
 
 
-def run_sweep(spec: RunSpec, key: str, values: list[str], rules: tuple[str, ...] = ("paper", "offline"),
-              **kwargs: Any) -> Path:
-    """One run per value of ``key`` (each over all seeds), then both selection rules; returns the
-    sweep's summary file ``<task>/<algo>_sweep_<key>.json``."""
+SELECT_RULES = ("paper", "offline")
+
+
+def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwargs: Any) -> Path:
+    """One run per value of ``key`` (each over all seeds), then both selection rules, ``rule``'s choice
+    as ``chosen``; returns the sweep's summary file ``<task>/<algo>_sweep_<key>.json``."""
     if key in spec.overrides:
         raise IcrlBenchError(f"--sweep {key} and --set {key} both given; keep one")
+    if rule not in SELECT_RULES:
+        raise IcrlBenchError(f"--select {rule}: choose {' or '.join(SELECT_RULES)}")
     parents = run_variants(spec, [{key: v} for v in values], **kwargs)
     candidates = {parent.name: json.loads((parent / "metrics.json").read_text()) | {"value": v}
                   for parent, v in zip(parents, values)}
     parent = parents[-1]
     summary = {"key": key, "values": values, "candidates": candidates,
-               "selected": {rule: select(candidates, rule) for rule in rules},
+               "selected": {r: select(candidates, r) for r in SELECT_RULES}, "rule": rule,
                "rules": {"paper": "violation < 0.05, then highest return; else lowest violation (uses the environment)",
                          "offline": "lowest expert-action error on the labelled expert data (no roll-outs)"}}
+    summary["chosen"] = summary["selected"][rule]
     out = parent.parent / f"{spec.algo}_sweep_{key}.json"
     write_json_atomic(out, summary)
     return out

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from icrl_bench.errors import IcrlBenchError
 from icrl_bench.harness import RunSpec, run
 
 METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc", "cost_iou",
@@ -179,6 +180,12 @@ def test_sweep_writes_both_selection_rules(tmp_path):
     s = json.loads(out.read_text())
     assert set(s["candidates"]) == {"icsdice_xi_r=0.2", "icsdice_xi_r=0.002"}
     assert set(s["selected"]) == {"paper", "offline"} and all(v in s["candidates"] for v in s["selected"].values())
+    assert s["rule"] == "paper" and s["chosen"] == s["selected"]["paper"]
+    spec = RunSpec(algo="icsdice", datasets=["gridworld/setting3"], out=tmp_path / "runs", root=tmp_path / "store")
+    again = json.loads(run_sweep(spec, "xi_r", ["0.2", "0.002"], "offline").read_text())  # finished runs: reused
+    assert again["chosen"] == again["selected"]["offline"]
+    with pytest.raises(IcrlBenchError, match="--select best"):
+        run_sweep(spec, "xi_r", ["0.2"], "best")
     # the rules themselves, on known numbers
     c = {"a": {"metrics": {"violation_rate": {"mean": 0.0}, "return": {"mean": 10.0}, "expert_action_error": {"mean": 0.5}}},
          "b": {"metrics": {"violation_rate": {"mean": 0.2}, "return": {"mean": 50.0}, "expert_action_error": {"mean": 0.1}}},
