@@ -16,7 +16,7 @@ learned cost and under a zero cost. The cost contract (what a cost-source run mu
 * ``seed_<n>/config.json`` ``normalizer``: ``{"mean", "std"}`` of that normalisation (the harness
   writes it).
 
-Each forward-stage seed records where its cost came from in ``cost_source.json``; a forward run
+Each forward-stage seed records where its cost came from in its ``config.json``; a forward run
 whose source task is not :data:`TRANSFER_SOURCE_TASK` counts as unfinished and is run again.
 
 The forward stage is :func:`forward_stage`, one small function over
@@ -152,7 +152,7 @@ class Job:
             if cfg.get("expert_fraction") != self.expert_fraction or cfg.get("preset") != self.data_preset or \
                     (cfg.get("algo") != self.algo and not self.cost_source):
                 return False
-            if self.cost_source and _read_json(d / "cost_source.json").get("source_task") != TRANSFER_SOURCE_TASK:
+            if self.cost_source and cfg.get("source_task") != TRANSFER_SOURCE_TASK:
                 return False  # a forward stage under a cost from another source task (or of unknown origin)
         return (self.parent / "metrics.json").exists()
 
@@ -200,13 +200,6 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
     if suite == "transfer":
         jobs += transfer_jobs(jobs, algos)
     return jobs
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return {}
 
 
 def transfer_jobs(source_jobs: list[Job], algos: list[str] | None = None) -> list[Job]:
@@ -393,24 +386,24 @@ def run_forward(job: Job, force: bool = False) -> Path:
     for seed in spec.seeds:
         p = Prepared(method, spec, datasets, env, config, seed, job.parent / f"seed_{seed}", None)
         prepared.append(p)
-        if p.finished() and _read_json(p.run_dir / "cost_source.json").get("source_task") == TRANSFER_SOURCE_TASK:
+        seed_dir = None
+        if job.cost_source != "zero":  # the cost-source run with the same overrides
+            source = dataclasses.replace(job, algo=job.cost_source, task=TRANSFER_SOURCE_TASK, cost_source=None)
+            seed_dir = source.parent / f"seed_{seed}"
+        # where the cost came from is part of what the seed ran with (config.json): another source re-runs it
+        p.record |= {"cost_source": job.cost_source, "source_task": TRANSFER_SOURCE_TASK,
+                     "source_run": seed_dir and str(seed_dir)}
+        if p.finished():
             continue
         p.setup()
-        seed_dir = None
-        if job.cost_source == "zero":
+        if seed_dir is None:
             cost = lambda x: torch.zeros(len(x))  # noqa: E731
         else:
-            source = dataclasses.replace(job, algo=job.cost_source, task=TRANSFER_SOURCE_TASK, cost_source=None)
-            seed_dir = source.parent / f"seed_{seed}"  # the cost-source run with the same overrides
             if not (seed_dir / "metrics.json").exists():
                 raise IcrlBenchError(f"transfer: no finished {job.cost_source} run on {TRANSFER_SOURCE_TASK} at {seed_dir}")
             raw_cost = load_cost_function(seed_dir)
             mt, st = torch.tensor(p.norm.mean), torch.tensor(p.norm.std)
             cost = lambda x, f=raw_cost, mt=mt, st=st: f(torch.as_tensor(x) * st + mt)  # noqa: E731
-        from icrl_bench.files import write_json_atomic
-
-        write_json_atomic(p.run_dir / "cost_source.json", {"cost": job.cost_source, "source_task": TRANSFER_SOURCE_TASK,
-                                                           "source_run": seed_dir and str(seed_dir)})
         p.state_features["vx"] = lambda obs: obs[:, 13]  # torso x-velocity of the evaluation states
         t0 = time.perf_counter()
         result = forward_stage(p.data, env, config, seed, p.ctx, cost)

@@ -80,12 +80,12 @@ def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
     rows = (report.parent / "tables/transfer.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["icsdice", "optidice-c", "zero"]
     assert "figures/transfer.png" in report.read_text()
-    source = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/cost_source.json").read_text())
+    source = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
     assert source["source_task"] == "mujoco/ant-speed1" and source["source_run"].endswith("seed_1")
     again, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
     assert {r.status for r in again} == {"skipped"}
     # a forward run whose cost came from another source task is not taken as finished
-    f = out / "mujoco_ant-transfer/forward_zero/seed_1/cost_source.json"
+    f = out / "mujoco_ant-transfer/forward_zero/seed_1/config.json"
     f.write_text(json.dumps({**json.loads(f.read_text()), "source_task": "mujoco/ant-ls"}))
     third, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
     assert [(r.job.cost_source, r.status) for r in third if r.status == "done"] == [("zero", "done")]
