@@ -558,11 +558,12 @@ def roc_figure(path: Path, runs: list[RunRecord]) -> bool:
             tprs, aucs = [], []
             for d in r.seed_dirs:
                 sl = cost_scores_and_labels(r, d)
-                if sl is None or sl[1].all() or not sl[1].any():
+                auc = None if sl is None else roc_auc(*sl)  # None: one class only
+                if auc is None:
                     continue
                 fpr, tpr, _ = roc_curve(*sl)
                 tprs.append(np.interp(grid, fpr, tpr))
-                aucs.append(roc_auc(*sl))
+                aucs.append(auc)
             if tprs:
                 curves.setdefault(task, []).append((r, np.array(tprs), np.array(aucs)))
     if not curves:
@@ -601,7 +602,8 @@ def read_learning_curve(seed_dir: Path, returns: tuple[str, ...] = RETURN_COLUMN
     f = seed_dir / "train_log.csv"
     if not f.exists():
         return None
-    rows = list(csv.DictReader(open(f)))
+    with open(f, newline="") as fh:
+        rows = list(csv.DictReader(fh))
     if not rows:
         return None
     cols = rows[0].keys()
@@ -612,7 +614,7 @@ def read_learning_curve(seed_dir: Path, returns: tuple[str, ...] = RETURN_COLUMN
     out = {}
     for k, c in pick.items():
         if c is not None:
-            out[k] = np.array([_num(row[c]) if _num(row[c]) is not None else np.nan for row in rows], float)
+            out[k] = np.array([_num(row[c]) for row in rows], float)  # None (an empty cell) -> NaN
     evaluated = np.isfinite(out["return"])  # loss rows between evaluations carry no return: drop them
     if not evaluated.any():
         return None
