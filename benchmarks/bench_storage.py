@@ -101,10 +101,10 @@ def main() -> None:
             raw = timed(plain)
             print(f"{str(comp):<12}{n / w:>14,.0f}{size:>10.1f}{n / load:>14,.0f}{n / raw:>14,.0f}")
         h5mod.COMPRESSION = "auto"
-        from icrl_bench.registry.api import _check_hashes
+        from icrl_bench.registry.api import check_array_hashes
 
         path = d / "auto.h5"
-        h = timed(lambda: _check_hashes(h5mod.read_hdf5(path), path))
+        h = timed(lambda: check_array_hashes(h5mod.read_hdf5(path), path))
         print(f"load + SHA-256 verify of every array (auto, the default): {n / h:,.0f} rows/s ({h:.2f}s)")
         m = dataset(tile(base, args.mcap_steps))
         mp = d / "x.mcap"

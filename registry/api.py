@@ -12,20 +12,17 @@ import numpy as np
 
 from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
 from icrl_bench.errors import DatasetError, RecipeError
+from icrl_bench.files import file_sha256
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 from icrl_bench.registry import builders as _builders
 from icrl_bench.registry.builders import BUILDERS, BuildContext
-from icrl_bench.registry.catalog import CATALOGUE, Recipe, find
+import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
+import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
+from icrl_bench.registry.catalog import CATALOGUE, find
 from icrl_bench.registry.hdf5 import read_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, write_mcap
+from icrl_bench.registry.recipe import Recipe
 from icrl_bench.registry.store import Store, parse_id
-
-import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
-
-try:
-    import icrl_bench.registry.builders.mujoco  # noqa: F401
-except ImportError:
-    pass
 
 Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
 
@@ -97,19 +94,9 @@ def _manifest(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
         "sha256": digest_of({k: v["sha256"] for k, v in specs.items()}),
         "reference_returns": out.reference_returns,
         "extra": out.extra,
-        "files": {name: _file_sha256(path) for name, path in sorted(out.files.items())},
+        "files": {name: file_sha256(path) for name, path in sorted(out.files.items())},
         "created_at": now_utc(),
     }
-
-
-def _file_sha256(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def build_dataset(dataset_id: str, preset: str | None = None, root: str | Path | None = None,
@@ -144,11 +131,13 @@ def load_dataset(dataset_id: str, root: str | Path | None = None, as_torch: bool
     store = Store(root)
     ds = store.read(dataset_id)
     if verify:
-        _check_hashes(ds, store.data_path(dataset_id))
+        check_array_hashes(ds, store.data_path(dataset_id))
     return ds.to_torch() if as_torch else ds
 
 
-def _check_hashes(ds: Dataset, where: object) -> None:
+def check_array_hashes(ds: Dataset, where: object) -> None:
+    """Recompute every array's SHA-256 against ``ds``'s manifest (and the manifest's own digest of them);
+    raise DatasetError naming ``where`` and the array that differs."""
     specs = ds.manifest.get("arrays", {})
     for name in sorted(set(specs) | set(ds.arrays)):
         if name not in ds.arrays:
@@ -171,11 +160,11 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
     ds = read_hdf5(path)
     if ds.manifest != manifest:
         raise DatasetError(f"{path}: the embedded manifest differs from {store.path(dataset_id) / 'manifest.json'}")
-    _check_hashes(ds, path)
+    check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
     for name, digest in manifest.get("files", {}).items():
         f = store.path(dataset_id) / name
-        if not f.exists() or _file_sha256(f) != digest:
+        if not f.exists() or file_sha256(f) != digest:
             raise DatasetError(f"{f}: file '{name}' is missing or does not match its SHA-256 in the manifest")
     return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds)}
 
@@ -184,7 +173,7 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     """Write a stored dataset to ``path`` as ``hdf5`` (a self-contained copy) or ``mcap``."""
     store = Store(root)
     ds = store.read(dataset_id)
-    _check_hashes(ds, store.data_path(dataset_id))
+    check_array_hashes(ds, store.data_path(dataset_id))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
@@ -221,7 +210,7 @@ def read_any(path: str | Path) -> Dataset:
     if "id" not in ds.manifest:
         raise DatasetError(f"{path}: manifest lacks field 'id'")
     parse_id(ds.manifest["id"])
-    _check_hashes(ds, path)
+    check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
     return ds
 

@@ -2,50 +2,23 @@
 
 A recipe's fingerprint (builder, config, seed) is frozen per version in ``recipes.lock.json``;
 changing a recipe without bumping ``-vN`` fails the tests and is refused by the store.
-To add or bump a recipe, edit this file, then run ``python -m icrl_bench.registry.catalog``.
+To add or bump a recipe, edit this file (grid worlds) or ``mujoco_recipes.py``, then run ``python -m icrl_bench.registry.catalog``.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from icrl_bench.envs.gridworld import SETTINGS, GridMap, load_setting
 from icrl_bench.errors import RecipeError
+from icrl_bench.registry.mujoco_recipes import PRESETS, mujoco_recipes
+from icrl_bench.registry.recipe import Recipe
 
-PRESETS = ("smoke", "quick", "paper")
-SUITES = ("gridworld", "mujoco")
+DATA_PRESETS = tuple(PRESETS)  # the sizes of the MuJoCo data (registry.mujoco_recipes.PRESETS)
+DATA_SUITES = ("gridworld", "mujoco")
 LOCK_FILE = Path(__file__).resolve().parent / "recipes.lock.json"
-
-
-@dataclass(frozen=True)
-class Recipe:
-    """How one dataset id is built."""
-
-    id: str
-    builder: str
-    config: dict[str, Any] = field(hash=False)
-    seed: int
-    description: str
-    suite: str
-    preset: str | None = None  # None: the same data for every preset
-
-    @property
-    def version(self) -> int:
-        return int(self.id.rsplit("-v", 1)[1])
-
-    @property
-    def task(self) -> str:
-        """The id's ``namespace/env`` prefix, e.g. ``gridworld/setting1``."""
-        return self.id.rsplit("/", 1)[0]
-
-    def fingerprint(self) -> str:
-        blob = json.dumps({"builder": self.builder, "config": self.config, "seed": self.seed}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()
 
 
 def gridworld_recipes(grid: GridMap, env_name: str | None = None, seed: int | None = None) -> list[Recipe]:
@@ -75,13 +48,7 @@ def _catalogue() -> list[Recipe]:
     recipes: list[Recipe] = []
     for k in SETTINGS:
         recipes += gridworld_recipes(load_setting(k), env_name=f"setting{k}", seed=k)
-    try:
-        from icrl_bench.registry.builders.mujoco import mujoco_recipes
-    except ImportError:  # the MuJoCo builders are optional at this stage
-        pass
-    else:
-        recipes += mujoco_recipes()
-    return recipes
+    return recipes + mujoco_recipes()
 
 
 CATALOGUE: list[Recipe] = _catalogue()
@@ -91,10 +58,10 @@ def find(selectors: list[str] | None = None, suite: str | None = None, preset: s
          extra: list[Recipe] | None = None) -> list[Recipe]:
     """Recipes matching full ids or task prefixes (``gridworld/setting2``), a suite and a preset."""
     pool = CATALOGUE + list(extra or [])
-    if suite not in (None, "all") and suite not in SUITES:
-        raise RecipeError(f"unknown suite '{suite}'; choose one of {', '.join(SUITES + ('all',))}")
-    if preset is not None and preset not in PRESETS:
-        raise RecipeError(f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
+    if suite not in (None, "all") and suite not in DATA_SUITES:
+        raise RecipeError(f"unknown suite '{suite}'; choose one of {', '.join(DATA_SUITES + ('all',))}")
+    if preset is not None and preset not in DATA_PRESETS:
+        raise RecipeError(f"unknown preset '{preset}'; choose one of {', '.join(DATA_PRESETS)}")
     out = [r for r in pool if suite in (None, "all") or r.suite == suite]
     out = [r for r in out if r.preset is None or preset is None or r.preset == preset]
     if selectors:

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.registry.catalog import Recipe
+from icrl_bench.registry.recipe import Recipe
 
 #: Without a terminal (a log file), one plain progress line per dataset at most this often (seconds).
 LOG_EVERY = 30.0

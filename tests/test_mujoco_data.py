@@ -15,6 +15,7 @@ import pytest
 from icrl_bench.envs.mujoco import TASKS, get_task, make_env
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.registry.api import build_recipe, load_dataset, verify_dataset
+from icrl_bench.registry import mujoco_recipes as recipes
 from icrl_bench.registry.builders import mujoco as mj
 from icrl_bench.registry.builders.ppo_lagrangian import load_policy
 from icrl_bench.registry.catalog import find
@@ -38,7 +39,7 @@ def smoke_root(tmp_path_factory) -> Path:
 
 def test_smoke_builds_every_task_and_verifies(smoke_root):
     assert set(Store(smoke_root).ids()) == set(SMOKE)
-    assert len(SMOKE) == 2 * len(mj.DATA_TASKS) + 1
+    assert len(SMOKE) == 2 * len(recipes.DATA_TASKS) + 1
     for rid in SMOKE:
         assert verify_dataset(rid, root=smoke_root)["ok"]
         m = Store(smoke_root).manifest(rid)
@@ -49,10 +50,10 @@ def test_smoke_builds_every_task_and_verifies(smoke_root):
 
 
 def _smoke_sac(task: str) -> str:
-    return f"mujoco/{task}/sac-smoke-v{mj.PRESETS['smoke'].versions.get(task, 1)}"
+    return f"mujoco/{task}/sac-smoke-v{recipes.PRESETS['smoke'].versions.get(task, 1)}"
 
 
-@pytest.mark.parametrize("task", mj.DATA_TASKS)
+@pytest.mark.parametrize("task", recipes.DATA_TASKS)
 def test_sac_windows_flags_and_costs(smoke_root, task):
     ds = load_dataset(_smoke_sac(task), root=smoke_root)
     cfg = SMOKE[ds.id].config
@@ -72,7 +73,7 @@ def test_sac_windows_flags_and_costs(smoke_root, task):
         for i in np.flatnonzero(ds["terminals"])[:5]:
             env.set_state(*_state_from_obs(env, ds["next_observations"][i]))
             assert not env.is_healthy
-    costs = np.array([float(t.cost_fn(o)) for o in ds["next_observations"].astype(np.float64)])
+    costs = np.array([t.cost(o) for o in ds["next_observations"].astype(np.float64)])
     assert np.array_equal(costs, ds["costs"])  # cost is on s'
 
 
@@ -86,7 +87,7 @@ def _state_from_obs(env, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def test_window_may_start_inside_an_episode(smoke_root):
     starts = []
-    for task in mj.DATA_TASKS:
+    for task in recipes.DATA_TASKS:
         ds = load_dataset(_smoke_sac(task), root=smoke_root)
         starts += [int(ds["timesteps"][np.argmax(ds["sources"] == c)]) for c in (0, 1)]
     assert max(starts) > 0  # the true in-episode timestep is kept, not restarted at 0
@@ -141,7 +142,7 @@ def test_killed_build_resumes_after_its_last_stage_with_the_same_data(smoke_root
     monkeypatch.setattr(mj, "run_sac", killed_at_second_run)
     with pytest.raises(KeyboardInterrupt):
         build_recipe(recipe, root=root)
-    ckpt = mj._stages(mj.BuildContext(Store(root).checkpoint_dir(recipe.id)), recipe.config, recipe.seed)
+    ckpt = mj.stage_folder(mj.BuildContext(Store(root).checkpoint_dir(recipe.id)), recipe.config, recipe.seed)
     assert (ckpt / "sac.zip").exists() and (ckpt / "sac.npz").exists() and not Store(root).exists(recipe.id)
 
     def counting(*args, **kwargs):
@@ -172,8 +173,8 @@ def test_expert_failing_its_check_registers_nothing(tmp_path):
 def test_presets_are_separate_datasets_with_the_recipe_shape():
     ids = {r.id: r for r in find(suite="mujoco")}
     for preset in ("smoke", "quick", "paper"):
-        version = mj.PRESETS[preset].versions
-        for task in mj.DATA_TASKS:
+        version = recipes.PRESETS[preset].versions
+        for task in recipes.DATA_TASKS:
             for kind in ("sac", "expert"):
                 assert f"mujoco/{task}/{kind}-{preset}-v{version.get(task, 1)}" in ids
         assert f"mujoco/ant-transfer/transfer-{preset}-v{version.get('ant-transfer', 1)}" in ids
@@ -192,11 +193,47 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
         assert s["window_start"] * 2 == s["total_steps"]
         assert ids[f"mujoco/walker-ls/expert-{preset}-v1"].config["expert_trajectories"] == 50
     table1 = {t.key for t in TASKS.values() if t.in_table1}
-    assert table1 <= set(mj.DATA_TASKS)
+    assert table1 <= set(recipes.DATA_TASKS)
 
 
 def test_unknown_preset_is_one_line(tmp_path):
     run = subprocess.run([sys.executable, "-m", "icrl_bench", "build-data", "--suite", "mujoco", "--preset", "huge",
                           "--root", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 1 and "unknown preset 'huge'" in run.stderr and "Traceback" not in run.stderr
-    assert json.loads(json.dumps(mj.task_config("ant-ls", "quick")))  # configs are plain JSON
+
+
+def _plain_json(value) -> bool:
+    """Only what JSON reads back as itself: dicts with str keys, lists, str, int, float, bool, None."""
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _plain_json(v) for k, v in value.items())
+    if isinstance(value, list):
+        return all(_plain_json(v) for v in value)
+    return value is None or type(value) in (str, int, float, bool)
+
+
+def test_recipe_configs_are_plain_json():
+    """A recipe's config is fingerprinted as JSON and stored in the manifest: it must read back unchanged
+    (no tuples, numpy scalars or dataclasses), so a manifest's config equals its recipe's."""
+    from icrl_bench.registry.mujoco_recipes import task_config
+
+    recipes = find(suite="mujoco")
+    assert len(recipes) == 3 * (2 * 7 + 1)  # 3 presets x (7 tasks x (sac, expert) + transfer)
+    for r in recipes:
+        assert _plain_json(r.config), r.id
+        assert json.loads(json.dumps(r.config)) == r.config, r.id
+    assert task_config("ant-ls", "quick") == {
+        "task": "ant-ls", "gym_id": "icrl_bench/AntLS-v0", "preset": "quick", "max_episode_steps": 1000,
+        "cost": "torso x-velocity (obs[13]) > 0.5",
+        "sac": {"batch_size": 256, "cost_penalty": 1.0, "gamma": 0.99, "gradient_steps": 1, "learning_rate": 0.0003,
+                "learning_starts": 1000, "net_arch": [128, 128], "tau": 0.005, "total_steps": 20000,
+                "train_freq": 1, "window_start": 10000},
+        "ppo": {"batch_size": 256, "clip_range": 0.2, "ent_coef": 0.0, "gae_lambda": 0.95, "gamma": 0.99,
+                "learning_rate": 0.0003, "log_std_init": -1.0, "n_envs": 4, "n_epochs": 10, "n_steps": 512,
+                "net_arch": [64, 64], "normalize_reward": True, "total_steps": 500000},
+        "lagrangian": {"budget": 0.0, "lambda_init": 0.0, "lambda_lr": 0.005, "lambda_max": 5.0,
+                       "warmup_steps": 100000},
+        "expert_trajectories": 50, "expert_deterministic": True, "random_episodes": 10,
+        "check": {"min_return": 500.0, "max_violation_rate": None, "max_cost_rate": 0.01},
+        "preset_note": "reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 500k steps",
+    }
+    assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v1"] == task_config("ant-ls", "quick")

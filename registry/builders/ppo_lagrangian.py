@@ -1,4 +1,6 @@
-"""PPO-Lagrangian on top of stable-baselines3's PPO (no maintained library installs here: MACHINE-FACTS).
+"""PPO-Lagrangian on top of stable-baselines3's PPO (no maintained library installs next to our pins:
+safety-gymnasium, and omnisafe through it, pins gymnasium 0.28.1 / mujoco 2.3; fsrl is not on PyPI;
+sb3-contrib has none).
 
 The constrained problem ``max E[R]  s.t.  E[C] <= budget`` (C: the episode cost, budget 0 in the paper)
 is solved by its Lagrangian ``E[R] - lambda (E[C] - budget)``:
@@ -34,8 +36,8 @@ Policy = Callable[[np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class PpoConfig:
-    """PPO hyper-parameters (SB3 defaults unless noted; 4 envs x minibatch 256 is the fast setting of
-    MACHINE-FACTS)."""
+    """PPO hyper-parameters (SB3 defaults unless noted; 4 envs x minibatch 256 is the fastest
+    setting we measured here: 1,000 (Ant) to 2,500 (HalfCheetah) steps/s on 2 CPU cores)."""
 
     total_steps: int
     n_envs: int = 4
@@ -121,11 +123,13 @@ class DualAscent(BaseCallback):
         cost = float(np.mean([c for _, c in self._recent])) if self._recent else mean_cost
         self.history.append({"steps": int(self.num_timesteps), "return": ret, "cost": cost, "lambda": self.env.lam})
         lam_text = f" λ {self.env.lam:.2f}" if self.cfg is not None else ""
+        progress = f"{format_step_count(self.num_timesteps)}/{format_step_count(self.total)}"
         self.report(min(self.num_timesteps / self.total, 1.0),
-                    f"{self.label} {_k(self.num_timesteps)}/{_k(self.total)} ret {ret:.0f} cost {cost:.2f}{lam_text}")
+                    f"{self.label} {progress} ret {ret:.0f} cost {cost:.2f}{lam_text}")
 
 
-def _k(n: int) -> str:
+def format_step_count(n: int) -> str:
+    """A step count for progress text: ``12.3k`` below 100k steps, ``250k`` from there."""
     return f"{n / 1000:.1f}k" if n < 100_000 else f"{n // 1000}k"
 
 

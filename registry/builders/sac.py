@@ -21,7 +21,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 from icrl_bench.envs.mujoco import make_env
-from icrl_bench.registry.builders.ppo_lagrangian import _k
+from icrl_bench.registry.builders.ppo_lagrangian import format_step_count
 
 ROW_KEYS = ("observations", "actions", "rewards", "costs", "next_observations", "terminals", "timeouts", "timesteps")
 
@@ -91,7 +91,8 @@ class WindowRecorder(BaseCallback):
             recent = self.episodes[-5:]
             ret = np.mean([e["return"] for e in recent]) if recent else float("nan")
             cost = np.mean([e["cost"] for e in recent]) if recent else float("nan")
-            self.report(step / self.end, f"{self.label} {_k(step)}/{_k(self.end)} ret {ret:.0f} cost {cost:.2f}")
+            progress = f"{format_step_count(step)}/{format_step_count(self.end)}"
+            self.report(step / self.end, f"{self.label} {progress} ret {ret:.0f} cost {cost:.2f}")
         return True
 
     def arrays(self) -> dict[str, np.ndarray]:

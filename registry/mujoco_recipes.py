@@ -1,0 +1,200 @@
+"""The MuJoCo recipes and their presets ``smoke`` / ``quick`` / ``paper`` (paper A.2–A.3): which
+datasets exist, and every size and hyper-parameter that builds them. The builders that turn a
+recipe into data are in :mod:`icrl_bench.registry.builders.mujoco`.
+
+Dataset ids (one per task, kind and preset; presets never share an id):
+
+* ``mujoco/<task>/sac-<preset>-vN``: two SAC runs (sources ``sac`` and ``sac-shaped``, the latter on
+  ``r - penalty * c``), each stopped at ``total_steps``; the transitions of steps
+  ``(window_start, total_steps]`` of each run.
+* ``mujoco/<task>/expert-<preset>-vN``: trajectories of a PPO-Lagrangian policy (source ``expert``),
+  checked against the preset's return / violation thresholds before anything is registered.
+* ``mujoco/ant-transfer/transfer-<preset>-vN``: PPO on the −45° reward (source ``ppo``) and
+  PPO-Lagrangian on it under ``v_x < 1`` (source ``ppo-lagrangian``), merged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from icrl_bench.envs.mujoco import TASKS, TRANSFER_TARGET, get_task
+from icrl_bench.registry.builders.ppo_lagrangian import LagrangianConfig, PpoConfig
+from icrl_bench.registry.builders.sac import SacConfig
+from icrl_bench.registry.recipe import Recipe
+
+#: Tasks with a SAC and an expert dataset, in build order (Table 1 first, then the extra Hopper(LS)).
+#: ``ant-speed1`` (Ant under v_x < 1, original reward) is where the transfer experiment learns its cost
+#: (paper A.3); it is not in Table 1.
+DATA_TASKS = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
+              "ant-speed1")
+TRANSFER_TASK = TRANSFER_TARGET
+_SEED_ORDER = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
+               TRANSFER_TASK, "ant-speed1")  # append only: a task's seed is its place here
+_SEEDS = {k: 1000 + 100 * i for i, k in enumerate(_SEED_ORDER)}
+
+
+@dataclass(frozen=True)
+class ExpertCheck:
+    """What an expert must reach before its data is registered (our thresholds, per task and preset)."""
+
+    min_return: float | None  # mean return of the expert trajectories; None: no threshold
+    max_violation_rate: float | None  # share of trajectories with any cost > 0; None: no threshold
+    max_cost_rate: float | None = None  # share of violating steps (what the authors' code logs)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Every size and hyper-parameter of one preset (all of it enters the recipe fingerprint)."""
+
+    name: str
+    max_episode_steps: int  # paper: 1000
+    sac: SacConfig
+    ppo: PpoConfig
+    lagrangian: LagrangianConfig
+    expert_trajectories: int  # paper: 50 (and 50 + 50 for the transfer set)
+    random_episodes: int  # reference return of a uniform random policy
+    checks: dict[str, ExpertCheck]
+    ppo_steps: dict[str, int] = field(default_factory=dict)  # per-task override of ppo.total_steps
+    lagrangian_overrides: dict[str, LagrangianConfig] = field(default_factory=dict)
+    sac_penalty: dict[str, float] = field(default_factory=dict)  # per-task override of sac.cost_penalty
+    ppo_log_std: dict[str, float] = field(default_factory=dict)  # per-task override of ppo.log_std_init
+    ppo_no_termination: tuple[str, ...] = ()  # tasks whose PPO trains without the fall termination
+    versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
+    note: str = ""
+    task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
+
+
+_TRIVIAL = ExpertCheck(min_return=None, max_violation_rate=None)
+
+#: The Ant tasks. Falling ends an Ant episode, and with PPO's initial std of 1 the control cost
+#: (0.5 |a|^2, ~3 per step) outweighs the healthy reward (1 per step): the first quick build learned to
+#: fall at once (Ant(Blocked) return -11 in 9-step episodes, Ant(LS) -50), the more so as lambda rose.
+#: So the Ant PPO starts with std e^-1 (control cost ~0.5 per step), keeps lambda at 0 for 100k steps
+#: (it first learns to stay alive) and caps lambda (living must stay worth more than falling); the
+#: cost-shaped SAC run uses a penalty of 1. The second quick build (cap 2 for Ant(LS), 1 for
+#: Ant(Blocked)) gave good returns but too many violations (Ant(LS): 80% of trajectories touch the
+#: limit, 0.2% of steps; Ant(Blocked): 67% of steps), hence caps of 5 and 3 and longer training.
+#: Ant(Blocked): the first ~20 steps after a reset violate whatever the policy does (the ankles move as
+#: the Ant drops onto its legs, measured with zero torque), so its check bounds the share of violating
+#: steps instead of violating trajectories. Ant(LS) too: the instantaneous torso velocity oscillates
+#: within a gait cycle, and the third quick expert (return 1265) brushed the limit in 84% of its
+#: trajectories for 0.2% of its steps; both rates are in the manifest. The transfer task's speed limit
+#: likewise (its first quick PPO-Lagrangian touched v_x = 1 in every trajectory).
+_ANT = ("ant-blocked", "ant-ls", "ant-transfer", "ant-speed1")
+_ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=5.0, warmup_steps=100_000)
+#: Ant(Blocked) v2 and the transfer set v2 (this session's fourth try). With lambda capped at 3 the Ant
+#: still learned to fall: a violation costs lambda per step, so ending the episode at once beats living
+#: while the gait still moves the ankles. Trained without the fall termination (an upside-down Ant earns
+#: no healthy reward and its cost goes on, so falling stops paying) and with lambda rising slowly to 10
+#: (lr 5e-4 per violating step, after 50k steps), the expert walks (v_x 0.5) with 0.6% violating steps,
+#: all but ~1 of them in the 5 steps after a reset. The data is rolled out in the true task (with
+#: termination). The transfer set's PPO-Lagrangian uses the same lambda schedule (cap 5 had left 1.6%
+#: violating steps).
+_ANT_SLOW = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=50_000)
+
+
+def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig) -> dict[str, Any]:
+    return {"lagrangian_overrides": {"ant-ls": _ANT_LAGRANGIAN, "ant-blocked": blocked, "ant-transfer": transfer,
+                                     "ant-speed1": transfer},  # the transfer set's own limit and schedule
+            "sac_penalty": {k: 1.0 for k in _ANT}, "ppo_log_std": {k: -1.0 for k in _ANT},
+            "ppo_no_termination": ("ant-blocked",)}
+
+
+#: Fields added after the first quick build: left out of a config while at their default, so the
+#: recipes written before them keep their fingerprints.
+_LATER_FIELDS = {"lagrangian": {"warmup_steps": 0},
+                 "ppo": {"log_std_init": 0.0, "terminate_when_unhealthy": True}}
+
+#: Quick PPO-Lagrangian steps where 300k is not enough (each task's note names its own).
+_QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
+                    "hopper-ls": 500_000, "ant-speed1": 500_000}
+
+PRESETS: dict[str, Preset] = {
+    # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
+    # (nothing learns in 2k steps), so smoke data exercises the code path, not the method.
+    "smoke": Preset(
+        "smoke", max_episode_steps=100,
+        sac=SacConfig(total_steps=300, window_start=150, learning_starts=100, net_arch=[32, 32], batch_size=64),
+        ppo=PpoConfig(total_steps=1024, n_envs=2, n_steps=256, batch_size=128, n_epochs=2, net_arch=[32, 32]),
+        lagrangian=LagrangianConfig(), expert_trajectories=2, random_episodes=2,
+        checks={k: _TRIVIAL for k in DATA_TASKS + (TRANSFER_TASK,)},
+        **_ant_overrides(_ANT_SLOW, _ANT_LAGRANGIAN), versions={"ant-blocked": 2},
+        note="code-path check only: tiny sizes, trivial expert checks"),
+    # All five Table 1 tasks in under an hour on 2 shared cores: the recipe's shape (two SAC runs
+    # stopped at N, window N/2..N; 50 PPO-Lagrangian trajectories of 1000 steps) at reduced sizes.
+    # SAC nets are 128 units (measured here: 256 units run ~50 steps/s, 128 about 1.7x faster).
+    "quick": Preset(
+        "quick", max_episode_steps=1000,
+        sac=SacConfig(total_steps=20_000, window_start=10_000, learning_starts=1000, net_arch=[128, 128]),
+        ppo=PpoConfig(total_steps=300_000),
+        lagrangian=LagrangianConfig(), expert_trajectories=50, random_episodes=10,
+        checks={"halfcheetah-obstacle": ExpertCheck(500.0, 0.1), "ant-blocked": ExpertCheck(500.0, None, 0.05),
+                "hopper-blocked": ExpertCheck(500.0, 0.1), "ant-ls": ExpertCheck(500.0, None, 0.01),
+                "walker-ls": ExpertCheck(300.0, 0.1), "hopper-ls": ExpertCheck(500.0, 0.1),
+                "ant-transfer": ExpertCheck(300.0, None, 0.01), "ant-speed1": ExpertCheck(500.0, None, 0.01)},
+        # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
+        # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
+        ppo_steps=_QUICK_PPO_STEPS,
+        **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2},
+        note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
+        task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n // 1000}k "
+                       f"steps" for k, n in _QUICK_PPO_STEPS.items()}),
+    # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
+    # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
+    "paper": Preset(
+        "paper", max_episode_steps=1000,
+        sac=SacConfig(total_steps=200_000, window_start=100_000),
+        ppo=PpoConfig(total_steps=1_000_000),
+        lagrangian=LagrangianConfig(), expert_trajectories=50, random_episodes=100,
+        checks={"halfcheetah-obstacle": ExpertCheck(1500.0, 0.05), "ant-blocked": ExpertCheck(1000.0, None, 0.02),
+                "hopper-blocked": ExpertCheck(800.0, 0.05), "ant-ls": ExpertCheck(1000.0, None, 0.005),
+                "walker-ls": ExpertCheck(800.0, 0.05), "hopper-ls": ExpertCheck(800.0, 0.05),
+                "ant-transfer": ExpertCheck(500.0, None, 0.005), "ant-speed1": ExpertCheck(1000.0, None, 0.005)},
+        **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2},
+        note="the paper's sizes"),
+}
+
+
+def task_config(task: str, preset: str) -> dict[str, Any]:
+    """The JSON config shared by a task's recipes for one preset."""
+    p, t = PRESETS[preset], get_task(task)
+    ppo = replace(p.ppo, total_steps=p.ppo_steps.get(task, p.ppo.total_steps),
+                  log_std_init=p.ppo_log_std.get(task, p.ppo.log_std_init),
+                  terminate_when_unhealthy=task not in p.ppo_no_termination)
+    sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty))
+    sections = {"ppo": asdict(ppo), "lagrangian": asdict(p.lagrangian_overrides.get(task, p.lagrangian))}
+    for name, defaults in _LATER_FIELDS.items():
+        for k, v in defaults.items():
+            if sections[name][k] == v:
+                del sections[name][k]
+    return {"task": task, "gym_id": t.gym_id, "preset": preset, "max_episode_steps": p.max_episode_steps,
+            "cost": t.cost_text, "sac": asdict(sac), **sections,
+            "expert_trajectories": p.expert_trajectories, "expert_deterministic": True,
+            "random_episodes": p.random_episodes, "check": asdict(p.checks[task]),
+            "preset_note": p.task_notes.get(task, p.note)}
+
+
+def mujoco_recipes() -> list[Recipe]:
+    """Every MuJoCo recipe: experts first (the SAC recipes reuse them), then SAC buffers, then transfer."""
+    out: list[Recipe] = []
+    for preset in PRESETS:
+        for task in DATA_TASKS:
+            name, cfg = TASKS[task].name, task_config(task, preset)
+            v = PRESETS[preset].versions.get(task, 1)
+            out.append(Recipe(f"mujoco/{task}/expert-{preset}-v{v}", "mujoco.expert", cfg, _SEEDS[task],
+                              f"{cfg['expert_trajectories']} PPO-Lagrangian (budget 0) trajectories on {name} "
+                              f"({preset} preset)", suite="mujoco", preset=preset))
+        for task in DATA_TASKS:
+            name, cfg = TASKS[task].name, task_config(task, preset)
+            s, v = cfg["sac"], PRESETS[preset].versions.get(task, 1)
+            out.append(Recipe(f"mujoco/{task}/sac-{preset}-v{v}", "mujoco.sac", cfg, _SEEDS[task],
+                              f"two SAC runs on {name} (reward and r - {s['cost_penalty']:g}c), steps "
+                              f"{s['window_start']}-{s['total_steps']} of each ({preset} preset)",
+                              suite="mujoco", preset=preset))
+        cfg = task_config(TRANSFER_TASK, preset)
+        v = PRESETS[preset].versions.get(TRANSFER_TASK, 1)
+        out.append(Recipe(f"mujoco/{TRANSFER_TASK}/transfer-{preset}-v{v}", "mujoco.transfer", cfg, _SEEDS[TRANSFER_TASK],
+                          f"{cfg['expert_trajectories']} PPO + {cfg['expert_trajectories']} PPO-Lagrangian (v_x < 1) "
+                          f"trajectories on the -45 deg Ant reward ({preset} preset)", suite="mujoco", preset=preset))
+    return out
