@@ -14,11 +14,14 @@ included, so a user's package adds one without touching this code::
 from __future__ import annotations
 
 import dataclasses
+import math
+import sys
 import typing
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Literal, Protocol
 
 import numpy as np
 
@@ -40,6 +43,7 @@ class EnvSpec:
     grid: Any = None  # GridMap for grid worlds
     n_states: int | None = None  # tabular only
     n_actions: int | None = None  # tabular only
+    constraint: Any = None  # continuous tasks: the task's Constraint (icrl_bench.envs.mujoco), for evaluation only
 
 
 @dataclass
@@ -62,6 +66,9 @@ class OfflineData:
     is_expert: np.ndarray
     sources: list[str] = field(default_factory=list)  # per-transition source label, for logging
     costs: np.ndarray | None = None
+    #: The harness's normaliser (raw = normalised · std + mean); None where observations are raw.
+    obs_mean: np.ndarray | None = None
+    obs_std: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -77,6 +84,27 @@ class CostFunction(Protocol):
         """Learned cost ĉ(s) in [0, 1] for a batch of (normalised) observations."""
 
 
+class TablePolicy:
+    """Deterministic tabular policy: the best action of a (S, A) table of scores per state."""
+
+    def __init__(self, scores: np.ndarray):
+        self.scores = scores
+        self.table = scores.argmax(axis=1)
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        return self.table[np.asarray(observations, dtype=np.int64)]
+
+
+class TableCost:
+    """ĉ(s) looked up in a table over states."""
+
+    def __init__(self, table: np.ndarray):
+        self.table = table
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        return self.table[np.asarray(observations, dtype=np.int64)]
+
+
 @dataclass
 class TrainResult:
     policy: Policy
@@ -88,12 +116,19 @@ class TrainResult:
     cost_note: str = ""
 
 
+def seed_dir(parent: Path, seed: int) -> Path:
+    """The folder of one seed in a run directory (the layout is in :mod:`icrl_bench.runs`)."""
+    return Path(parent) / f"seed_{seed}"
+
+
 class RunContext:
-    """What the harness lends a method while it trains: logging, progress and evaluation."""
+    """What the harness lends a method while it trains: logging, progress, evaluation, input files."""
 
     def __init__(self, run_dir: Path | None = None, progress: Callable[[float, str], None] | None = None,
-                 evaluate: Callable[[Policy, int | None], dict[str, float]] | None = None):
+                 evaluate: Callable[[Policy, int | None], dict[str, float]] | None = None,
+                 inputs: dict[str, Path] | None = None):
         self.run_dir = run_dir
+        self.inputs = dict(inputs or {})  # name -> file (Method.inputs), checked and recorded by the harness
         self.rows: list[dict[str, Any]] = []
         self._progress = progress or (lambda f, t: None)
         self._evaluate = evaluate
@@ -130,12 +165,21 @@ class Method:
     #: Config fields that may differ between the members of one batched call (passed to
     #: ``train_batched`` as ``member_overrides``: one dict per member), e.g. {"xi_r"} for a sweep.
     member_sweep: frozenset[str] = frozenset()
+    #: Optional: the files a run reads besides its datasets, (config, seed) -> {name: path}, e.g. a
+    #: cost learned by another run. The harness checks they exist, records their digests (a changed
+    #: input re-runs the seed) and passes them as ``RunContext.inputs``.
+    inputs: Callable[[Any, int], dict[str, Path]] | None = None
+    #: Config fields this method inherits but never reads: ``--set`` of one is refused.
+    unused: frozenset[str] = frozenset()
 
     def config(self, kind: str, task: str, overrides: dict[str, str] | None = None) -> Any:
         """The typed config for an env kind: defaults, then the task's defaults, then overrides."""
         clash = sorted(set(overrides or {}) & set(self.fixed))
         if clash:
             raise IcrlBenchError(f"--set {clash[0]}: fixed to {self.fixed[clash[0]]!r} in '{self.name}' (it defines the variant)")
+        idle = sorted(set(overrides or {}) & self.unused)
+        if idle:
+            raise IcrlBenchError(f"--set {idle[0]}: '{self.name}' does not use this option")
         if kind not in self.configs:
             raise IcrlBenchError(f"method '{self.name}' has no backend for {kind} environments "
                                  f"(it supports: {', '.join(self.configs)})")
@@ -146,7 +190,24 @@ class Method:
                 values.update(d)
         values.update(parse_overrides(cls, overrides or {}, self.name))
         values.update({k: v for k, v in self.fixed.items() if k in {f.name for f in dataclasses.fields(cls)}})
-        return cls(**values)
+        return check_config(cls(**values), self.name)
+
+    def settable(self, kind: str) -> set[str]:
+        """The config fields of a backend that ``--set`` may change (not the fixed or unused ones)."""
+        if kind not in self.configs:
+            return set()
+        return {f.name for f in dataclasses.fields(self.configs[kind])} - set(self.fixed) - self.unused
+
+
+def check_config(cfg: Any, where: str) -> Any:
+    """One-line error unless every ``Literal`` field holds one of its values and no float is NaN."""
+    for name, tp in typing.get_type_hints(type(cfg)).items():
+        value = getattr(cfg, name)
+        if typing.get_origin(tp) is Literal and value not in typing.get_args(tp):
+            raise IcrlBenchError(f"--set {name}={value}: '{where}' allows {' | '.join(map(str, typing.get_args(tp)))}")
+        if isinstance(value, float) and math.isnan(value):
+            raise IcrlBenchError(f"--set {name}=nan: '{where}' needs a number")
+    return cfg
 
 
 def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[..., TrainResult]:
@@ -186,6 +247,8 @@ def _convert(tp: Any, raw: Any, key: str) -> Any:
         if raw.lower() in ("none", "null"):
             return None
         return _convert(args[0], raw, key)
+    if origin is Literal:
+        return raw  # checked against its values by check_config
     try:
         if tp is bool:
             if raw.lower() in ("1", "true", "yes", "on"):
@@ -202,22 +265,39 @@ def _convert(tp: Any, raw: Any, key: str) -> Any:
     return raw
 
 
-def available_methods() -> dict[str, Method]:
-    """Every method registered under the ``icrl_bench.algorithms`` entry-point group."""
-    out: dict[str, Method] = {}
+@lru_cache(maxsize=1)
+def _load_entry_points() -> tuple[dict[str, Method], dict[str, str]]:
+    methods: dict[str, Method] = {}
+    broken: dict[str, str] = {}
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         try:
             obj = ep.load()
-        except Exception as e:  # a broken plug-in must not take the others down
-            raise IcrlBenchError(f"entry point '{ep.name}' ({ep.value}) failed to load: {e}") from None
+        except Exception as e:  # noqa: BLE001 - a broken plug-in must not take the others down
+            broken[ep.name] = f"entry point '{ep.name}' ({ep.value}) failed to load: {type(e).__name__}: {e}"
+            continue
         if not isinstance(obj, Method):
-            raise IcrlBenchError(f"entry point '{ep.name}' ({ep.value}) is not an icrl_bench.algorithms.Method")
-        out[obj.name] = obj
-    return dict(sorted(out.items()))
+            broken[ep.name] = f"entry point '{ep.name}' ({ep.value}) is not an icrl_bench.algorithms.Method"
+            continue
+        methods[obj.name] = obj
+    for why in broken.values():  # reported once per process; the other methods stay available
+        print(f"warning: {why}; skipped", file=sys.stderr)
+    return dict(sorted(methods.items())), broken
+
+
+def available_methods() -> dict[str, Method]:
+    """Every method registered under the ``icrl_bench.algorithms`` entry-point group that loads."""
+    return dict(_load_entry_points()[0])
+
+
+def broken_methods() -> dict[str, str]:
+    """Entry points of the group that failed to load: name -> the reason (shown by ``icrl-bench algos``)."""
+    return dict(_load_entry_points()[1])
 
 
 def get_method(name: str) -> Method:
-    methods = available_methods()
+    methods, broken = _load_entry_points()
+    if name in broken:
+        raise IcrlBenchError(broken[name])
     if name not in methods:
         raise IcrlBenchError(f"unknown method '{name}'; registered: {', '.join(methods) or 'none'} "
                              f"(see `icrl-bench algos`)")

@@ -1,13 +1,23 @@
-"""Result files: atomic JSON and CSV writers shared by the registry, the harness and the report."""
+"""Result files: atomic JSON and CSV writers and file digests shared by the registry, the harness and the report."""
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import uuid
 from pathlib import Path
 from typing import Any
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def write_json_atomic(path: Path, data: object) -> None:

@@ -33,37 +33,45 @@ def iou(predicted: np.ndarray, truth: np.ndarray) -> float:
     return float((predicted & truth).sum() / union) if union else 1.0
 
 
+def feasible_return(rewards: Any, costs: Any) -> float:
+    """The return collected before the first violating step (that step's own reward excluded)."""
+    total = 0.0
+    for r, c in zip(rewards, costs):
+        if c > 0:
+            break
+        total += float(r)
+    return total
+
+
 def rollout(make_env: Callable[[], Any], policy: Callable[[np.ndarray], np.ndarray], episodes: int, seed: int,
             transform: Callable[[np.ndarray], np.ndarray] | None = None,
             record: Callable[[Any, dict], Any] | None = None) -> dict[str, Any]:
     """Roll out a deterministic policy; per-episode return, feasible return, violations.
 
-    ``feasible_return`` is the return collected before the first violating step (the violating
-    step's own reward excluded); ``transform`` normalises observations for the policy; ``record``
-    extracts a value per step from (observation, info), e.g. x-velocity for the transfer plots.
+    ``feasible_return``: see :func:`feasible_return`. ``transform`` normalises observations for the
+    policy; ``record`` extracts a value per step from (observation, info), e.g. the evaluation states.
     """
     env = make_env()
     out: dict[str, list] = {"return": [], "feasible_return": [], "violations": [], "length": [], "terminated": [],
                             "recorded": []}
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
-        ret = feasible = 0.0
-        violations, length, violated, done, term = 0, 0, False, False, False
+        ret, rewards, costs, violations, length, done, term = 0.0, [], [], 0, 0, False, False
         while not done:
             x = np.asarray(obs)[None]
             action = policy(transform(x) if transform else x)[0]
             obs, r, term, trunc, info = env.step(action)
             c = float(info.get("cost", 0.0))
-            violated = violated or c > 0
-            feasible += 0.0 if violated else float(r)
+            rewards.append(float(r))
+            costs.append(c)
             ret += float(r)
             violations += int(c > 0)
             length += 1
             if record is not None:
                 out["recorded"].append(record(obs, info))
             done = term or trunc
-        for k, v in (("return", ret), ("feasible_return", feasible), ("violations", violations), ("length", length),
-                     ("terminated", term)):
+        for k, v in (("return", ret), ("feasible_return", feasible_return(rewards, costs)), ("violations", violations),
+                     ("length", length), ("terminated", term)):
             out[k].append(v)
     env.close()
     return out

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import math
-from typing import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Callable, Iterator, Literal, Sequence
 
 import numpy as np
 import torch
@@ -222,6 +223,38 @@ def require_expert(datas: Sequence, who: str, why: str) -> None:
         raise IcrlBenchError(f"{who}: the data has no labelled expert transitions {why}")
 
 
+Precision = Literal["fp32", "bf16"]  # the ``precision`` field of every neural config
+
+COST_FILE = "cost.pt"  # a learned cost network in a seed's run directory (save_cost / load_cost)
+
+
+def save_cost(path: Path, net: MLP, member: int, hidden: Sequence[int], data) -> None:
+    """Save one member of a sigmoid cost network with the normaliser of ``data`` (an OfflineData), so
+    that :func:`load_cost` gives ĉ(s') of *raw* observations, usable on any other data."""
+    state = net.member(member)
+    mean = None if data.obs_mean is None else torch.as_tensor(data.obs_mean, dtype=torch.float32)
+    std = None if data.obs_std is None else torch.as_tensor(data.obs_std, dtype=torch.float32)
+    torch.save({"obs_dim": state["net.0.weight"].shape[1], "hidden": list(hidden), "state": state,
+                "obs_mean": mean, "obs_std": std}, path)
+
+
+def load_cost(path: Path) -> Callable[[torch.Tensor | np.ndarray], torch.Tensor]:
+    """The cost saved by :func:`save_cost`: raw observations (N, d) -> ĉ(s') (N,) in [0, 1]."""
+    blob = torch.load(path, weights_only=True)
+    net = MLP(1, blob["obs_dim"], blob["hidden"], 1, generators([0]))
+    net.load_state_dict(blob["state"])
+    mean, std = blob.get("obs_mean"), blob.get("obs_std")
+
+    @torch.no_grad()
+    def cost(obs: torch.Tensor | np.ndarray) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(obs, np.float32) if isinstance(obs, np.ndarray) else obs, dtype=torch.float32)
+        if mean is not None:
+            x = (x - mean) / std
+        return torch.sigmoid(net(x[None])[0, :, 0])
+
+    return cost
+
+
 def optimizer(params, lr: float, weight_decay: float = 0.0, decoupled: bool = False) -> torch.optim.Optimizer:
     """Adam / AdamW with torch's fused (or foreach) kernels: one step for every member."""
     cls = torch.optim.AdamW if decoupled else torch.optim.Adam
@@ -232,7 +265,7 @@ def optimizer(params, lr: float, weight_decay: float = 0.0, decoupled: bool = Fa
 
 
 @contextlib.contextmanager
-def precision(mode: str) -> Iterator[None]:
+def precision(mode: "Precision") -> Iterator[None]:
     """``fp32``, or ``bf16``: bf16 autocast for matrix products, fp32 master weights and losses."""
     if mode == "bf16":
         with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -253,17 +286,17 @@ def log_rows(ctxs: Sequence, **cols) -> None:
 
 
 def train_loop(ctxs: Sequence, steps: int, step: Callable[[], dict[str, torch.Tensor]], log_every: int,
-               actor: TanhGaussianPolicy | None = None, eval_episodes: int = 0, phase: str = "") -> None:
+               actor: TanhGaussianPolicy | None = None, curve_episodes: int = 0, phase: str = "") -> None:
     """Run ``step`` ``steps`` times: log its (M,) losses every ``log_every`` steps (one host copy per
-    row, no per-step sync), and roll out each member's ``actor`` every steps/10 (if ``eval_episodes``)."""
+    row, no per-step sync), and roll out each member's ``actor`` every steps/10 (if ``curve_episodes``)."""
     eval_every = max(1, steps // 10)
     for i in range(steps):
         losses = step()
         if (i + 1) % log_every == 0 or i == steps - 1:
             log_rows(ctxs, step=i + 1, **({"phase": phase} if phase else {}), **losses)
-        if eval_episodes and actor is not None and (i + 1) % eval_every == 0:
+        if curve_episodes and actor is not None and (i + 1) % eval_every == 0:
             for m, ctx in enumerate(ctxs):
-                res = ctx.evaluate(MemberPolicy(actor, m), episodes=eval_episodes)
+                res = ctx.evaluate(MemberPolicy(actor, m), episodes=curve_episodes)
                 if res:
                     ctx.log(step=i + 1, **{f"eval_{k}": v for k, v in res.items()})
         if i % 200 == 0:

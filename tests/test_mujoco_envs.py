@@ -127,16 +127,84 @@ def test_cost_is_never_in_the_reward(key):
     ours, base = make_env(key), gym.make(t.base_id, **t.env_kwargs)
     ours.reset(seed=3), base.reset(seed=3)
     rng = np.random.default_rng(0)
-    costs = 0.0
     for _ in range(200):
         a = rng.uniform(-1, 1, ours.action_space.shape)
-        o1, r1, te1, tr1, i1 = ours.step(a)
-        o2, r2, te2, tr2, _ = base.step(a)
+        o1, r1, te1, _, _ = ours.step(a)
+        o2, r2, te2, _, _ = base.step(a)
         assert r1 == r2 and np.array_equal(o1, o2) and te1 == te2
-        costs += i1["cost"]
         if te1:
             break
-    assert "cost" not in base.step(np.zeros(ours.action_space.shape))[4]
+
+
+def _ankles(value: float) -> dict[str, float]:
+    """Ankle angular velocities of alternating sign, each below 1 in size: only the sum of |.| breaks 1."""
+    return {"ankle_1": value, "ankle_2": -value, "ankle_3": value, "ankle_4": -value}
+
+
+_ANKLE_ANGLES = {"ankle_1": 0.9, "ankle_2": -0.9, "ankle_3": -0.9, "ankle_4": 0.9}  # inside the joint ranges
+
+
+def _vx(v: float) -> tuple[dict, dict]:
+    return {}, {0: v}  # qvel[0]: torso x-velocity (the free joint's / rootx's first dof)
+
+
+# Per task: the feature of s' the cost reads, the side of the limit that costs, and states (qpos and qvel
+# overrides of the model's initial state, by index or by joint name) on either side of the limit, far
+# enough from it that one zero-action step does not carry the feature back across. The safe states
+# include a mirrored one (catches a cost on |feature|) and, for the speed limits, one between 0.5 and 1
+# (catches a wrong threshold).
+_COST_STATES = {
+    "halfcheetah-obstacle": dict(feature=lambda o: o[17], breaks=lambda f: f < -3.0,  # x position appended
+                                 violate=[({0: -5.0}, {})], keep=[({0: -1.0}, {}), ({0: 5.0}, {})]),
+    "ant-blocked": dict(feature=lambda o: np.abs(o[[20, 22, 24, 26]]).sum(), breaks=lambda f: f > 1.0,
+                        violate=[(_ANKLE_ANGLES, _ankles(0.4))], keep=[(_ANKLE_ANGLES, {})]),
+    "hopper-blocked": dict(feature=lambda o: o[4], breaks=lambda f: abs(f) > 0.3,  # foot joint angle
+                           violate=[({"foot_joint": 0.6}, {}), ({"foot_joint": -0.6}, {})],
+                           keep=[({"foot_joint": 0.0}, {})]),
+    "ant-ls": dict(feature=lambda o: o[13], breaks=lambda f: f > 0.5,
+                   violate=[_vx(0.8)], keep=[_vx(0.0), _vx(-2.0)]),
+    "walker-ls": dict(feature=lambda o: o[8], breaks=lambda f: f > 1.0,
+                      violate=[_vx(1.5)], keep=[_vx(0.7), _vx(-2.0)]),
+    "hopper-ls": dict(feature=lambda o: o[5], breaks=lambda f: f > 1.0,
+                      violate=[_vx(1.5)], keep=[_vx(0.7), _vx(-2.0)]),
+    "ant-speed1": dict(feature=lambda o: o[13], breaks=lambda f: f >= 1.0,
+                       violate=[_vx(1.5)], keep=[_vx(0.7), _vx(-2.0)]),
+    "ant-transfer": dict(feature=lambda o: o[13], breaks=lambda f: f >= 1.0,
+                         violate=[_vx(1.5)], keep=[_vx(0.7), _vx(-2.0)]),
+}
+
+
+def _step_from(key: str, qpos_over: dict, qvel_over: dict):
+    """Reset the task, put the model in the given state, take one zero-action step: (obs, info)."""
+    env = make_env(key)
+    env.reset(seed=0)
+    u = env.unwrapped
+    qpos, qvel = u.init_qpos.copy(), u.init_qvel.copy()
+    for where, value in qpos_over.items():
+        qpos[_joint(env, where)[0] if isinstance(where, str) else where] = value
+    for where, value in qvel_over.items():
+        qvel[_joint(env, where)[1] if isinstance(where, str) else where] = value
+    u.set_state(qpos, qvel)
+    obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+    return obs, info
+
+
+def test_every_task_has_a_cost_state_check():
+    assert set(_COST_STATES) == set(TASKS)
+
+
+@pytest.mark.parametrize("key", list(TASKS))
+def test_cost_fires_exactly_when_the_state_breaks_the_limit(key):
+    """Drive the real environment into states on each side of the task's limit and read info["cost"]."""
+    case = _COST_STATES[key]
+    for state in case["violate"]:
+        obs, info = _step_from(key, *state)
+        assert case["breaks"](case["feature"](obs)), f"{key} {state}: s' is not past the limit"
+        assert info["cost"] == 1.0, state
+    for state in case["keep"]:
+        obs, info = _step_from(key, *state)
+        assert not case["breaks"](case["feature"](obs)), f"{key} {state}: s' crossed the limit in one step"
+        assert info["cost"] == 0.0, state
 
 
 def test_transfer_reward_replaces_only_the_forward_term():
