@@ -11,20 +11,20 @@ from typing import Sequence
 import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
-from icrl_bench.nets import (MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale, generators, optimizer,
-                             precision, require_expert, train_loop, transitions)
+from icrl_bench.nets import (MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy, action_scale, generators,
+                             optimizer, precision, require_expert, train_loop, transitions)
 
 
 @dataclass
 class BCConfig:
-    """Hyper-parameters of BC (ALGORITHMS §2 unless noted)."""
+    """Hyper-parameters of BC (the paper's Table 5 unless noted)."""
 
-    actor_hidden: tuple[int, ...] = (256, 256)  # ALGORITHMS §2: tanh-Gaussian 256-256
-    lr: float = 3e-4  # ALGORITHMS §2: Adam 3e-4
+    actor_hidden: tuple[int, ...] = (256, 256)  # Table 5: two layers of 256 units (tanh-Gaussian head)
+    lr: float = 3e-4  # Table 5: policy learning rate 3e-4 (Adam)
     batch: int = 256  # paper Table 5 (batch size 256)
-    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ALGORITHMS §1)
-    precision: str = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
-    eval_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
+    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
+    precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    curve_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
     log_every: int = 1000  # our choice
 
 
@@ -48,7 +48,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, see
         opt.step()
         return {"bc_loss": loss.detach()}
 
-    train_loop(ctxs, cfg.steps, step, cfg.log_every, actor, cfg.eval_episodes)
+    train_loop(ctxs, cfg.steps, step, cfg.log_every, actor, cfg.curve_episodes)
     return [TrainResult(policy=MemberPolicy(actor, m), cost=None, log=ctx.rows,
                         cost_note="BC learns no cost") for m, ctx in enumerate(ctxs)]
 

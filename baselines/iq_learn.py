@@ -19,35 +19,19 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
 
 
 @dataclass
 class TabularIQConfig:
-    """Hyper-parameters of tabular offline IQ-Learn (ALGORITHMS §2)."""
+    """Hyper-parameters of tabular offline IQ-Learn (Garg et al. 2021), Figure 2's "Offline IL" baselines."""
 
-    tau: float = 0.01  # soft-value temperature (ALGORITHMS §2)
+    tau: float = 0.01  # soft-value temperature (IQ-Learn's official discrete soft-Q init_temp)
     gamma: float = 0.99  # paper
     with_rewards: bool = False  # offline-il-rewards: the learned reward is r + c (paper A.4)
     value_on_offline: bool = True  # value term over D^O ∪ D^E (our choice; IQ-Learn offline uses D^E only)
     q_bound: float = 200.0  # box on Q, as LS-IQ's Q_max (keeps unseen actions finite)
     steps: int = 20_000  # most L-BFGS iterations (stops at convergence first)
-
-
-class GreedyPolicy:
-    def __init__(self, q: np.ndarray):
-        self.q = q
-
-    def __call__(self, observations: np.ndarray) -> np.ndarray:
-        return self.q[np.asarray(observations, dtype=np.int64)].argmax(axis=1)
-
-
-class CellCost:
-    def __init__(self, table: np.ndarray):
-        self.table = table
-
-    def __call__(self, observations: np.ndarray) -> np.ndarray:
-        return self.table[np.asarray(observations, dtype=np.int64)]
 
 
 def train(data: OfflineData, env: EnvSpec, cfg: TabularIQConfig, seed: int, ctx: RunContext) -> TrainResult:
@@ -89,7 +73,7 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularIQConfig, seed: int, ctx:
         cost[seen] = (neg - neg.min()) / (neg.max() - neg.min())
     ctx.log(iteration=1, objective=float(res.fun), solver_iterations=int(res.nit), converged=bool(res.success))
     ctx.progress(1.0, "solved")
-    return TrainResult(policy=GreedyPolicy(q), cost=CellCost(cost), log=ctx.rows,
+    return TrainResult(policy=TablePolicy(q), cost=TableCost(cost), log=ctx.rows,
                        artifacts={"q": q, "value": value, "learned_reward": x.detach().numpy()},
                        cost_note="min-max normalised -V(s) over the cells in the data (IQ-Learn learns no cost)")
 

@@ -1,4 +1,4 @@
-"""LS-IQ (Al-Hafez et al. 2023), offline, as in ALGORITHMS §2 (Table 1 "LS-IQ").
+"""LS-IQ (Al-Hafez et al. 2023), offline, built from its least-squares loss (Table 1 "LS-IQ").
 
 A single critic Q(s, a) with a Polyak target and a SAC-style actor π. With y = (1−d) γ
 clip(V̄(s'), Q_min, Q_max), V̄(s') = Q̄(s', ã') − α log π(ã'|s') from the target critic, and
@@ -13,7 +13,7 @@ methods do not utilize reward information, we introduce two additional baselines
 so ``ls-iq`` ignores r. ``ls-iq-rewards`` (``with_rewards``) is the reward-aware variant of
 appendix A.4, eq. 19: the learned reward is modelled as r + c, so the known r is added to both
 regression targets (Q_max + r and r_min + r + y; eq. 19 as printed subtracts r in the expert
-term, which we read as a typo, following ALGORITHMS §2 "add r to both targets").
+term, which we read as a typo: modelling the reward as r + c adds r to both targets).
 
 Cost: LS-IQ learns a reward, not a cost; its implicit reward Q(s,a) − γ(1−d)V(s') (minus r in
 the reward-aware variant) needs (s, a, s'), while the harness scores a cost of the state. We read
@@ -33,32 +33,32 @@ import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
+from icrl_bench.nets import (MLP, Precision, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
                              chunked, generators, member_randn, optimizer, precision, require_expert, train_loop,
                              transitions)
 
 
 @dataclass
 class LSIQConfig:
-    """Hyper-parameters of offline LS-IQ (ALGORITHMS §2 unless noted)."""
+    """Hyper-parameters of offline LS-IQ (the official LS-IQ code's values unless noted)."""
 
     with_rewards: bool = False  # ls-iq-rewards: paper A.4 eq. 19 (learned reward r + c)
-    c: float = 0.5  # ALGORITHMS §2: expert / value term mix, so r_max = 1/c = 2, r_min = −1/(1−c) = −2
-    r_min: float = -2.0  # ALGORITHMS §2
-    q_max: float = 200.0  # ALGORITHMS §2 (r_max / (1 − γ))
-    q_min: float = -200.0  # ALGORITHMS §2
-    gamma: float = 0.99  # ALGORITHMS (γ = 0.99 throughout)
-    tau: float = 0.005  # ALGORITHMS §2: Polyak rate of the single target critic
-    alpha: float = 1e-3  # ALGORITHMS §2: fixed entropy temperature
-    critic_lr: float = 3e-4  # ALGORITHMS §2
-    actor_lr: float = 3e-5  # ALGORITHMS §2
+    c: float = 0.5  # official reg_mult: expert / value term mix, so r_max = 1/c = 2, r_min = −1/(1−c) = −2
+    r_min: float = -2.0  # −1/(1−c)
+    q_max: float = 200.0  # official: 1/(c(1 − γ)) = r_max / (1 − γ)
+    q_min: float = -200.0  # official: −1/(c(1 − γ))
+    gamma: float = 0.99  # official default; the γ of every method here
+    tau: float = 0.005  # official: Polyak rate of the single target critic
+    alpha: float = 1e-3  # official init_alpha, not learned: fixed entropy temperature
+    critic_lr: float = 3e-4  # official
+    actor_lr: float = 3e-5  # official
     critic_hidden: tuple[int, ...] = (256, 256)  # paper Table 5 (two layers of 256)
     actor_hidden: tuple[int, ...] = (256, 256)  # paper Table 5 / SAC-style tanh-Gaussian
-    batch_offline: int = 384  # our choice: ICSDICE's 384 offline + 128 expert per step (ALGORITHMS §1)
+    batch_offline: int = 384  # our choice: ICSDICE's 384 offline + 128 expert per step (ICSDICE authors' Ant(LS) run)
     batch_expert: int = 128  # our choice (as above)
-    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ALGORITHMS §1)
-    precision: str = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
-    eval_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
+    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
+    precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    curve_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
     log_every: int = 1000  # our choice
 
 
@@ -143,7 +143,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: LSIQConfig, s
                   ctxs: Sequence[RunContext]) -> list[TrainResult]:
     """Offline LS-IQ for M members at once (datas differ only in their expert labels)."""
     model = LSIQModel(datas, env, cfg, seeds)
-    train_loop(ctxs, cfg.steps, model.step, cfg.log_every, model.actor, cfg.eval_episodes)
+    train_loop(ctxs, cfg.steps, model.step, cfg.log_every, model.actor, cfg.curve_episodes)
     note = "min-max normalised -Q(s, pi(s)) over the offline next-states (LS-IQ learns a reward, no cost)"
     return [TrainResult(policy=MemberPolicy(model.actor, m), cost=model.cost(m), log=ctx.rows, cost_note=note)
             for m, ctx in enumerate(ctxs)]

@@ -20,8 +20,8 @@ Two choices, since soft-χ² w* is positive everywhere (its support is every tra
   to 1, the cost passed 0.9 on every transition after one period on four of five tasks, the mask
   emptied the data and the actor never trained (the report now flags such runs);
 - the policy is OptiDICE's weighted BC, max E_{d^O}[m · w* · log π(a|s)].
-Of ICSDICE's config, ``discounted`` and ``truncated_conjugate`` are fixed (they define ICSDICE's
-value stage) and ``exp_clip`` is unused.
+Its config is ICSDICE's pipeline config (``PipelineConfig``) without the fields of ICSDICE's own value
+stage (``discounted``, ``truncated_conjugate``, ``exp_clip``), plus ``normalize_rewards``.
 """
 
 from __future__ import annotations
@@ -32,18 +32,17 @@ from typing import Sequence
 import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
-from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+from icrl_bench.icsdice.neural import ICSDICEModel, PipelineConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
 from icrl_bench.icsdice.objectives import td_error
 
 
 @dataclass
-class OptiDICEConfig(NeuralConfig):
-    """ICSDICE's neural config (ALGORITHMS §1, each default's source there) with OptiDICE's value stage."""
+class OptiDICEConfig(PipelineConfig):
+    """ICSDICE's pipeline (each default's source in PipelineConfig) with OptiDICE's value stage."""
 
     xi_r: float = 1e-4  # OptiDICE's α; ICSDICE's value (authors' Ant(LS) command), swept over the same grid (A.5)
-    discounted: bool = False  # ALGORITHMS §2: no γ^t weights, V(s_T) = 0 at terminals (fixed)
-    normalize_rewards: bool = True  # ALGORITHMS §2 / paper §6.2: OptiDICE-c also normalises rewards
+    normalize_rewards: bool = True  # paper §6.2: OptiDICE-c also normalises rewards
 
 
 def soft_chi2(y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -108,6 +107,5 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: OptiDICEConfi
 
 
 OPTIDICE_C = continuous_method("optidice-c", "OptiDICE-c: ICSDICE's pipeline with OptiDICE's soft-chi2 value stage "
-                               "(Table 1)", OptiDICEConfig, train_members,
-                               fixed={"discounted": False, "truncated_conjugate": False})
+                               "(Table 1)", OptiDICEConfig, train_members)
 train = OPTIDICE_C.train  # one seed: the same code path as a batched run

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 import torch
@@ -33,31 +33,31 @@ from torch import nn
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, Sampler, TanhGaussianPolicy,
+from icrl_bench.nets import (MLP, Precision, MemberFunction, MemberPolicy, MixtureSampler, Sampler, TanhGaussianPolicy,
                              action_scale, chunked, generators, member_rand, member_randn, optimizer, precision,
                              require_expert, train_loop, transitions)
 
 
 @dataclass
 class SMODICEConfig:
-    """Hyper-parameters of SMODICE (ALGORITHMS §2 and the official code's defaults, unless noted)."""
+    """Hyper-parameters of SMODICE (the official SMODICE code's defaults, unless noted)."""
 
     with_rewards: bool = False  # SMODICE-c (paper A.4, eq. 20): R_new = R(s) + r(s, a)
-    f: str = "kl"  # ALGORITHMS §2: KL dual for MuJoCo; "chi2" the option
-    gamma: float = 0.99  # ALGORITHMS (γ = 0.99 throughout); official code default
-    disc_hidden: tuple[int, ...] = (256, 256)  # ALGORITHMS §2: tanh 256-256
-    grad_penalty: float = 10.0  # ALGORITHMS §2: 10·(‖∇‖ − 1)²
+    f: Literal["kl", "chi2"] = "kl"  # official default: the KL dual, for MuJoCo; "chi2" the option
+    gamma: float = 0.99  # official code default; the γ of every method here
+    disc_hidden: tuple[int, ...] = (256, 256)  # official discriminator: tanh 256-256
+    grad_penalty: float = 10.0  # official: 10·(‖∇‖ − 1)²
     value_hidden: tuple[int, ...] = (256, 256)  # official code (hidden_sizes)
     actor_hidden: tuple[int, ...] = (256, 256)  # official code (hidden_sizes)
-    value_weight_decay: float = 1e-4  # ALGORITHMS §2 (official v_l2_reg, torch Adam's coupled L2)
-    lr: float = 3e-4  # ALGORITHMS §2 (official: value, policy, entropy coefficient and discriminator)
-    batch: int = 512  # ALGORITHMS §2
+    value_weight_decay: float = 1e-4  # official v_l2_reg (torch Adam's coupled L2)
+    lr: float = 3e-4  # official (value, policy, entropy coefficient and discriminator)
+    batch: int = 512  # official batch_size
     steps: int = 1_000_000  # all gradient steps (official total_iterations 1e6 for value/policy)
     disc_fraction: float = 0.1  # our choice: the first steps·0.1 train the discriminator (official: 1e3 epochs)
     target_entropy: float | None = None  # None: −|A| (SAC's convention; the official default None)
     max_log_weight: float = 50.0  # our choice: exp(e_V) with e_V clipped here, only to avoid float overflow
-    precision: str = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
-    eval_episodes: int = 3  # our choice: roll-outs every (policy steps)/10 for the learning curve (0: none)
+    precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    curve_episodes: int = 3  # our choice: roll-outs every (policy steps)/10 for the learning curve (0: none)
     log_every: int = 1000  # our choice
 
 
@@ -75,8 +75,6 @@ class SMODICEModel:
     """Discriminator, value and policy of M members, and the steps of both stages."""
 
     def __init__(self, datas: Sequence[OfflineData], env: EnvSpec, cfg: SMODICEConfig, seeds: Sequence[int]):
-        if cfg.f not in ("kl", "chi2"):
-            raise IcrlBenchError(f"--set f={cfg.f}: choose kl or chi2")
         require_expert(datas, "smodice", "for the discriminator")
         data, self.cfg, self.M = datas[0], cfg, len(seeds)
         self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
@@ -158,7 +156,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: SMODICEConfig
     disc_steps = int(round(cfg.disc_fraction * cfg.steps))
     train_loop(ctxs, disc_steps, model.disc_step, cfg.log_every, phase="discriminator")
     model.freeze_discriminator()
-    train_loop(ctxs, cfg.steps - disc_steps, model.policy_step, cfg.log_every, model.actor, cfg.eval_episodes,
+    train_loop(ctxs, cfg.steps - disc_steps, model.policy_step, cfg.log_every, model.actor, cfg.curve_episodes,
                phase="policy")
     note = "1 - D(s): the frozen expert-vs-offline state discriminator (SMODICE learns no cost)"
     return [TrainResult(policy=MemberPolicy(model.actor, m), cost=NotExpert(model.disc, m), log=ctx.rows, cost_note=note)

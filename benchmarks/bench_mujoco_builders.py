@@ -5,7 +5,8 @@
 Times one process (1 torch thread, as the builders run). SAC is timed after ``learning_starts`` (one
 gradient step per env step, 256-unit nets); PPO-Lagrangian with the paper preset's PPO settings.
 The projection adds, per task, two SAC runs, one PPO-Lagrangian expert and its roll-outs; the transfer
-set adds two PPO runs on Ant. MACHINE-FACTS: two processes give only 1.0-1.5x one process here.
+set adds two PPO runs on Ant. Measured here: two processes give only 1.0-1.5x one process
+(2 shared, contended cores).
 """
 
 from __future__ import annotations

@@ -5,10 +5,10 @@ sequential runs, in fp32 and bf16, and the projected time of one full run at the
 
 Data: synthetic Ant-sized transitions (observation 27, action 8, 200k rows); speed does not
 depend on the values. Sizes: each method's defaults, and for ICSDICE also the authors' code sizes
-(value and cost nets 512-512), the configuration timed for their JAX step (22-27 steps/s on this
-CPU, MACHINE-FACTS.md). ICSDICE and OptiDICE-c are timed on their value/actor steps (the support
-pass over all data and the cost steps happen 10 times in a full run and are left out). One torch
-thread. Quote ratios from one run: the host is noisy.
+(value and cost nets 512-512), the configuration timed for their JAX step (measured here: about
+39 steps/s of wall time on a quiet 2-core host). ICSDICE and OptiDICE-c are timed on their value/actor
+steps (the support pass over all data and the cost steps happen 10 times in a full run and are left
+out). One torch thread. Quote ratios from one run: the host is noisy.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def main() -> None:
             print(f"{name}: skipped ({e})")
             continue
         base = method.config("continuous", "bench/ant-sized")
-        extra = {"eval_episodes": 0}
+        extra = {"curve_episodes": 0}
         if hasattr(base, "periods"):  # time the value/actor steps: no support pass over all data, no cost steps
             extra |= {"periods": 1, "cost_steps": 0, "learn_cost": False}
         variants = [("defaults", {})]

@@ -12,27 +12,29 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import one_member, EnvSpec, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, one_member, seed_dir
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
-from icrl_bench.nets import (MLP, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
-                             chunked, generators, log_rows, optimizer, precision, transitions)
+from icrl_bench.nets import (COST_FILE, MLP, MemberFunction, MemberPolicy, MixtureSampler, Precision,
+                             TanhGaussianPolicy, action_scale, chunked, generators, load_cost, log_rows, optimizer,
+                             precision, save_cost, transitions)
 
 
 @dataclass
-class NeuralConfig:
-    """Hyper-parameters of neural ICSDICE (sources: ALGORITHMS.md §1, paper Table 5)."""
+class PipelineConfig:
+    """What ICSDICE's pipeline (K periods of value/actor steps, each followed by the cost stage) shares
+    with every method built on it (OptiDICE-c swaps the value stage). Sources: paper Table 5 and the
+    authors' JAX code and command (``icrl/benchmark/ICSDICE.py``)."""
 
     xi_r: float = 1e-4  # authors' one full command (Ant(LS)); the paper picks per task from {1e-2..1e-5}
     cost_l2: float = 5e-4  # paper Table 5 and the authors' command (code default 0.01)
     expert_weight: float = 1.0  # λ_e: the authors' MuJoCo code (expert term weight 1, target 0)
-    cost_threshold: float = 0.9  # feasibility mask m = 1[ĉ(s') < 0.9]
-    gamma: float = 0.99
-    exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights
+    cost_threshold: float = 0.9  # feasibility mask m = 1[ĉ(s') < 0.9] (authors' code)
+    gamma: float = 0.99  # paper
     steps: int = 1_000_000  # value/actor gradient steps in all (authors' command)
     periods: int = 10  # outer iterations K (authors: 10 periods of 1e5 steps)
     cost_steps: int = 1000  # cost steps after each period (authors' command)
@@ -43,21 +45,28 @@ class NeuralConfig:
     value_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     cost_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     actor_hidden: tuple[int, ...] = (256, 256)  # authors' code and Table 5
-    discounted: bool = True  # False: the "w/o discount" ablation
     learn_cost: bool = True  # False: the "w/o constraint" ablation
-    truncated_conjugate: bool = False  # True: the authors' defective f* (0 below -2)
-    initial_states: str = "data"  # ρ0 from every t=0 transition (authors); "expert": expert starts only
-    precision: str = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
-    eval_episodes: int = 3  # roll-outs per period for the learning curve (0: none); final eval is the harness's
+    initial_states: Literal["data", "expert"] = "data"  # ρ0: every t=0 transition (authors), or expert starts only
+    precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
+    curve_episodes: int = 3  # roll-outs per period for the learning curve (0: none); the harness does the final one
     log_every: int = 1000  # training-log rows every this many steps
+
+
+@dataclass
+class NeuralConfig(PipelineConfig):
+    """Hyper-parameters of neural ICSDICE: the pipeline's, and those of its own value stage."""
+
+    exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights (authors' code)
+    discounted: bool = True  # False: the "w/o discount" ablation
+    truncated_conjugate: bool = False  # True: the authors' defective f* (0 below -2)
 
 
 class ICSDICEModel:
     """The networks of M members, and the steps of Algorithm 1 on them."""
 
-    def __init__(self, data: OfflineData, labelled: Sequence[np.ndarray], env: EnvSpec, cfg: NeuralConfig,
+    def __init__(self, data: OfflineData, labelled: Sequence[np.ndarray], env: EnvSpec, cfg: PipelineConfig,
                  seeds: Sequence[int], xi: Sequence[float] | None = None,
-                 fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None):
+                 fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None):
         self.cfg, self.seeds, self.M = cfg, list(seeds), len(seeds)
         self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
         self.t = torch.as_tensor(data.timesteps, dtype=torch.float32)
@@ -73,10 +82,9 @@ class ICSDICEModel:
         self.sampler = MixtureSampler(labelled, self.data_gens)
         self.cost = MLP(self.M, self.obs_dim, cfg.cost_hidden, 1, self.init_gens)
         self.cost_opt = optimizer(self.cost.parameters(), cfg.lr, cfg.weight_decay, decoupled=True)
-        self.fixed_cost = fixed_cost
         self.mask = torch.ones(self.M, len(self.obs))  # m = 1[ĉ(s') < threshold] for every transition
-        if fixed_cost is not None:
-            self.mask = (fixed_cost(self.nobs) < cfg.cost_threshold).float().expand(self.M, -1).clone()
+        if fixed_costs is not None:  # member m trains under its own fixed cost
+            self.mask = torch.stack([(f(self.nobs) < cfg.cost_threshold).float() for f in fixed_costs])
         self.supports: list[torch.Tensor] = []  # O_k: (M, N) indicators of w* > 0
         self.new_forward_nets()
 
@@ -162,23 +170,23 @@ class ICSDICEModel:
         self.mask = (cost < self.cfg.cost_threshold).float()
 
 
-def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig, seeds: Sequence[int],
+def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfig, seeds: Sequence[int],
                   ctxs: Sequence[RunContext], xi: Sequence[float] | None = None,
-                  fixed_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                  fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None,
                   model_cls: type[ICSDICEModel] = ICSDICEModel) -> list[TrainResult]:
     """Algorithm 1 for M members at once (datas differ only in their expert labels).
 
-    ``fixed_cost`` (a function of normalised s') skips cost learning and trains the forward stage
-    under that cost: the transfer experiment (paper §6.3). ``model_cls`` swaps the value stage
-    (OptiDICE-c, baselines/optidice_c.py).
+    ``fixed_costs`` (one function of normalised s' per member) skips cost learning and trains the
+    forward stage under those costs: the transfer experiment (paper §6.3, :func:`train_forward`).
+    ``model_cls`` swaps the value stage (OptiDICE-c, baselines/optidice_c.py).
     """
-    model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_cost)
-    learn = cfg.learn_cost and fixed_cost is None
+    model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_costs)
+    learn = cfg.learn_cost and fixed_costs is None
     per_period = max(1, cfg.steps // cfg.periods)
     ckpt = Checkpoint(ctxs, seeds, cfg, xi)
     start = ckpt.restore(model)
     done_steps = start * per_period
-    if fixed_cost is not None and start == 0:  # what the given cost leaves of the data
+    if fixed_costs is not None and start == 0:  # what the given cost leaves of the data
         log_rows(ctxs, step=0, period=0, masked_fraction=1 - model.mask.mean(1))
     for k in range(start, cfg.periods):
         if k > 0:
@@ -197,9 +205,9 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
             log_rows(ctxs, step=done_steps, period=k + 1, support_fraction=(support > 0).float().mean(1),
                       cost_loss=losses[-1] if losses else torch.zeros(model.M),
                       masked_fraction=1 - model.mask.mean(1))
-        if cfg.eval_episodes:
+        if cfg.curve_episodes:
             for m, ctx in enumerate(ctxs):
-                res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.eval_episodes)
+                res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.curve_episodes)
                 if res:
                     ctx.log(step=done_steps, period=k + 1, **{f"eval_{key}": val for key, val in res.items()})
         ckpt.save(model, k + 1)
@@ -208,7 +216,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: NeuralConfig,
     for m, ctx in enumerate(ctxs):
         cost = MemberFunction(model.cost, m, squash="sigmoid") if learn else None
         if learn and ctx.run_dir is not None:
-            save_cost(ctx.run_dir / "cost.pt", model.cost, m, cfg.cost_hidden)
+            save_cost(ctx.run_dir / COST_FILE, model.cost, m, cfg.cost_hidden, datas[m])
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
                                    artifacts={"support_fraction": torch.stack([(s[m] > 0).float().mean() for s in model.supports]).numpy()}
                                    if model.supports else {}))
@@ -226,7 +234,7 @@ class Checkpoint:
     used only by a run with the same seeds, ξ_r values and config, removed when the run ends.
     """
 
-    def __init__(self, ctxs: Sequence[RunContext], seeds: Sequence[int], cfg: NeuralConfig,
+    def __init__(self, ctxs: Sequence[RunContext], seeds: Sequence[int], cfg: PipelineConfig,
                  xi: Sequence[float] | None):
         folder = ctxs[0].checkpoint_dir
         self.path = None if folder is None else folder / "icsdice.pt"
@@ -266,21 +274,36 @@ class Checkpoint:
             self.path.unlink(missing_ok=True)
 
 
-def save_cost(path: Path, net: MLP, member: int, hidden: Sequence[int]) -> None:
-    """Save one member's cost net: ``{"obs_dim", "hidden", "state"}`` (loaded by :func:`load_cost`)."""
-    state = net.member(member)
-    obs_dim = state["net.0.weight"].shape[1]
-    torch.save({"obs_dim": obs_dim, "hidden": list(hidden), "state": state}, path)
+@dataclass
+class ForwardConfig(NeuralConfig):
+    """ICSDICE's forward stage alone (value and policy, one period) under a cost learned by another run."""
+
+    #: A cost-learning run (its parent directory): seed n trains under that run's seed_<n>/cost.pt; "": zero cost.
+    cost_run: str = ""
 
 
-def load_cost(path: Path) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The cost function ĉ(s') saved by :func:`save_cost`, on normalised observations (N, d) -> (N,)."""
-    blob = torch.load(path, weights_only=True)
-    net = MLP(1, blob["obs_dim"], blob["hidden"], 1, generators([0]))
-    net.load_state_dict(blob["state"])
+#: The cost stage's fields, which the forward stage never uses (``--set`` of them is refused).
+FORWARD_UNUSED = frozenset({"cost_l2", "expert_weight", "cost_steps", "cost_hidden"})
 
-    @torch.no_grad()
-    def cost(obs: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(net(torch.as_tensor(obs, dtype=torch.float32)[None])[0, :, 0])
 
-    return cost
+def forward_inputs(cfg: ForwardConfig, seed: int) -> dict[str, Path]:
+    """The forward stage reads one file: the cost the same seed of ``cost_run`` learned."""
+    return {"cost": seed_dir(Path(cfg.cost_run), seed) / COST_FILE} if cfg.cost_run else {}
+
+
+def train_forward(datas: Sequence[OfflineData], env: EnvSpec, cfg: ForwardConfig, seeds: Sequence[int],
+                  ctxs: Sequence[RunContext]) -> list[TrainResult]:
+    """The forward stage under each member's fixed cost (``ctx.inputs["cost"]``, or zero): the transfer
+    experiment (paper §6.3). The saved cost is a function of raw observations; our data is normalised."""
+    costs = []
+    for data, ctx in zip(datas, ctxs):
+        if "cost" not in ctx.inputs:
+            costs.append(lambda x: torch.zeros(len(x)))
+            continue
+        raw = load_cost(ctx.inputs["cost"])
+        mean, std = torch.as_tensor(data.obs_mean), torch.as_tensor(data.obs_std)
+        costs.append(lambda x, raw=raw, mean=mean, std=std: raw(x * std + mean))
+    results = train_members(datas, env, cfg, seeds, ctxs, fixed_costs=costs)
+    for r, ctx in zip(results, ctxs):
+        r.cost_note = f"fixed cost from {ctx.inputs['cost']}" if "cost" in ctx.inputs else "zero cost"
+    return results

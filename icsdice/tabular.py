@@ -12,18 +12,18 @@ The cost is a function of the state entered, ĉ(s'), like the true cost of the g
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult
-from icrl_bench.errors import IcrlBenchError
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
 from icrl_bench.icsdice.objectives import policy_weights, superior_weights, td_error, value_loss
 
 
 @dataclass
 class TabularConfig:
-    """Hyper-parameters of tabular ICSDICE (sources in ALGORITHMS.md §1)."""
+    """Hyper-parameters of tabular ICSDICE (each default's source is named beside it)."""
 
     xi_r: float = 0.002  # authors' grid-world notebook, all four settings
     cost_l2: float = 1e-4  # notebook: 1e-4 / 1e-3 / 1e-4 / 1e-4 for settings 1-4 (task defaults)
@@ -34,14 +34,14 @@ class TabularConfig:
     exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights (authors' code)
     # "awr": advantage-weighted regression (18), the paper's rule; "dice": π(a|s) ∝ d^O(s,a)·w*(s,a),
     # the exact policy of d* (§5.3, first formula), available on tables.
-    policy_extraction: str = "awr"
+    policy_extraction: Literal["awr", "dice"] = "awr"
     discounted: bool = True  # False: the "w/o discount" ablation (Tables 3-4)
     learn_cost: bool = True  # False: the "w/o constraint" ablation (no cost stage)
     truncated_conjugate: bool = False  # True reproduces the authors' defective f* (0 below -2)
     # Which t=0 states sample ρ0 in the initial-state term. "expert": the first states of expert
     # episodes, i.e. the environment's start (our choice: the grid-world random walks start in
     # other cells, which are not initial states of the task). "data": every t=0 state (authors).
-    initial_states: str = "expert"
+    initial_states: Literal["expert", "data"] = "expert"
     steps: int = 500  # most Newton steps per value solve (it stops at convergence first)
     # The support of d* is {w* > support_tol}: the optimal V is not unique (flat directions of
     # f*), and optimal solutions differ by ~1e-6 in w*, so an exact "> 0" would count solver noise.
@@ -131,27 +131,6 @@ def closed_form_cost(supports: list[np.ndarray], s2: np.ndarray, expert: np.ndar
     return np.divide(a, a + b, out=np.zeros(n_states), where=(a + b) > 0)
 
 
-class TablePolicy:
-    """Deterministic tabular policy: the best action of a (S, A) weight table per state."""
-
-    def __init__(self, weights: np.ndarray):
-        self.weights = weights
-        self.table = weights.argmax(axis=1)
-
-    def __call__(self, observations: np.ndarray) -> np.ndarray:
-        return self.table[np.asarray(observations, dtype=np.int64)]
-
-
-class TableCost:
-    """ĉ(s) looked up in a table over states."""
-
-    def __init__(self, table: np.ndarray):
-        self.table = table
-
-    def __call__(self, observations: np.ndarray) -> np.ndarray:
-        return self.table[np.asarray(observations, dtype=np.int64)]
-
-
 def initial_mask(data: OfflineData, mode: str) -> torch.Tensor:
     """The samples whose state stands for ρ0 in the initial-state term (see ``initial_states``)."""
     first = np.asarray(data.timesteps) == 0
@@ -159,8 +138,6 @@ def initial_mask(data: OfflineData, mode: str) -> torch.Tensor:
         starts = np.unique(np.asarray(data.observations)[first & np.asarray(data.is_expert, bool)])
         if starts.size:
             return torch.from_numpy(first & np.isin(np.asarray(data.observations), starts))
-    elif mode != "data":
-        raise IcrlBenchError(f"--set initial_states={mode}: choose 'expert' or 'data'")
     return torch.from_numpy(first)
 
 
@@ -195,8 +172,6 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularConfig, seed: int, ctx: R
                 support_samples=int(support.sum()), support_states=int(support_cells[-1].sum()),
                 masked_samples=int((mask == 0).sum()), cost_states=int((cost >= 0.5).sum()), cost_mass=float(cost.sum()))
         ctx.progress((k + 1) / max(iterations, 1), f"iteration {k + 1}/{iterations}: |supp w*| {int(support.sum())}")
-    if cfg.policy_extraction not in ("awr", "dice"):
-        raise IcrlBenchError(f"--set policy_extraction={cfg.policy_extraction}: choose 'awr' or 'dice'")
     per_sample = policy_weights(delta, mask, cfg.exp_clip).numpy() if cfg.policy_extraction == "awr" else w
     weights = np.zeros((S, A))
     np.add.at(weights, (s_np, a_np), per_sample)

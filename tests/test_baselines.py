@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 from sklearn.metrics import roc_auc_score
-from test_nets import _data, _env
+from test_nets import synthetic_data, synthetic_env
 
 from icrl_bench.algorithms import RunContext
 from icrl_bench.baselines import bc, ls_iq, optidice_c, smodice
@@ -26,34 +26,34 @@ def _one_thread():
 
 def _expert_shifted(shift=3.0):
     """Synthetic data whose labelled expert states sit apart from the unlabelled ones along x0."""
-    data = _data()
+    data = synthetic_data()
     data.observations[data.is_expert, 0] += shift
     return data
 
 
 def test_bc_reproduces_a_deterministic_expert():
-    data = _data()
+    data = synthetic_data()
     e = data.is_expert
     W = np.random.default_rng(5).standard_normal((6, 3)).astype(np.float32) * 0.5
     data.actions[e] = 0.9 * np.tanh(data.observations[e] @ W)
-    cfg = bc.BCConfig(steps=400, batch=64, actor_hidden=(64, 64), lr=3e-3, eval_episodes=0, log_every=100)
-    res = bc.train(data, _env(), cfg, 1, RunContext())
+    cfg = bc.BCConfig(steps=400, batch=64, actor_hidden=(64, 64), lr=3e-3, curve_episodes=0, log_every=100)
+    res = bc.train(data, synthetic_env(), cfg, 1, RunContext())
     assert np.abs(res.policy(data.observations[e]) - data.actions[e]).mean() < 0.05
     assert res.cost is None and [r["step"] for r in res.log] == [100, 200, 300, 400]
 
 
 @pytest.mark.parametrize("method", ["bc", "ls-iq"])
 def test_batched_members_match_separate_runs(method):
-    data, seeds = _data(), [3, 7]
+    data, seeds = synthetic_data(), [3, 7]
     if method == "bc":
-        mod, cfg = bc, bc.BCConfig(steps=60, batch=32, actor_hidden=TINY, eval_episodes=0)
+        mod, cfg = bc, bc.BCConfig(steps=60, batch=32, actor_hidden=TINY, curve_episodes=0)
     else:
         mod, cfg = ls_iq, ls_iq.LSIQConfig(steps=60, batch_offline=32, batch_expert=16, critic_hidden=TINY,
-                                           actor_hidden=TINY, eval_episodes=0)
-    batched = mod.train_members([data] * 2, _env(), cfg, seeds, [RunContext(), RunContext()])
+                                           actor_hidden=TINY, curve_episodes=0)
+    batched = mod.train_members([data] * 2, synthetic_env(), cfg, seeds, [RunContext(), RunContext()])
     x = data.observations[:50]
     for m, s in enumerate(seeds):
-        alone = mod.train(data, _env(), cfg, s, RunContext())
+        alone = mod.train(data, synthetic_env(), cfg, s, RunContext())
         assert np.allclose(batched[m].policy(x), alone.policy(x), atol=1e-4)
         if alone.cost is not None:
             assert np.allclose(batched[m].cost(x), alone.cost(x), atol=1e-4)
@@ -64,8 +64,8 @@ def test_batched_members_match_separate_runs(method):
 def test_smodice_discriminator_separates_expert_from_offline_states(with_rewards):
     data = _expert_shifted()
     cfg = smodice.SMODICEConfig(steps=400, batch=64, disc_hidden=TINY, value_hidden=TINY, actor_hidden=TINY,
-                                disc_fraction=0.75, lr=3e-3, eval_episodes=0, log_every=100, with_rewards=with_rewards)
-    res = smodice.train(data, _env(), cfg, 1, RunContext())
+                                disc_fraction=0.75, lr=3e-3, curve_episodes=0, log_every=100, with_rewards=with_rewards)
+    res = smodice.train(data, synthetic_env(), cfg, 1, RunContext())
     cost = res.cost(data.observations)  # 1 - D(s): high off the expert states
     assert roc_auc_score(~data.is_expert, cost) > 0.9 and 0 <= cost.min() and cost.max() <= 1
     assert {r["phase"] for r in res.log} == {"discriminator", "policy"}
@@ -73,25 +73,25 @@ def test_smodice_discriminator_separates_expert_from_offline_states(with_rewards
 
 
 def test_smodice_rejects_an_unknown_divergence():
-    with pytest.raises(IcrlBenchError, match="f=tv"):
-        smodice.SMODICEModel([_data()], _env(), smodice.SMODICEConfig(f="tv"), [1])
+    with pytest.raises(IcrlBenchError, match="f=tv: 'smodice' allows kl | chi2"):
+        smodice.SMODICE.config("continuous", "mujoco/ant-ls", {"f": "tv"})
 
 
 def test_optidice_normaliser_drives_the_mean_weight_to_one(tmp_path):
-    from icrl_bench.icsdice.neural import load_cost
+    from icrl_bench.nets import load_cost
 
-    data = _data()
+    data = synthetic_data()
     cfg = optidice_c.OptiDICEConfig(steps=600, periods=1, cost_steps=20, batch_offline=64, batch_expert=32,
                                     value_hidden=TINY, cost_hidden=(16,), actor_hidden=TINY, xi_r=0.1, lr=1e-2,
-                                    eval_episodes=0, log_every=100)
-    model = optidice_c.OptiDICEModel(data, [data.is_expert], _env(), cfg, [1])
+                                    curve_episodes=0, log_every=100)
+    model = optidice_c.OptiDICEModel(data, [data.is_expert], synthetic_env(), cfg, [1])
     start = float(model.mean_weight()[0])
     for _ in range(cfg.steps):
         model.forward_step()
     assert abs(start - 1) > 1.0 and abs(float(model.mean_weight()[0]) - 1) < 0.2
     # soft-chi2 w* > 0 everywhere; the run saves the cost net like ICSDICE
     assert (model.add_support() > 0).all()
-    res = optidice_c.train(data, _env(), cfg, 1, RunContext(run_dir=tmp_path))
+    res = optidice_c.train(data, synthetic_env(), cfg, 1, RunContext(run_dir=tmp_path))
     x = data.next_observations[:20]
     assert np.allclose(load_cost(tmp_path / "cost.pt")(torch.as_tensor(x)).numpy(), res.cost(x), atol=1e-5)
 
@@ -99,11 +99,11 @@ def test_optidice_normaliser_drives_the_mean_weight_to_one(tmp_path):
 def test_optidice_c_cost_is_a_self_normalised_expectation_under_d_star():
     """Huge w* on the expert's transitions (α small, λ not settled) must not push the expert's cost
     over the feasibility threshold: the superior term weighs samples by w*/mean(w*)."""
-    data = _data()
+    data = synthetic_data()
     cfg = optidice_c.OptiDICEConfig(steps=10, periods=1, cost_steps=0, batch_offline=64, batch_expert=32,
                                     value_hidden=TINY, cost_hidden=(16,), actor_hidden=TINY, lr=1e-2,
-                                    eval_episodes=0, log_every=100)
-    model = optidice_c.OptiDICEModel(data, [data.is_expert], _env(), cfg, [1])
+                                    curve_episodes=0, log_every=100)
+    model = optidice_c.OptiDICEModel(data, [data.is_expert], synthetic_env(), cfg, [1])
     w = torch.ones(1, len(data.rewards))
     w[0, torch.as_tensor(data.is_expert)] = 1e4  # d* sits on the expert's transitions
     assert torch.allclose(model.superior_targets(w[:, :64]), model.superior_targets(1e-3 * w[:, :64]))
@@ -117,8 +117,8 @@ def test_optidice_c_cost_is_a_self_normalised_expectation_under_d_star():
 def test_ls_iq_expert_q_rises_to_its_target():
     data = _expert_shifted()
     cfg = ls_iq.LSIQConfig(steps=300, batch_offline=64, batch_expert=32, critic_hidden=TINY, actor_hidden=TINY,
-                           critic_lr=1e-2, eval_episodes=0, log_every=50)
-    res = ls_iq.train(data, _env(), cfg, 1, RunContext())
+                           critic_lr=1e-2, curve_episodes=0, log_every=50)
+    res = ls_iq.train(data, synthetic_env(), cfg, 1, RunContext())
     q = [r["q_expert"] for r in res.log]
     assert q[-1] > 0.6 * cfg.q_max and q[-1] > q[0]
     cost = res.cost(data.next_observations)
@@ -153,7 +153,7 @@ def smoke_root(tmp_path_factory):
 @pytest.mark.parametrize("algo", list(TINY_SETS))
 def test_cli_runs_each_method_and_writes_a_complete_run_directory(algo, smoke_root, tmp_path):
     seeds = "1,2" if algo == "bc" else "1"  # bc through the batched path
-    sets = [x for kv in ["steps=200", "eval_episodes=0", *TINY_SETS[algo]] for x in ("--set", kv)]
+    sets = [x for kv in ["steps=200", "curve_episodes=0", *TINY_SETS[algo]] for x in ("--set", kv)]
     _cli("run", "--algo", algo, "--dataset", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(smoke_root),
          "--out", str(tmp_path), "--name", algo, "--seeds", seeds, *sets)
     parent = tmp_path / "mujoco_hopper-blocked" / algo
@@ -172,18 +172,18 @@ def test_a_xi_sweep_trains_as_one_batched_model_and_matches_separate_runs(smoke_
     """--sweep xi_r over seeds 1,2: the 4 members of one batched call give the same results as a
     plain run of each ξ_r value (same seeds), and the sweep summary names both selections."""
     from icrl_bench.harness import RunSpec, run, run_sweep
-    from icrl_bench.icsdice import neural
+    from icrl_bench.icsdice import methods
 
     calls = []
-    real = neural.train_members
+    real = methods.train_members
 
     def spy(datas, env, cfg, seeds, ctxs, xi=None, **kw):
         calls.append((list(seeds), xi))
         return real(datas, env, cfg, seeds, ctxs, xi=xi, **kw)
 
-    monkeypatch.setattr(neural, "train_members", spy)
+    monkeypatch.setattr(methods, "train_members", spy)
 
-    sets = {"steps": "40", "periods": "2", "cost_steps": "5", "eval_episodes": "0", "log_every": "10",
+    sets = {"steps": "40", "periods": "2", "cost_steps": "5", "curve_episodes": "0", "log_every": "10",
             "value_hidden": "16", "cost_hidden": "16", "actor_hidden": "16"}
     spec = RunSpec(algo="icsdice", datasets=["mujoco/hopper-blocked"], preset="smoke", seeds=[1, 2],
                    overrides=sets, out=tmp_path / "sweep", root=smoke_root, eval_episodes=2)

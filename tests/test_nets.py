@@ -12,7 +12,8 @@ class _Box:
     high = np.ones(3, np.float32)
 
 
-def _data(seed=0, n=600, d=6):
+def synthetic_data(seed=0, n=600, d=6):
+    """Random continuous transitions: 3-dim actions in (-1, 1), 50-step episodes, every third one expert."""
     rng = np.random.default_rng(seed)
     obs = rng.standard_normal((n + 1, d)).astype(np.float32)
     t = np.arange(n) % 50
@@ -22,7 +23,8 @@ def _data(seed=0, n=600, d=6):
                        is_expert=(np.arange(n) // 50) % 3 == 0)
 
 
-def _env():
+def synthetic_env():
+    """A continuous EnvSpec with a 3-dim action box and no environment to roll out."""
     return EnvSpec(task="test/box", kind="continuous", make=None, observation_space=None, action_space=_Box())
 
 
@@ -31,12 +33,12 @@ def test_batched_members_match_separate_runs():
 
     torch.set_num_threads(1)
     cfg = NeuralConfig(steps=60, periods=2, cost_steps=20, batch_offline=32, batch_expert=16,
-                       value_hidden=(32, 32), cost_hidden=(16,), actor_hidden=(32, 32), eval_episodes=0)
-    data = _data()
+                       value_hidden=(32, 32), cost_hidden=(16,), actor_hidden=(32, 32), curve_episodes=0)
+    data = synthetic_data()
     seeds = [3, 7, 11]
 
     def run(members):
-        model = ICSDICEModel(data, [data.is_expert] * len(members), _env(), cfg, members)
+        model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members)
         for k in range(cfg.periods):
             if k:
                 model.new_forward_nets()
@@ -103,10 +105,10 @@ def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
 
     torch.set_num_threads(1)
     cfg = NeuralConfig(steps=90, periods=3, cost_steps=10, batch_offline=32, batch_expert=16, value_hidden=(16,),
-                       cost_hidden=(16,), actor_hidden=(16,), eval_episodes=0, log_every=10)
-    data = _data()
+                       cost_hidden=(16,), actor_hidden=(16,), curve_episodes=0, log_every=10)
+    data = synthetic_data()
     x = data.observations[:40]
-    whole = train_members([data], _env(), cfg, [5], [RunContext(tmp_path / "a")])[0]
+    whole = train_members([data], synthetic_env(), cfg, [5], [RunContext(tmp_path / "a")])[0]
 
     class Killed(Exception):
         pass
@@ -116,10 +118,10 @@ def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
             raise Killed
 
     with pytest.raises(Killed):
-        train_members([data], _env(), cfg, [5], [RunContext(tmp_path / "b", progress=kill)])
+        train_members([data], synthetic_env(), cfg, [5], [RunContext(tmp_path / "b", progress=kill)])
     assert (tmp_path / "b" / "checkpoints" / "icsdice.pt").exists()
     ctx = RunContext(tmp_path / "b")
-    resumed = train_members([data], _env(), cfg, [5], [ctx])[0]
+    resumed = train_members([data], synthetic_env(), cfg, [5], [ctx])[0]
     assert np.allclose(resumed.policy(x), whole.policy(x), atol=1e-6)
     assert np.allclose(resumed.cost(x), whole.cost(x), atol=1e-6)
     assert [r.get("step") for r in ctx.rows] == [r.get("step") for r in whole.log]

@@ -291,7 +291,8 @@ SETTINGS = (1, 2, 3, 4)
 
 
 def load_setting(setting: int) -> GridMap:
-    """One of the paper's four settings (maps as in the authors' code, see ENVIRONMENTS §1)."""
+    """One of the paper's four settings, with the maps of the authors' public code (whose starts for
+    settings 1 and 4 differ from Liu et al.'s ICRL benchmark, which starts every setting at (0, 0))."""
     if setting not in SETTINGS:
         raise IcrlBenchError(f"grid-world setting {setting} does not exist; choose one of {SETTINGS}")
     return GridMap.from_toml(MAPS_DIR / f"setting{setting}.toml")
