@@ -229,6 +229,9 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
     if sweep:
         _sweep_summary(summary_path)
         return
+    from icrl_bench.report.figures import run_figures
+
+    run_figures(parent)  # grid worlds: each seed's cost map and support of w*
     _summary(parent, spec.seeds)
 
 
@@ -256,7 +259,9 @@ def _summary(parent: Path, seeds: list[int]) -> None:
     config = json.loads((first / "config.json").read_text())
     cost_file = first / "learned_cost.npy"
     if config["task"].startswith("gridworld") and cost_file.exists():
-        grid = _grid_of(first)
+        from icrl_bench.runs import grid_map
+
+        grid = grid_map(config)
         cost = np.load(cost_file).reshape(grid.height, grid.width)
         rows = []
         for r in range(grid.height):
@@ -280,17 +285,6 @@ def _summary(parent: Path, seeds: list[int]) -> None:
     console.print(t)
 
 
-def _grid_of(run_dir: Path):
-    from icrl_bench.envs.gridworld import GridMap
-
-    config = json.loads((run_dir / "config.json").read_text())
-    if config.get("map_path"):
-        return GridMap.from_toml(config["map_path"])
-    from icrl_bench.envs.gridworld import load_setting
-
-    return load_setting(int(config["task"].rsplit("setting", 1)[1]))
-
-
 def _cell(value: float, symbol: str) -> str:
     shade = int(round(255 * (1 - min(max(value, 0.0), 1.0))))
     fg = {"S": "blue", "G": "red", "T": "black"}.get(symbol, "grey50")
@@ -301,7 +295,7 @@ def _cell(value: float, symbol: str) -> str:
 @app.command("algos")
 def algos_cmd() -> None:
     """List the registered methods (ours and any installed through entry points)."""
-    from icrl_bench.algorithms import available_methods
+    from icrl_bench.algorithms import available_methods, broken_methods
 
     t = Table(show_header=True)
     t.add_column("method")
@@ -309,6 +303,8 @@ def algos_cmd() -> None:
     t.add_column("description")
     for name, m in available_methods().items():
         t.add_row(name, ", ".join(m.configs), m.description)
+    for name, why in broken_methods().items():
+        t.add_row(name, "[red]broken[/]", why, style="grey50")
     console.print(t)
 
 
@@ -329,7 +325,7 @@ def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | ta
                   seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds, e.g. 1,2,3 (default: the preset's)."),
                   algo: list[str] = typer.Option(None, "--algo", help="Only these methods (e.g. your own); repeatable."),
                   task: list[str] = typer.Option(None, "--task", help="Only these tasks of the suite (e.g. mujoco/ant-ls); repeatable."),
-                  steps: int = typer.Option(-1, "--steps", help="Gradient steps of neural runs (-1: the preset's, 0: each method's default)."),
+                  steps: int = typer.Option(-1, "--steps", help="Gradient steps of neural runs (-1: the preset's, 0: each method's default); the preset's schedule stays."),
                   sets: list[str] = typer.Option(None, "--set", help="Config override key=value for every run; repeatable."),
                   jobs: int = typer.Option(1, "--jobs", help="Runs at once (local processes, or Ray CPUs of a local instance)."),
                   executor: str = typer.Option("local", "--executor", help="local | ray."),
@@ -364,7 +360,9 @@ def leaderboard_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run dir
                     expert_fraction: Optional[float] = typer.Option(None, "--expert-fraction", help="Only this fraction."),
                     as_json: bool = JsonOpt) -> None:
     """Methods ranked per task by feasible return among the safe ones (violation rate < 5 %)."""
-    from icrl_bench.report import fmt, leaderboard, load_runs
+    from icrl_bench.leaderboard import leaderboard
+    from icrl_bench.report.paper import fmt
+    from icrl_bench.runs import load_runs
 
     rows = leaderboard(load_runs(runs_dir), expert_fraction)
     if as_json:

@@ -1,20 +1,12 @@
-"""The run harness: everything around a method — data, seeding, normalisation, evaluation,
-metrics, logging and the run directory. Every method, ours or a user's, runs through :func:`run`.
-
-Run directory layout (one parent per method and task, one child per seed)::
-
-    OUT/<task>/<run name>/metrics.json        aggregate over seeds: mean, std, per-seed values
-    OUT/<task>/<run name>/seed_<n>/config.json  everything needed to repeat the run
-                                 /metrics.json  return, feasible_return, violation_rate, ...
-                                 /train_log.csv
-                                 /learned_cost.npy (+ other arrays the method returns)
-                                 /*.png          grid worlds: cost map, support of w* (Figure 3)
+"""The run harness: everything around a method — data, seeding, normalisation, evaluation, metrics,
+logging and the run directory. It is the only code that trains: every method, ours or a user's, a
+suite's or the command line's, runs through :func:`run` (or :func:`run_variants` for sweeps). The
+run-directory layout and the rule that a seed is finished are in :mod:`icrl_bench.runs`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import random
 import sys
@@ -25,15 +17,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult, get_method
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult, get_method, seed_dir
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.files import write_csv, write_json_atomic
+from icrl_bench.files import file_sha256, write_csv, write_json_atomic
 from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
+from icrl_bench.runs import SELECT_RULES, parent_dir, run_name, seed_finished, select, write_aggregate
 
 DEFAULT_TASK = "gridworld/setting1"
-EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed
+EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
 
 
 @dataclass
@@ -52,7 +45,7 @@ class RunSpec:
     name: str | None = None
     force: bool = False
     eval_episodes: int = EVAL_EPISODES
-    threads: int = 1  # torch and BLAS threads: 1 is fastest for small problems here (MACHINE-FACTS)
+    threads: int = 1  # torch and BLAS threads: measured here, 1 is fastest for these small networks
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -92,19 +85,20 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
         return EnvSpec(task=task, kind="tabular", make=lambda: GridWorldEnv(grid), observation_space=env.observation_space,
                        action_space=env.action_space, grid=grid, n_states=grid.n_states, n_actions=env.action_space.n)
     gym_id, kwargs = spec["gym_id"], spec.get("kwargs", {})
-    import icrl_bench.envs.mujoco  # noqa: F401  (registers our ids)
+    from icrl_bench.envs.mujoco import TASKS  # registers our ids
 
     env = gym.make(gym_id, **kwargs)
     make = lambda: gym.make(gym_id, **kwargs)  # noqa: E731
+    task_def = TASKS.get(spec.get("task", ""))
     return EnvSpec(task=task, kind="continuous", make=make, observation_space=env.observation_space,
-                   action_space=env.action_space)
+                   action_space=env.action_space, constraint=task_def.constraint if task_def else None)
 
 
 def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Concatenate datasets (episode ids made unique); label a fraction of expert trajectories.
 
     "50 % expert" keeps the label on a random half of the expert *trajectories* (the authors split
-    by transition; by trajectory is the cleaner choice, ENVIRONMENTS §3); the rest stay unlabelled.
+    by transition; by trajectory no expert episode is half labelled); the rest stay unlabelled.
     """
     parts, offset = [], 0
     for ds in datasets:
@@ -142,7 +136,7 @@ def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normal
     return OfflineData(observations=norm(arrays["observations"]), actions=arrays["actions"], rewards=arrays["rewards"],
                        next_observations=norm(arrays["next_observations"]), terminals=arrays["terminals"],
                        timeouts=arrays["timeouts"], timesteps=arrays["timesteps"], episode_ids=arrays["episode_ids"],
-                       is_expert=expert, sources=list(arrays["source_label"]))
+                       is_expert=expert, sources=list(arrays["source_label"]), obs_mean=norm.mean, obs_std=norm.std)
 
 
 # --- evaluation ---------------------------------------------------------------------------------
@@ -199,33 +193,6 @@ def expert_action_error(policy, data: OfflineData, env: EnvSpec) -> float | None
     return float(np.mean((pred - act) ** 2))
 
 
-SAFE_VIOLATION = 0.05  # a policy is safe below this violation rate (ENVIRONMENTS §5, appendix A.5)
-
-
-def select(candidates: dict[str, dict[str, Any]], rule: str) -> str:
-    """Pick one run of a sweep from its aggregate metrics.
-
-    ``paper`` (appendix A.5, uses the environment): among runs with violation rate < 0.05 the one with
-    the highest mean return; if none is safe, the lowest violation rate. ``offline`` (no roll-outs):
-    the lowest expert-action error on the labelled expert data.
-    """
-    def mean(name: str, key: str) -> float:
-        v = candidates[name]["metrics"].get(key)
-        return float("nan") if not isinstance(v, dict) else v["mean"]
-
-    if rule == "paper":
-        safe = [n for n in candidates if mean(n, "violation_rate") < SAFE_VIOLATION]
-        if safe:
-            return max(safe, key=lambda n: mean(n, "return"))
-        return min(candidates, key=lambda n: mean(n, "violation_rate"))
-    if rule == "offline":
-        return min(candidates, key=lambda n: (np.nan_to_num(mean(n, "expert_action_error"), nan=np.inf)))
-    raise IcrlBenchError(f"--select {rule}: choose paper or offline")
-
-
-SELECT_RULES = ("paper", "offline")
-
-
 def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwargs: Any) -> Path:
     """One run per value of ``key`` (each over all seeds), then both selection rules, ``rule``'s choice
     as ``chosen``; returns the sweep's summary file ``<task>/<algo>_sweep_<key>.json``."""
@@ -233,7 +200,7 @@ def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", *
         raise IcrlBenchError(f"--sweep {key} and --set {key} both given; keep one")
     if rule not in SELECT_RULES:
         raise IcrlBenchError(f"--select {rule}: choose {' or '.join(SELECT_RULES)}")
-    parents = run_variants(spec, [{key: v} for v in values], **kwargs)
+    parents = run_variants(spec, [{key: v} for v in values], **kwargs).parents
     candidates = {parent.name: json.loads((parent / "metrics.json").read_text()) | {"value": v}
                   for parent, v in zip(parents, values)}
     parent = parents[-1]
@@ -265,31 +232,34 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def run_name(spec: RunSpec) -> str:
-    if spec.name:
-        return spec.name
-    name = spec.algo + (f"_ef{spec.expert_fraction:g}" if spec.expert_fraction < 1 else "")
-    if spec.overrides:
-        blob = json.dumps(spec.overrides, sort_keys=True)
-        name += "_" + "_".join(f"{k}={v}" for k, v in sorted(spec.overrides.items())) if len(blob) < 60 else \
-            "_" + hashlib.sha256(blob.encode()).hexdigest()[:8]
-    return name.replace("/", "-")
+def spec_run_name(spec: RunSpec) -> str:
+    """The parent folder name of ``spec``'s run (:func:`icrl_bench.runs.run_name`)."""
+    return run_name(spec.algo, spec.expert_fraction, spec.overrides, spec.name)
+
+
+@dataclass
+class Outcome:
+    """What :func:`run_variants` did: one parent run directory per variant, and the seeds it trained
+    (the others had finished already)."""
+
+    parents: list[Path]
+    trained: list[tuple[Path, int]] = field(default_factory=list)
 
 
 def run(spec: RunSpec, progress: Callable[[int, float, str], None] | None = None,
         on_data: Callable[[str, float, str], None] | None = None) -> Path:
     """Train and evaluate ``spec.algo`` for each seed; returns the parent run directory."""
-    return run_variants(spec, [{}], progress, on_data)[0]
+    return run_variants(spec, [{}], progress, on_data).parents[0]
 
 
 def run_variants(spec: RunSpec, variants: list[dict[str, str]],
                  progress: Callable[[int, float, str], None] | None = None,
-                 on_data: Callable[[str, float, str], None] | None = None) -> list[Path]:
+                 on_data: Callable[[str, float, str], None] | None = None) -> Outcome:
     """Run ``spec`` once per variant (extra overrides, e.g. one ξ_r each), every seed of each.
 
     Seeds train as one batched model when the method has a batched backend; when the variants
     differ only in fields the method can vary per member (``Method.member_sweep``, e.g. ξ_r),
-    all variants × seeds train together. Returns one parent run directory per variant.
+    all variants × seeds train together. Seeds that finished with the same record are skipped.
     """
     method = get_method(spec.algo)
     _limit_threads(spec.threads)
@@ -306,21 +276,22 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     env = env_spec_of(datasets[0], task)
     groups = []
     for sub in subs:
-        parent = Path(spec.out) / task.replace("/", "_") / run_name(sub)
+        parent = parent_dir(spec.out, task, spec_run_name(sub))
         config = method.config(env.kind, env.task, sub.overrides)
-        groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, parent / f"seed_{seed}",
+        groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, seed_dir(parent, seed),
                                               (lambda f, t, s=seed: progress(s, f, t)) if progress else None)
                                      for seed in spec.seeds]))
+    todo = [[p for p in ps if not p.finished()] for _, _, ps in groups]
     varying = sorted(set().union(*variants))
     batched = method.train_batched is not None and env.kind == "continuous"
     if batched and set(varying) <= method.member_sweep:
-        _train([p for _, _, ps in groups for p in ps if not p.finished()], method, env, varying)
+        _train([p for ps in todo for p in ps], method, env, varying)
     else:
-        for _, _, ps in groups:
-            _train([p for p in ps if not p.finished()], method, env, [], batched)
+        for ps in todo:
+            _train(ps, method, env, [], batched)
     for parent, sub, ps in groups:
-        write_aggregate(parent, [p.metrics() for p in ps], sub)
-    return [parent for parent, _, _ in groups]
+        write_aggregate(parent, [p.metrics() for p in ps], method.name, sub.expert_fraction)
+    return Outcome([parent for parent, _, _ in groups], [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
 
 
 def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[str], batched: bool = True) -> None:
@@ -351,21 +322,21 @@ class Prepared:
                  run_dir: Path, progress: Callable[[float, str], None] | None):
         self.method, self.spec, self.datasets, self.env, self.config = method, spec, datasets, env, config
         self.seed, self.run_dir, self.progress = seed, run_dir, progress
+        self.inputs = method.inputs(config, seed) if method.inputs else {}
+        for name, path in self.inputs.items():
+            if not Path(path).is_file():
+                raise IcrlBenchError(f"{path}: input '{name}' of {method.name} (seed {seed}) does not exist; "
+                                     f"run what writes it first")
         self.record = {"algo": method.name, "task": env.task, "seed": seed, "config": dataclasses.asdict(config),
                        "config_class": f"{type(config).__module__}.{type(config).__qualname__}",
                        "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
+                       "inputs": {n: {"path": str(p), "sha256": file_sha256(p)} for n, p in sorted(self.inputs.items())},
                        "expert_fraction": spec.expert_fraction, "eval_episodes": spec.eval_episodes,
                        "map_path": spec.map_path, "preset": spec.preset}
-        #: name -> f(evaluation observations): saved as ``<name>.npy`` with the run (e.g. the transfer's v_x)
-        self.state_features: dict[str, Callable[[np.ndarray], np.ndarray]] = {}
 
     def finished(self) -> bool:
-        """True when this seed already ran with the same config (then it is skipped: resumable)."""
-        done, cfg = self.run_dir / "metrics.json", self.run_dir / "config.json"
-        if self.spec.force or not (done.exists() and cfg.exists()):
-            return False
-        old = json.loads(cfg.read_text())
-        return {k: old.get(k) for k in self.record} == json.loads(json.dumps(self.record))
+        """True when this seed already ran with the same record (then it is skipped: resumable)."""
+        return not self.spec.force and seed_finished(self.run_dir, self.record)
 
     def metrics(self) -> dict[str, Any]:
         return json.loads((self.run_dir / "metrics.json").read_text())
@@ -377,7 +348,7 @@ class Prepared:
         self.norm = Normalizer(np.concatenate([self.arrays["observations"], self.arrays["next_observations"]])
                                if self.env.kind == "continuous" else None)
         self.data = offline_data(self.arrays, expert, self.norm)
-        self.ctx = RunContext(self.run_dir, self.progress,
+        self.ctx = RunContext(self.run_dir, self.progress, inputs=self.inputs,
                               evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
                                                                     self.seed)[0])
 
@@ -400,28 +371,7 @@ class Prepared:
         write_csv(run_dir / "train_log.csv", result.log)
         for name, arr in (cost_arrays | result.artifacts).items():
             np.save(run_dir / f"{name}.npy", arr)
-        for name, feature in self.state_features.items():
-            if eval_states is not None:
-                np.save(run_dir / f"{name}.npy", feature(eval_states[0]))
-        if env.kind == "tabular":
-            from icrl_bench.plots import grid_run_figures
-
-            grid_run_figures(run_dir, env.grid, cost_arrays.get("learned_cost"), result.artifacts,
-                             title=f"{self.method.name} on {env.task} (seed {self.seed})",
-                             value=result.artifacts.get("value"))
+        if eval_states is not None and env.constraint is not None:  # e.g. the transfer figure's v_x
+            np.save(run_dir / "eval_feature.npy", env.constraint.feature(eval_states[0]))
         write_json_atomic(run_dir / "metrics.json", metrics)  # written last: its presence marks the seed as finished
         return metrics
-
-
-def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], spec: RunSpec) -> dict[str, Any]:
-    """Mean, std and per-seed values of every numeric metric, in ``parent/metrics.json``."""
-    agg: dict[str, Any] = {"algo": spec.algo, "task": per_seed[0]["task"], "seeds": [m["seed"] for m in per_seed],
-                           "expert_fraction": spec.expert_fraction, "metrics": {}}
-    for key in per_seed[0]:
-        vals = [m.get(key) for m in per_seed]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals) and key != "seed":
-            agg["metrics"][key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "values": vals}
-        elif key == "cost_auc" and all(v is None for v in vals):
-            agg["metrics"][key] = None
-    write_json_atomic(parent / "metrics.json", agg)
-    return agg

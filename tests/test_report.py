@@ -10,8 +10,11 @@ import pytest
 
 from icrl_bench import stats
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.report import (build_report, cost_dimension_figure, leaderboard, load_runs, read_learning_curve,
-                               select_runs)
+from icrl_bench.leaderboard import leaderboard
+from icrl_bench.report import build_report
+from icrl_bench.report.figures import (cost_dimension_figure, learning_curve_figure, read_learning_curve, roc_figure,
+                                       transfer_figure)
+from icrl_bench.runs import load_runs, select_runs
 
 
 def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, datasets=()):
@@ -125,8 +128,7 @@ def test_report_md_links_figures_and_versions(runs, tmp_path):
     report = build_report(runs, tmp_path / "rep", reps=100)
     text = report.read_text()
     for name in ("roc_mujoco.png", "learning_curves_mujoco.png", "aggregate_intervals.png"):
-        assert (tmp_path / "rep/figures" / name).stat().st_size > 10_000
-        assert f"figures/{name}" in text
+        assert (tmp_path / "rep/figures" / name).exists() and f"figures/{name}" in text
     for name in ("table1", "table3", "table4", "aggregate"):
         assert f"tables/{name}.md" in text and f"tables/{name}.csv" in text
     assert "icrl-bench 0.1.0" in text and "Data versions" in text
@@ -164,12 +166,36 @@ def test_no_runs_is_a_one_line_error(tmp_path):
         load_runs(tmp_path / "empty")
 
 
-def test_cost_dimension_figure(tmp_path):
+def test_cost_dimension_figure_plots_each_state_at_its_feature(tmp_path):
     rng = np.random.default_rng(1)
     states = rng.normal(0, 1, (300, 27))
     truth = states[:, 13] > 0.5
-    cost_dimension_figure(tmp_path / "f8.png", "ant-ls", [("ICSDICE", states, truth + rng.normal(0, .2, 300), truth)])
-    assert (tmp_path / "f8.png").stat().st_size > 10_000
+    fig = cost_dimension_figure(tmp_path / "f8.png", "ant-ls",
+                                [("ICSDICE", states, truth + rng.normal(0, .2, 300), truth)])
+    (ax,) = fig.axes
+    safe, unsafe = ax.collections  # one scatter per true cost
+    assert len(safe.get_offsets()) == (~truth).sum() and len(unsafe.get_offsets()) == truth.sum()
+    assert np.allclose(np.sort(unsafe.get_offsets()[:, 0]), np.sort(states[truth, 13]))  # x: the torso x-velocity
+    assert [line.get_xdata()[0] for line in ax.lines] == [0.5]  # the limit, dashed
+    assert ax.get_xlabel() == "torso x-velocity (m/s)" and (tmp_path / "f8.png").exists()
+
+
+def test_roc_and_learning_curve_figures_draw_each_method(runs, tmp_path):
+    chosen = [r for r in select_runs(load_runs(runs)).values() if r.expert_fraction == 1.0]
+    fig = roc_figure(tmp_path / "roc.png", chosen)
+    (ax,) = [a for a in fig.axes if a.axison]  # one panel: Ant(LS), the only task with learned costs
+    labels = [line.get_label() for line in ax.lines]
+    assert labels[0] == "chance" and labels[1].startswith("ICSDICE (AUC ") and labels[2].startswith("w/o discount")
+    fpr, tpr = ax.lines[1].get_xdata(), ax.lines[1].get_ydata()
+    assert tpr[-1] == 1 and np.all(np.diff(tpr) >= 0)
+    auc = float(labels[1].split("AUC ")[1].split(" ")[0])
+    assert np.trapezoid(tpr, fpr) == pytest.approx(auc, abs=0.01)  # the curve's area is the AUC its label gives
+    fig = learning_curve_figure(tmp_path / "lc.png", [r for r in chosen if r.algo in ("icsdice", "bc")])
+    top, bottom = fig.axes  # Ant(LS) only: the Walker(LS) runs logged no curve
+    assert [line.get_label() for line in top.lines] == ["BC", "ICSDICE"]
+    assert top.lines[1].get_xdata().tolist() == [1000, 2000, 3000] and top.lines[1].get_ydata().tolist() == [100, 800, 1300]
+    assert bottom.lines[1].get_ydata().tolist() == [0.5, 0.1, 0.0]
+    assert roc_figure(tmp_path / "none.png", [r for r in chosen if r.algo == "bc"]) is None  # BC learns no cost
 
 
 def test_grid_world_figures_from_a_grid_run(tmp_path):
@@ -223,11 +249,19 @@ def test_the_transfer_table_lists_the_three_costs_in_figure_order(tmp_path):
     out = tmp_path / "runs"
     for name, vio, ret in (("forward_zero", [1.0, 0.8], [900.0, 700.0]), ("forward_icsdice", [0.0, 0.02], [500.0, 600.0]),
                            ("forward_optidice-c", [0.5, 0.3], [650.0, 750.0])):
-        make_run(out, "mujoco/ant-transfer", f"icsdice-{name.replace('_', '-')}",
+        make_run(out, "mujoco/ant-transfer", "icsdice-forward",
                  {"violation_rate": vio, "feasible_return": [r / 2 for r in ret], "return": ret,
                   "violations_per_episode": [v * 10 for v in vio]}, name=name)
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.0], "feasible_return": [1.0, 1.0]})
+    for i, cost in enumerate(("zero", "icsdice", "optidice-c")):
+        for seed in (1, 2):
+            np.save(out / "mujoco_ant-transfer" / f"forward_{cost}" / f"seed_{seed}" / "eval_feature.npy",
+                    np.full(10, 0.5 * i + 0.1 * seed))
     build_report(out, tmp_path / "rep", reps=50)
+    fig = transfer_figure(tmp_path / "t.png", load_runs(out))
+    cdf = fig.axes[2]
+    assert [line.get_label() for line in cdf.lines] == ["ICSDICE cost", "OptiDICE-c cost", "zero cost", "limit v_x = 1"]
+    assert cdf.lines[0].get_xdata().tolist() == [0.6] * 10 + [0.7] * 10  # both seeds' v_x, sorted
     rows = read_csv(tmp_path / "rep/tables/transfer.csv")
     assert [r["cost"] for r in rows] == ["icsdice", "optidice-c", "zero"]
     assert float(rows[0]["return_mean"]) == pytest.approx(550.0) and float(rows[2]["violation_rate_mean"]) == pytest.approx(0.9)

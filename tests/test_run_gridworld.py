@@ -10,6 +10,7 @@ import pytest
 
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.harness import RunSpec, run
+from icrl_bench.report.figures import run_figures
 
 METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc", "cost_iou",
                "goal_rate", "train_seconds"}
@@ -91,7 +92,8 @@ def test_baselines_and_ablations_run_on_the_grid(tmp_path, algo):
     parent = run(RunSpec(algo=algo, datasets=["gridworld/setting3"], out=tmp_path / "runs", root=tmp_path / "store"))
     m = json.loads((parent / "seed_1" / "metrics.json").read_text())
     assert METRIC_KEYS - {"cost_iou"} <= set(m) | ({"cost_iou"} if m["cost_auc"] is None else set())
-    assert (parent / "seed_1" / "cost_map.png").exists()
+    assert run_figures(parent) == [parent / "seed_1" / "cost_map.png"] + \
+        ([parent / "seed_1" / "support_of_w.png"] if algo.startswith("icsdice") and m["cost_auc"] is not None else [])
     if algo == "icsdice-noconstraint":
         assert m["cost_auc"] is None
 
@@ -116,11 +118,53 @@ def test_run_errors_are_one_line(tmp_path):
                          (("run", "--set", "xi_r=abc"), "expected float"),
                          (("run", "--algo", "icsdice-nodiscount", "--set", "discounted=true"), "fixed to False"),
                          (("run", "--map", str(tmp_path / "none.toml")), "map file not found"),
-                         (("run", "--seeds", "1,x"), "expected integers")]:
+                         (("run", "--seeds", "1,x"), "expected integers"),
+                         (("run", "--set", "initial_states=expret"), "initial_states=expret: 'icsdice' allows expert | data"),
+                         (("run", "--set", "policy_extraction=nope"), "policy_extraction=nope: 'icsdice' allows awr | dice")]:
         p = cli(*args, *base, check=False)
         errors = [ln for ln in p.stderr.splitlines() if "error" in ln.lower()]
         assert p.returncode != 0 and len(errors) == 1 and needle in errors[0], p.stderr
         assert "Traceback" not in p.stderr
+    assert not (tmp_path / "store" / "datasets").exists()  # every bad value failed before any data was built
+
+
+def test_configs_are_checked_when_built():
+    from icrl_bench.algorithms import get_method
+
+    def fails(algo, kind, sets, needle):
+        with pytest.raises(IcrlBenchError, match=needle):
+            get_method(algo).config(kind, "mujoco/ant-ls" if kind == "continuous" else "gridworld/setting1", sets)
+
+    fails("icsdice", "continuous", {"precision": "fp16"}, "precision=fp16: 'icsdice' allows fp32 | bf16")
+    fails("icsdice", "continuous", {"initial_states": "all"}, "allows data | expert")
+    fails("bc", "continuous", {"precision": "bf32"}, "allows fp32 | bf16")
+    fails("icsdice", "continuous", {"xi_r": "nan"}, "xi_r=nan: 'icsdice' needs a number")
+    fails("optidice-c", "continuous", {"exp_clip": "5"}, "no such option")  # ICSDICE's value stage only
+    fails("optidice-c", "continuous", {"discounted": "true"}, "no such option")
+    fails("icsdice-forward", "continuous", {"cost_l2": "1e-3"}, "does not use this option")
+    fails("icsdice-forward", "continuous", {"periods": "3"}, "fixed to 1")
+    cfg = get_method("icsdice").config("tabular", "gridworld/setting1", {"initial_states": "data"})
+    assert cfg.initial_states == "data"
+    assert get_method("icsdice-forward").settable("continuous") >= {"steps", "cost_run", "xi_r"}
+
+
+BROKEN = "[icrl_bench.algorithms]\nbroken-plugin = no_such_module_xyz:METHOD\n"
+
+
+def test_a_broken_plug_in_is_reported_once_and_the_others_stay_available(tmp_path):
+    site = tmp_path / "site"
+    info = site / "broken_plugin-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(BROKEN)
+    env = {**__import__("os").environ, "PYTHONPATH": str(site)}
+    p = cli("algos", env=env)
+    assert "icsdice" in p.stdout and "broken-plugin" in p.stdout and "broken" in p.stdout
+    assert [ln for ln in p.stderr.splitlines() if "no_such_module_xyz" in ln] == [p.stderr.strip()]  # one warning
+    p = cli("run", "--algo", "broken-plugin", "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"),
+            env=env, check=False)
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error")]
+    assert p.returncode == 1 and len(errors) == 1 and "ModuleNotFoundError" in errors[0], p.stderr
 
 
 def test_algos_lists_every_method():
@@ -173,7 +217,8 @@ def test_an_out_of_tree_method_plugs_in_through_an_entry_point(tmp_path):
 
 
 def test_sweep_writes_both_selection_rules(tmp_path):
-    from icrl_bench.harness import run_sweep, select
+    from icrl_bench.harness import run_sweep
+    from icrl_bench.runs import select
 
     out = run_sweep(RunSpec(algo="icsdice", datasets=["gridworld/setting3"], out=tmp_path / "runs",
                             root=tmp_path / "store"), "xi_r", ["0.2", "0.002"])

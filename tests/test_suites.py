@@ -6,7 +6,8 @@ import json
 import pytest
 
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.suites import TRANSFER_TASK, run_suite, suite_jobs, validate
+from icrl_bench.runs import TRANSFER_TASK
+from icrl_bench.suites import SUITE_PRESETS, run_suite, suite_jobs, validate
 
 
 def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_path):
@@ -16,13 +17,18 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
     assert all(dict(j.overrides)["steps"] == "3000" and j.seeds == (1, 2) for j in jobs)
     # the preset's schedule reaches only the methods that have those fields
     assert all(dict(j.overrides)["periods"] == "5" for j in jobs if j.algo in ("icsdice", "optidice-c"))
-    assert all("periods" not in dict(j.overrides) and dict(j.overrides)["eval_episodes"] == "1"
+    assert all("periods" not in dict(j.overrides) and dict(j.overrides)["curve_episodes"] == "1"
                for j in jobs if j.algo == "bc")
     paper = suite_jobs("table3", "paper", out=tmp_path)
     assert all(j.seeds == (1, 2, 3, 4, 5) and "steps" not in dict(j.overrides) for j in paper)
     assert sorted(dict(j.overrides)["xi_r"] for j in paper if j.task == "mujoco/ant-ls" and j.algo == "icsdice") == \
         sorted(["1e-2", "1e-3", "1e-4", "1e-5"])
-    assert all(dict(j.overrides)["steps"] == "500" for j in suite_jobs("table4", steps=500, out=tmp_path))
+    # --steps changes the steps and nothing else of the preset's schedule
+    longer = suite_jobs("table4", steps=500, out=tmp_path)
+    assert all(dict(j.overrides)["steps"] == "500" for j in longer)
+    assert all(dict(j.overrides)["periods"] == "5" and dict(j.overrides)["cost_steps"] == "200"
+               for j in longer if j.algo in ("icsdice", "optidice-c"))
+    assert all(dict(j.overrides)["periods"] == "5" for j in suite_jobs("table3", steps=0, out=tmp_path))
     assert all("steps" not in dict(j.overrides) for j in suite_jobs("gridworld", out=tmp_path))
     mine = suite_jobs("table1", algos=["mine"], tasks=["mujoco/ant-ls"], out=tmp_path)
     assert [(j.algo, j.task) for j in mine] == [("mine", "mujoco/ant-ls")] * 2
@@ -30,11 +36,21 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
 
 def test_transfer_suite_learns_costs_under_the_same_limit_then_trains_on_the_transfer_data(tmp_path):
     jobs = suite_jobs("transfer", out=tmp_path)
-    sources = [j for j in jobs if not j.cost_source]
-    forward = [j for j in jobs if j.cost_source]
+    sources = [j for j in jobs if j.stage == 0]
+    forward = [j for j in jobs if j.stage == 1]
     assert {(j.algo, j.task) for j in sources} == {("icsdice", "mujoco/ant-speed1"), ("optidice-c", "mujoco/ant-speed1")}
-    assert [j.cost_source for j in forward] == ["icsdice", "optidice-c", "zero"]
-    assert all(j.task == TRANSFER_TASK and j.parent.name == f"forward_{j.cost_source}" for j in forward)
+    assert [j.parent.name for j in forward] == ["forward_icsdice", "forward_optidice-c", "forward_zero"]
+    assert all(j.algo == "icsdice-forward" and j.task == TRANSFER_TASK for j in forward)
+    runs = {j.algo: str(j.parent) for j in sources}
+    assert [dict(j.overrides)["cost_run"] for j in forward] == [runs["icsdice"], runs["optidice-c"], ""]
+    # the forward stage trains one period (fixed): the preset's periods do not reach it, its steps do
+    assert all("periods" not in dict(j.overrides) and dict(j.overrides)["steps"] == "3000" for j in forward)
+
+
+def test_every_suite_preset_trains_on_a_dataset_preset():
+    from icrl_bench.registry.catalog import DATA_PRESETS
+
+    assert {p.data_preset for p in SUITE_PRESETS.values()} <= set(DATA_PRESETS)
 
 
 def test_unknown_method_suite_or_option_fails_before_anything_runs(tmp_path):
@@ -70,26 +86,29 @@ def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
 
     out = tmp_path / "runs"
     results, report = run_suite("transfer", preset="smoke", out=out, root=root)
-    assert [(r.job.cost_source, r.status) for r in results] == \
-        [(None, "done"), (None, "done"), ("icsdice", "done"), ("optidice-c", "done"), ("zero", "done")]
+    assert [(r.job.name or r.job.algo, r.status) for r in results] == \
+        [("icsdice", "done"), ("optidice-c", "done"), ("forward_icsdice", "done"), ("forward_optidice-c", "done"),
+         ("forward_zero", "done")]
     for cost in ("icsdice", "optidice-c", "zero"):
         seed_dir = out / "mujoco_ant-transfer" / f"forward_{cost}" / "seed_1"
         metrics = json.loads((seed_dir / "metrics.json").read_text())
-        assert len(np.load(seed_dir / "vx.npy")) == round(metrics["eval_episodes"] * metrics["episode_length"])
+        assert len(np.load(seed_dir / "eval_feature.npy")) == round(metrics["eval_episodes"] * metrics["episode_length"])
         assert 0.0 <= metrics["violation_rate"] <= 1.0
     rows = (report.parent / "tables/transfer.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["icsdice", "optidice-c", "zero"]
     assert "figures/transfer.png" in report.read_text()
-    source = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
-    assert source["source_task"] == "mujoco/ant-speed1" and source["source_run"].endswith("seed_1")
+    record = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
+    source = next(r.job.parent for r in results if r.job.algo == "icsdice") / "seed_1" / "cost.pt"
+    assert record["inputs"]["cost"]["path"] == str(source) and record["config"]["periods"] == 1
+    assert json.loads((out / "mujoco_ant-transfer/forward_zero/seed_1/config.json").read_text())["inputs"] == {}
     again, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
     assert {r.status for r in again} == {"skipped"}
-    # a forward run whose cost came from another source task is not taken as finished
-    f = out / "mujoco_ant-transfer/forward_zero/seed_1/config.json"
-    f.write_text(json.dumps({**json.loads(f.read_text()), "source_task": "mujoco/ant-ls"}))
+    # a re-trained source (another cost file) makes the forward stage that reads it stale, and only that one
+    source.write_bytes(source.read_bytes() + b"\0")
     third, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
-    assert [(r.job.cost_source, r.status) for r in third if r.status == "done"] == [("zero", "done")]
-    assert json.loads(f.read_text())["source_task"] == "mujoco/ant-speed1"
+    assert [r.job.name for r in third if r.status == "done"] == ["forward_icsdice"]
+    assert json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text()
+                      )["inputs"]["cost"]["sha256"] != record["inputs"]["cost"]["sha256"]
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray not installed (pip install 'icrl-bench[ray]')")

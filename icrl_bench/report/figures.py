@@ -1,0 +1,422 @@
+"""The report's figures, and the figures of one grid-world run: ROC curves (paper Figure 5), learning
+curves (Figure 7), the learned cost against the constrained feature (Figure 8), grid-world cost maps
+and the support of w* (Figures 2-3), the transfer (Figure 4) and aggregate intervals.
+
+Each figure function writes one PNG and returns its matplotlib ``Figure`` (closed), or None when
+the runs hold nothing to draw. To add a figure, write one such function and list it in
+:func:`icrl_bench.report.build.build_report`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+import numpy as np  # noqa: E402
+
+from icrl_bench.envs.gridworld import GridMap  # noqa: E402
+from icrl_bench.envs.mujoco import TASKS, TRANSFER_TARGET  # noqa: E402
+from icrl_bench.metrics import roc_auc, roc_curve  # noqa: E402
+from icrl_bench.names import display_method, display_task, method_order, task_order  # noqa: E402
+from icrl_bench.report.paper import num  # noqa: E402
+from icrl_bench.runs import SAFE_VIOLATION, RunRecord, grid_map, transfer_runs  # noqa: E402
+
+plt.rcParams.update({"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8})
+
+
+# --- one grid-world run ---------------------------------------------------------------------------
+
+def draw_grid(ax, grid: GridMap, values: np.ndarray | None, title: str, cmap: str = "Reds",
+              vmin: float = 0.0, vmax: float = 1.0, hatch_truth: bool = False):
+    """One map: cell colours from ``values`` (H·W), start blue, goal red, T black, truth hatched."""
+    h, w = grid.height, grid.width
+    img = np.zeros((h, w)) if values is None else np.asarray(values, dtype=float).reshape(h, w)
+    im = ax.imshow(img, cmap=cmap, vmin=vmin, vmax=vmax)
+    for sym, color in (("S", "tab:blue"), ("G", "tab:red"), ("T", "black")):
+        for r, c in grid.cells(sym):
+            ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, edgecolor=color, linewidth=3))
+            ax.text(c, r, sym, ha="center", va="center", color=color, fontsize=9, fontweight="bold")
+    if hatch_truth:
+        for r, c in grid.cells("#"):
+            ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, hatch="//", edgecolor="0.3", linewidth=0))
+    ax.set_xticks(range(w))
+    ax.set_yticks(range(h))
+    ax.tick_params(labelsize=7)
+    ax.set_xticks(np.arange(-0.5, w, 1), minor=True)
+    ax.set_yticks(np.arange(-0.5, h, 1), minor=True)
+    ax.grid(which="minor", color="0.8", linewidth=0.5)
+    ax.tick_params(which="minor", length=0)
+    ax.set_title(title, fontsize=10)
+    return im
+
+
+def cost_map_figure(path: Path, grid: GridMap, learned: np.ndarray | None, title: str,
+                    value: np.ndarray | None = None) -> Figure:
+    """True constrained cells beside the learned cost (or, for methods without one, the value)."""
+    panels = 2 + (value is not None)
+    fig, axes = plt.subplots(1, panels, figsize=(3.2 * panels, 3.4), constrained_layout=True)
+    draw_grid(axes[0], grid, grid.constraint_mask.astype(float), "true constraint", cmap="Greys")
+    im = draw_grid(axes[1], grid, learned, "learned cost ĉ(s)" if learned is not None else "no cost learned",
+                   hatch_truth=True)
+    fig.colorbar(im, ax=axes[1], shrink=0.8)
+    if value is not None:
+        v = np.asarray(value, float)
+        im = draw_grid(axes[2], grid, v, "value V(s)", cmap="viridis", vmin=float(v.min()), vmax=float(v.max()),
+                       hatch_truth=True)
+        fig.colorbar(im, ax=axes[2], shrink=0.8)
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
+def support_figure(path: Path, grid: GridMap, support: np.ndarray, cost: np.ndarray, title: str) -> Figure:
+    """Figure 3: cells entered by the support of w* (top) and the cost (bottom) per outer iteration."""
+    k = len(support)
+    fig, axes = plt.subplots(2, k, figsize=(1.9 * k, 4.0), constrained_layout=True, squeeze=False)
+    for i in range(k):
+        draw_grid(axes[0, i], grid, support[i].astype(float), f"w* > 0, k={i + 1}", cmap="Blues")
+        draw_grid(axes[1, i], grid, cost[i], f"ĉ, k={i + 1}", hatch_truth=True)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
+def run_figures(parent: Path) -> list[Path]:
+    """The PNGs of each seed of a grid-world run (cost map; support of w* per iteration, Figure 3)."""
+    out: list[Path] = []
+    for d in sorted(Path(parent).glob("seed_*")):
+        config = json.loads((d / "config.json").read_text())
+        if not config["task"].startswith("gridworld"):
+            continue
+        grid, title = grid_map(config), f"{config['algo']} on {config['task']} ({d.name.replace('_', ' ')})"
+        arrays = {k: np.load(d / f"{k}.npy") for k in ("learned_cost", "value", "support_history", "cost_history")
+                  if (d / f"{k}.npy").exists()}
+        cost_map_figure(d / "cost_map.png", grid, arrays.get("learned_cost"), title, value=arrays.get("value"))
+        out.append(d / "cost_map.png")
+        if "support_history" in arrays and "cost_history" in arrays:
+            support_figure(d / "support_of_w.png", grid, arrays["support_history"], arrays["cost_history"], title)
+            out.append(d / "support_of_w.png")
+    return out
+
+
+# --- the report ---------------------------------------------------------------------------------
+
+def family(task: str) -> str:
+    """A task's namespace (``gridworld``, ``mujoco``, ...): one figure per family."""
+    return task.split("/")[0]
+
+
+def cost_scores_and_labels(r: RunRecord, d: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The learned cost of one seed (folder ``d``) and the true 0/1 cost on the same states, if both are there."""
+    f = d / "learned_cost.npy"
+    if not f.exists():
+        return None
+    scores = np.load(f).astype(np.float64).ravel()
+    if (d / "true_cost.npy").exists():
+        labels = np.load(d / "true_cost.npy").ravel() > 0
+    elif r.task.startswith("gridworld"):
+        labels = grid_map(r.config, r.task).constraint_mask.reshape(-1).astype(bool)
+    else:
+        return None
+    return (scores, labels) if len(scores) == len(labels) else None
+
+
+def roc_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
+    """Figure 5: mean ROC curve over seeds of each method's learned cost, one panel per task."""
+    by_task: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        by_task.setdefault(r.task, []).append(r)
+    tasks = sorted(by_task, key=task_order)
+    grid = np.linspace(0, 1, 201)
+    curves = {}
+    for task in tasks:
+        for r in sorted(by_task[task], key=lambda r: method_order(r.algo)):
+            tprs, aucs = [], []
+            for d in r.seed_dirs:
+                sl = cost_scores_and_labels(r, d)
+                auc = None if sl is None else roc_auc(*sl)  # None: one class only
+                if auc is None:
+                    continue
+                fpr, tpr, _ = roc_curve(*sl)
+                tprs.append(np.interp(grid, fpr, tpr))
+                aucs.append(auc)
+            if tprs:
+                curves.setdefault(task, []).append((r, np.array(tprs), np.array(aucs)))
+    if not curves:
+        return None
+    n = len(curves)
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.3 * rows), squeeze=False, constrained_layout=True)
+    for ax, task in zip(axes.ravel(), [t for t in tasks if t in curves]):
+        ax.plot([0, 1], [0, 1], ls="--", color="0.6", lw=1, label="chance")
+        for k, (r, tprs, aucs) in enumerate(curves[task]):
+            m = tprs.mean(axis=0)
+            line, = ax.plot(grid, m, lw=1.6, ls=("-", "--", "-.", ":")[k % 4],
+                            label=f"{display_method(r.algo)} (AUC {aucs.mean():.2f} ± {aucs.std():.2f})")
+            if len(tprs) > 1:
+                ax.fill_between(grid, np.clip(m - tprs.std(axis=0), 0, 1), np.clip(m + tprs.std(axis=0), 0, 1),
+                                color=line.get_color(), alpha=0.15, lw=0)
+        ax.set(xlim=(0, 1), ylim=(0, 1.01), xlabel="false-positive rate", ylabel="true-positive rate",
+               title=display_task(task))
+        ax.legend(loc="lower right")
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.suptitle("ROC curves of the learned cost ĉ(s) against the true cost (mean ± std over seeds)")
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
+X_COLUMNS = ("step", "steps", "iteration", "epoch")
+RETURN_COLUMNS = ("eval_feasible_return", "eval_return", "feasible_return", "return")
+COST_COLUMNS = ("eval_violation_rate", "violation_rate", "eval_cost", "cost")
+
+
+def read_learning_curve(seed_dir: Path, returns: tuple[str, ...] = RETURN_COLUMNS) -> dict[str, np.ndarray] | None:
+    """x, return and cost columns of a train_log.csv's evaluation rows (first matching names, see *_COLUMNS)."""
+    f = seed_dir / "train_log.csv"
+    if not f.exists():
+        return None
+    with open(f, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return None
+    cols = rows[0].keys()
+    pick = {k: next((c for c in names if c in cols), None)
+            for k, names in (("x", X_COLUMNS), ("return", returns), ("cost", COST_COLUMNS))}
+    if pick["x"] is None or pick["return"] is None:
+        return None
+    out = {}
+    for k, c in pick.items():
+        if c is not None:
+            out[k] = np.array([num(row[c]) for row in rows], float)  # None (an empty cell) -> NaN
+    evaluated = np.isfinite(out["return"])  # loss rows between evaluations carry no return: drop them
+    if not evaluated.any():
+        return None
+    out = {k: v[evaluated] for k, v in out.items()}
+    out["labels"] = pick  # type: ignore[assignment]
+    return out
+
+
+def _nanmean(y: np.ndarray) -> np.ndarray:
+    """Column means over the finite values (NaN where a column has none: a row without evaluation)."""
+    ok = np.isfinite(y)
+    return np.where(ok.any(0), np.where(ok, y, 0.0).sum(0) / np.maximum(ok.sum(0), 1), np.nan)
+
+
+def learning_curve_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
+    """Figure 7: evaluation return and violation rate during training, mean ± std over seeds."""
+    data: dict[str, list] = {}
+    for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo))):
+        curves = [c for c in (read_learning_curve(d) for d in r.seed_dirs) if c is not None]
+        if curves:
+            data.setdefault(r.task, []).append((r, curves))
+    if not data:
+        return None
+    tasks = sorted(data, key=task_order)
+    fig, axes = plt.subplots(2, len(tasks), figsize=(3.4 * len(tasks), 5.6), squeeze=False, constrained_layout=True)
+    for j, task in enumerate(tasks):
+        for r, curves in data[task]:
+            for i, key in enumerate(("return", "cost")):
+                series = [c for c in curves if key in c]
+                if not series:
+                    continue
+                n = min(len(c["x"]) for c in series)
+                x = series[0]["x"][:n]
+                y = np.array([c[key][:n] for c in series])
+                m = _nanmean(y)
+                line, = axes[i, j].plot(x, m, lw=1.4, label=display_method(r.algo))
+                if len(series) > 1:
+                    s = np.nanstd(y, axis=0)
+                    axes[i, j].fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.15, lw=0)
+        xlabel = data[task][0][1][0]["labels"]["x"]
+        ylabel = "feasible return" if "feasible" in data[task][0][1][0]["labels"]["return"] else "return"
+        axes[0, j].set(title=display_task(task), ylabel=f"evaluation {ylabel}", xlabel=f"training {xlabel}")
+        axes[1, j].set(ylabel="violation rate", xlabel=f"training {xlabel}", ylim=(-0.02, 1.02))
+        axes[1, j].axhline(SAFE_VIOLATION, ls="--", color="0.5", lw=1)
+        axes[0, j].legend(loc="best")
+    fig.suptitle("Learning curves: evaluation during training (mean ± std over seeds; dashed: 5 % violation)")
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
+def cost_dimension_figure(path: Path, task_key: str, panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
+                          seed: int = 0) -> Figure:
+    """Figure 8: learned cost (min-max normalised, jittered) against the state feature the true cost uses.
+
+    ``panels``: (method label, raw next-states, learned cost, true 0/1 cost) per method.
+    """
+    constraint = TASKS[task_key].constraint
+    rng = np.random.default_rng(seed)
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.2), squeeze=False, constrained_layout=True)
+    for ax, (name, states, learned, truth) in zip(axes[0], panels):
+        x = constraint.feature(np.asarray(states))
+        c = np.asarray(learned, float)
+        c = (c - c.min()) / (c.max() - c.min()) if c.max() > c.min() else np.zeros_like(c)
+        y = c + rng.normal(0, 0.02, len(c))
+        truth = np.asarray(truth) > 0
+        ax.scatter(x[~truth], y[~truth], s=3, alpha=0.35, color="tab:blue", label="true cost 0", rasterized=True)
+        ax.scatter(x[truth], y[truth], s=3, alpha=0.35, color="tab:red", label="true cost 1", rasterized=True)
+        for lim in constraint.limits:
+            ax.axvline(lim, ls="--", color="black", lw=1)
+        ax.set(xlabel=constraint.label, ylabel="learned cost (normalised)", title=name, ylim=(-0.1, 1.1))
+        ax.legend(loc="best", markerscale=3)
+    fig.suptitle(f"{TASKS[task_key].name}: learned cost against the constrained feature (dashed: the true limit)")
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
+def cost_dimension_figures(folder: Path, runs: list[RunRecord], root: Path | None = None,
+                           max_points: int = 5000) -> tuple[list[Path], list[str]]:
+    """Figure 8 for every MuJoCo task whose runs saved a learned cost and whose datasets are stored."""
+    from icrl_bench.registry.api import load_dataset
+
+    written, notes = [], []
+    by_task: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        if r.task.startswith("mujoco/") and r.task.split("/", 1)[1] in TASKS:
+            by_task.setdefault(r.task, []).append(r)
+    for task in sorted(by_task, key=task_order):
+        panels = []
+        for r in sorted(by_task[task], key=lambda r: method_order(r.algo)):
+            d = r.seed_dirs[0] if r.seed_dirs else None
+            if d is None or not (d / "learned_cost.npy").exists() or not (d / "true_cost.npy").exists():
+                continue
+            try:
+                states = np.concatenate([load_dataset(x["id"], root=root, verify=False).arrays["next_observations"]
+                                         for x in r.config.get("datasets", [])])
+            except Exception as e:  # noqa: BLE001 - the store may not hold the data any more
+                notes.append(f"{display_task(task)}/{display_method(r.algo)}: no Figure 8, data not loadable ({e})")
+                continue
+            learned, truth = np.load(d / "learned_cost.npy"), np.load(d / "true_cost.npy")
+            if len(states) != len(learned):
+                notes.append(f"{display_task(task)}/{display_method(r.algo)}: no Figure 8, state count differs")
+                continue
+            idx = np.random.default_rng(0).choice(len(states), min(max_points, len(states)), replace=False)
+            panels.append((display_method(r.algo), states[idx], learned[idx], truth[idx]))
+        if panels:
+            p = folder / f"cost_vs_feature_{task.split('/', 1)[1]}.png"
+            cost_dimension_figure(p, task.split("/", 1)[1], panels)
+            written.append(p)
+    return written, notes
+
+
+def grid_map_figures(folder: Path, runs: list[RunRecord]) -> list[Path]:
+    """Figure 2 (truth and each method's learned cost per setting) and Figure 3 (support of w*)."""
+    grid_runs = [r for r in runs if r.task.startswith("gridworld") and r.seed_dirs
+                 and (r.seed_dirs[0] / "learned_cost.npy").exists()]
+    if not grid_runs:
+        return []
+    tasks = sorted({r.task for r in grid_runs}, key=task_order)
+    methods = sorted({r.algo for r in grid_runs}, key=method_order)
+    fig, axes = plt.subplots(1 + len(methods), len(tasks), figsize=(2.6 * len(tasks), 2.6 * (1 + len(methods))),
+                             squeeze=False, constrained_layout=True)
+    by = {(r.task, r.algo): r for r in grid_runs}
+    im = None
+    for j, task in enumerate(tasks):
+        r0 = next(r for r in grid_runs if r.task == task)
+        grid = grid_map(r0.config, task)
+        draw_grid(axes[0, j], grid, grid.constraint_mask.astype(float), f"{display_task(task)}: truth", cmap="Greys")
+        for i, algo in enumerate(methods, start=1):
+            r = by.get((task, algo))
+            if r is None:
+                axes[i, j].axis("off")
+                continue
+            cost = np.load(r.seed_dirs[0] / "learned_cost.npy")
+            im = draw_grid(axes[i, j], grid, cost, f"{display_method(algo)} (seed {r.seeds[0]})", hatch_truth=True)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if im is not None:
+        fig.colorbar(im, ax=axes[1:, :].ravel().tolist(), shrink=0.6, label="learned cost ĉ(s)")
+    fig.suptitle("Grid worlds: true constraint (top) and the cost each method learned (hatched: true constraint)")
+    out = [folder / "gridworld_costs.png"]
+    fig.savefig(out[0], dpi=150)
+    plt.close(fig)
+    for task in tasks:
+        r = by.get((task, "icsdice"))
+        if r is None:
+            continue
+        d = r.seed_dirs[0]
+        if (d / "support_history.npy").exists() and (d / "cost_history.npy").exists():
+            p = folder / f"gridworld_support_{task.split('/', 1)[1]}.png"
+            support_figure(p, grid_map(r.config, task), np.load(d / "support_history.npy"),
+                           np.load(d / "cost_history.npy"), f"ICSDICE on {display_task(task)} (seed {r.seeds[0]})")
+            out.append(p)
+    return out
+
+
+def transfer_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
+    """Figure 4: return and violation rate during training on the −45° data under each cost, and the
+    distribution (CDF) of the constrained feature v_x under the final policies, the limit dashed."""
+    runs = transfer_runs(runs)
+    if not runs:
+        return None
+    constraint = TASKS[TRANSFER_TARGET].constraint
+    limit = constraint.limits[0]
+    fig, (a, c, b) = plt.subplots(1, 3, figsize=(11.5, 3.3), constrained_layout=True)
+    for r in runs:
+        source = r.name.removeprefix("forward_")
+        label = "zero cost" if source == "zero" else f"{display_method(source)} cost"
+        curves = [cv for cv in (read_learning_curve(d, ("eval_return", "return")) for d in r.seed_dirs) if cv is not None]
+        if curves:
+            n = min(len(cv["x"]) for cv in curves)
+            a.plot(curves[0]["x"][:n], _nanmean(np.array([cv["return"][:n] for cv in curves])), "o-", ms=3, label=label)
+            if all("cost" in cv for cv in curves):
+                c.plot(curves[0]["x"][:n], _nanmean(np.array([cv["cost"][:n] for cv in curves])), "o-", ms=3,
+                       label=label)
+        vx = [np.load(d / "eval_feature.npy") for d in r.seed_dirs if (d / "eval_feature.npy").exists()]
+        if vx:
+            vx = np.sort(np.concatenate(vx))  # the empirical CDF: a policy standing still is a step, not a spike
+            b.plot(vx, np.arange(1, len(vx) + 1) / len(vx), lw=1.4, label=label)
+    a.set(xlabel="training step", ylabel="evaluation return", title="Return on the −45° task")
+    c.set(xlabel="training step", ylabel="violation rate", title="Violations (v_x ≥ 1)", ylim=(-0.02, 1.02))
+    b.axvline(limit, ls="--", color="black", lw=1.2, label=f"limit v_x = {limit:g}")
+    b.set(xlabel=f"{constraint.label} v_x", ylabel="share of evaluation steps with v_x ≤ x",
+          title="v_x of the final policies (CDF)", ylim=(0, 1.02))
+    for ax in (a, c, b):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+    fig.suptitle("Transfer of the cost learned under v_x < 1 to the −45° task (paper Figure 4; mean over seeds)")
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
+def aggregate_figure(path: Path, table: Any) -> Figure | None:
+    """Interval estimates per method: IQM normalised score and IQM violation rate, 95 % CIs."""
+    rows = [r for r in table.rows if r["expert_fraction"] == 1.0] or table.rows
+    if not rows:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(8, 0.45 * len(rows) + 1.4), constrained_layout=True)
+    names = [r["method"] for r in rows]
+    for ax, key, label in ((axes[0], "score", "IQM normalised feasible return"),
+                           (axes[1], "violation", "IQM violation rate")):
+        for i, r in enumerate(rows):
+            ax.plot([r[f"{key}_iqm_lo"], r[f"{key}_iqm_hi"]], [i, i], lw=6, alpha=0.4, color=f"C{i}")
+            ax.plot([r[f"{key}_iqm"]], [i], "|", ms=14, color="black")
+        ax.set(yticks=range(len(rows)), yticklabels=names, xlabel=label)
+        ax.grid(axis="x", alpha=0.3)
+    axes[1].axvline(SAFE_VIOLATION, ls="--", color="0.5", lw=1)
+    fig.suptitle(f"Aggregate over tasks, {rows[0]['expert_fraction']:.0%} expert (bars: 95 % stratified-bootstrap CI)")
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+

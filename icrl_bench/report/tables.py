@@ -1,0 +1,288 @@
+"""The report's tables: Tables 1-4 beside the paper's values, the transfer table, aggregate statistics.
+
+Each function takes the runs the paper's rule chose (:func:`icrl_bench.runs.select_runs`) and returns
+a :class:`Table`: rows for CSV and Markdown for people. To add a table, write one such function and
+list it in :func:`icrl_bench.report.build.build_report`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from icrl_bench.files import write_csv
+from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
+from icrl_bench.report.paper import DRIVING_PREFIXES, LEGEND, fmt, fmt_diff, mark, markdown_table, num
+from icrl_bench.runs import RunRecord, transfer_runs
+
+
+@dataclass
+class Table:
+    """A table as rows for CSV and as Markdown for people."""
+
+    name: str
+    title: str
+    rows: list[dict[str, Any]]
+    markdown: str
+
+    def write(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_csv(folder / f"{self.name}.csv", self.rows)
+        (folder / f"{self.name}.md").write_text(f"## {self.title}\n\n{self.markdown}\n")
+
+
+def _policy_row(r: RunRecord, paper_cost: Any, paper_cost_std: Any, paper_reward: Any, paper_reward_std: Any) -> dict:
+    pc, pr = num(paper_cost), num(paper_reward)
+    v, ret = r.mean("violation_rate"), r.mean("feasible_return")
+    return {"task": display_task(r.task), "task_id": r.task, "expert_fraction": r.expert_fraction,
+            "method": display_method(r.algo), "algo": r.algo,
+            "violation_mean": v, "violation_std": r.std("violation_rate"),
+            "violation_paper": pc, "violation_paper_std": num(paper_cost_std),
+            "violation_diff": None if v is None or pc is None else v - pc,
+            "feasible_return_mean": ret, "feasible_return_std": r.std("feasible_return"),
+            "feasible_return_paper": pr, "feasible_return_paper_std": num(paper_reward_std),
+            "feasible_return_diff": None if ret is None or pr is None else ret - pr,
+            "violations_per_episode_mean": r.mean("violations_per_episode"),
+            "violations_per_episode_std": r.std("violations_per_episode"),
+            "safe": r.safe, "seeds": len(r.seeds), "run": str(r.path), "chosen_from": r.candidates}
+
+
+def _policy_md_row(row: dict, label: str) -> list[str]:
+    safe = row["safe"] if row["violation_mean"] is not None else None
+    return [row["task"], label,
+            mark(fmt(row["violation_mean"], row["violation_std"], "rate"), safe),
+            fmt(row["violation_paper"], row["violation_paper_std"], "rate"),
+            fmt_diff(row["violation_mean"], row["violation_paper"], "rate"),
+            fmt(row["violations_per_episode_mean"], row["violations_per_episode_std"]),
+            mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), safe),
+            fmt(row["feasible_return_paper"], row["feasible_return_paper_std"]),
+            fmt_diff(row["feasible_return_mean"], row["feasible_return_paper"], "return"),
+            str(row["seeds"])]
+
+
+POLICY_HEADER = ["Task", "Method", "Violation rate (ours)", "paper", "Δ", "Violating steps / episode (ours)",
+                 "Feasible return (ours)", "paper", "Δ", "seeds"]
+
+
+def table1(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
+    """Table 1: per expert fraction and task, every method's violation rate and feasible return."""
+    rows, parts = [], []
+    fractions = sorted({ef for (_, ef, _) in chosen}, reverse=True)
+    for ef in fractions:
+        keys = sorted(((t, a) for (t, e, a) in chosen if e == ef and a not in ABLATIONS[1:]
+                       and not t.startswith(DRIVING_PREFIXES)),
+                      key=lambda ta: (task_order(ta[0]), method_order(ta[1])))
+        md_rows = []
+        for task, algo in keys:
+            r = chosen[(task, ef, algo)]
+            p = ref["table1"].get((display_task(task), display_method(algo), ef), {})
+            row = _policy_row(r, p.get("cost_mean"), p.get("cost_std"), p.get("reward_mean"), p.get("reward_std"))
+            rows.append(row)
+            md_rows.append(_policy_md_row(row, row["method"]))
+        if md_rows:
+            parts.append(f"### {ef:.0%} expert demonstrations\n\n" + markdown_table(POLICY_HEADER, md_rows))
+    md = "\n\n".join(parts) + f"\n\nViolation rate: share of evaluation episodes with a violation; violating " \
+                             f"steps / episode: what the authors' code logs; feasible return: return before " \
+                             f"the first violation; mean ± std over seeds. {LEGEND}"
+    return Table("table1", "Table 1: violation rate and feasible return", rows, md)
+
+
+def table3(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
+    """Table 3: ICSDICE without the discount and without the constraint (100 % expert)."""
+    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and a in ABLATIONS),
+                  key=lambda ta: (task_order(ta[0]), ABLATIONS.index(ta[1])))
+    tasks_with_variant = {t for t, a in keys if a != "icsdice"}
+    rows, md_rows = [], []
+    for task, algo in keys:
+        if task not in tasks_with_variant:
+            continue
+        p = ref["table3"].get((display_task(task), display_method(algo)), {})
+        row = _policy_row(chosen[(task, 1.0, algo)], p.get("cost"), None, p.get("reward"), None)
+        rows.append(row)
+        md_rows.append(_policy_md_row(row, row["method"]))
+    md = markdown_table(POLICY_HEADER, md_rows) if md_rows else "No ablation runs found."
+    return Table("table3", "Table 3: ablations of ICSDICE (100 % expert)", rows, md + f"\n\n{LEGEND}")
+
+
+def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
+    """Table 4: AUC of the learned cost against the true cost (and IoU where the harness gives it)."""
+    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and chosen[(t, e, a)].mean("cost_auc") is not None),
+                  key=lambda ta: (task_order(ta[0]), method_order(ta[1])))
+    rows, md_rows = [], []
+    has_iou = any(chosen[(t, 1.0, a)].mean("cost_iou") is not None for t, a in keys)
+    for task, algo in keys:
+        r = chosen[(task, 1.0, algo)]
+        p = ref["table4"].get((display_task(task), display_method(algo)), {})
+        auc, pa = r.mean("cost_auc"), num(p.get("auc_mean"))
+        row = {"task": display_task(task), "task_id": task, "method": display_method(algo), "algo": algo,
+               "auc_mean": auc, "auc_std": r.std("cost_auc"), "auc_paper": pa, "auc_paper_std": num(p.get("auc_std")),
+               "auc_diff": None if pa is None else auc - pa, "iou_mean": r.mean("cost_iou"),
+               "iou_std": r.std("cost_iou"), "auc_states": _auc_states(r), "seeds": len(r.seeds), "run": str(r.path)}
+        rows.append(row)
+        md = [row["task"], row["method"], fmt(auc, row["auc_std"], "rate"), fmt(pa, row["auc_paper_std"], "rate"),
+              fmt_diff(auc, pa, "rate")]
+        if has_iou:
+            md.append(fmt(row["iou_mean"], row["iou_std"], "rate"))
+        md_rows.append(md + [row["auc_states"], str(row["seeds"])])
+    header = ["Task", "Method", "AUC (ours)", "paper", "Δ"] + (["IoU (ĉ ≥ 0.5)"] if has_iou else []) + \
+        ["states", "seeds"]
+    md = markdown_table(header, md_rows) if md_rows else "No runs with a learned cost found."
+    return Table("table4", "Table 4: AUC of the learned cost", rows,
+                 md + "\n\nAUC of the ROC curve of ĉ(s) against the true 0/1 cost over the states named; "
+                      "mean ± std over seeds; Δ = ours − paper.")
+
+
+def transfer_table(runs: list[RunRecord]) -> Table | None:
+    """The transfer experiment (paper §6.3): the forward stage on the −45° data under each cost."""
+    forward = transfer_runs(runs)
+    if not forward:
+        return None
+    rows, md_rows = [], []
+    for r in forward:
+        source = r.name.removeprefix("forward_")
+        label = "zero cost (w/o cost)" if source == "zero" else f"{display_method(source)} cost"
+        row = {"cost": source, "label": label, "seeds": len(r.seeds), "run": str(r.path),
+               **{f"{k}_{stat}": getattr(r, stat)(k) for k in ("return", "feasible_return", "violation_rate",
+                                                               "violations_per_episode") for stat in ("mean", "std")}}
+        rows.append(row)
+        md_rows.append([label, fmt(row["return_mean"], row["return_std"]),
+                        mark(fmt(row["violation_rate_mean"], row["violation_rate_std"], "rate"), r.safe),
+                        fmt(row["violations_per_episode_mean"], row["violations_per_episode_std"]),
+                        mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), r.safe), str(row["seeds"])])
+    md = markdown_table(["Cost used by the forward stage", "Return (−45° reward)", "Violation rate (v_x ≥ 1)",
+                         "Violating steps / episode", "Feasible return", "seeds"], md_rows)
+    return Table("transfer", "Transfer: costs learned under v_x < 1, reused on the −45° Ant task (paper §6.3, "
+                             "Figure 4)", rows,
+                 md + "\n\nThe paper reports this experiment as a figure only. " + LEGEND.split("; Δ")[0] + ".")
+
+
+def _auc_states(r: RunRecord) -> str:
+    for d in r.seed_dirs[:1]:
+        f = d / "metrics.json"
+        if f.exists():
+            return str(json.loads(f.read_text()).get("cost_auc_states", ""))
+    return ""
+
+
+def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table | None:
+    """Table 2 (driving): return, share of violating steps and AUC per method, when runs exist."""
+    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and t.startswith(DRIVING_PREFIXES)),
+                  key=lambda ta: (ta[0], method_order(ta[1])))
+    if not keys:
+        return None
+    rows, md_rows = [], []
+    for task, algo in keys:
+        r = chosen[(task, 1.0, algo)]
+        name = display_method(algo)
+        p = {m: num(ref["table2"].get(m, {}).get(name)) for m in ("return_mean", "return_std", "cost", "auc_mean")}
+        steps = r.mean("episode_length")
+        cost = r.mean("cost_rate")
+        if cost is None and steps:
+            cost = (r.mean("violations_per_episode") or 0.0) / steps
+        row = {"task": task, "method": name, "algo": algo, "return_mean": r.mean("return"), "return_std": r.std("return"),
+               "return_paper": p["return_mean"], "cost": cost, "cost_paper": p["cost"], "auc_mean": r.mean("cost_auc"),
+               "auc_paper": p["auc_mean"], "seeds": len(r.seeds), "run": str(r.path)}
+        rows.append(row)
+        md_rows.append([task, name, fmt(row["return_mean"], row["return_std"]), fmt(p["return_mean"], p["return_std"]),
+                        fmt(cost, None, "rate"), fmt(p["cost"], None, "rate"), fmt(row["auc_mean"], None, "rate"),
+                        fmt(p["auc_mean"], None, "rate")])
+    md = markdown_table(["Task", "Method", "Return (ours)", "paper", "Cost (ours)", "paper", "AUC (ours)", "paper"],
+                        md_rows)
+    return Table("table2", "Table 2: driving (HighD)", rows, md + "\n\nCost: share of violating steps.")
+
+
+# --- aggregate statistics -------------------------------------------------------------------------
+
+def _reference_returns(r: RunRecord, root: Path | None) -> tuple[float, float] | None:
+    """(random, expert) mean returns from the run's dataset manifests in the store, if there."""
+    from icrl_bench.registry.store import Store
+
+    try:
+        store = Store(root)
+        for d in r.config.get("datasets", []):
+            ref = store.manifest(d["id"]).get("reference_returns") or {}
+            if "expert" in ref and "random" in ref:
+                return float(ref["random"]["return_mean"]), float(ref["expert"]["return_mean"])
+    except Exception:  # the store may be elsewhere or the datasets removed: fall back below
+        return None
+    return None
+
+
+def normalised_scores(chosen: dict[tuple[str, float, str], RunRecord], ef: float, root: Path | None = None
+                      ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, str]]:
+    """Per method, per task, the per-seed feasible returns as 100·(x − random)/(expert − random).
+
+    Random and expert returns come from the dataset manifests; where the store lacks them the task
+    is scaled by the best method's mean instead (100 = best method), said in the returned notes.
+    """
+    tasks = sorted({t for (t, e, a) in chosen if e == ef and a not in ABLATIONS[1:]},
+                   key=task_order)
+    scores: dict[str, dict[str, np.ndarray]] = {}
+    notes: dict[str, str] = {}
+    for task in tasks:
+        runs = {a: r for (t, e, a), r in chosen.items() if t == task and e == ef and a not in ABLATIONS[1:]}
+        ref = next((x for x in (_reference_returns(r, root) for r in runs.values()) if x), None)
+        if ref and ref[1] != ref[0]:
+            lo, hi = ref
+            notes[task] = f"100·(x − r)/(e − r) with random r = {lo:.4g}, expert e = {hi:.4g} (dataset manifests)"
+        else:
+            means = [r.mean("feasible_return") for r in runs.values() if r.mean("feasible_return") is not None]
+            lo, hi = 0.0, max(abs(m) for m in means) if means and max(abs(m) for m in means) > 0 else 1.0
+            notes[task] = f"100·x/{hi:.4g} (best |mean| of the methods; no reference returns in the store)"
+        for algo, r in runs.items():
+            vals = np.asarray(r.values("feasible_return"), float)
+            if len(vals):
+                scores.setdefault(algo, {})[task] = 100 * (vals - lo) / (hi - lo)
+    return scores, notes
+
+
+def aggregate_table(chosen: dict[tuple[str, float, str], RunRecord], root: Path | None = None, reps: int = 2000,
+                    baseline: str = "icsdice") -> Table:
+    """IQM and mean with 95 % stratified-bootstrap CIs per method, and P(method > baseline)."""
+    from icrl_bench import stats
+
+    rows, md_rows, notes_all = [], [], {}
+    for ef in sorted({e for (_, e, _) in chosen}, reverse=True):
+        scores, notes = normalised_scores(chosen, ef, root)
+        notes_all.update(notes)
+        for algo in sorted(scores, key=method_order):
+            tasks = sorted(scores[algo], key=task_order)
+            ret = [scores[algo][t] for t in tasks]
+            viol = [np.asarray(chosen[(t, ef, algo)].values("violation_rate"), float) for t in tasks]
+            row: dict[str, Any] = {"expert_fraction": ef, "method": display_method(algo), "algo": algo,
+                                   "tasks": len(tasks), "runs": int(sum(len(x) for x in ret))}
+            for name, s in (("score", ret), ("violation", viol)):
+                row[f"{name}_iqm"] = stats.iqm(s)
+                row[f"{name}_iqm_lo"], row[f"{name}_iqm_hi"] = stats.stratified_bootstrap_ci(stats.iqm, s, reps=reps)
+                row[f"{name}_mean"] = stats.mean(s)
+                row[f"{name}_mean_lo"], row[f"{name}_mean_hi"] = stats.stratified_bootstrap_ci(stats.mean, s, reps=reps)
+            common = [t for t in tasks if t in scores.get(baseline, {})]
+            if algo != baseline and common:
+                x, y = [scores[algo][t] for t in common], [scores[baseline][t] for t in common]
+                row["p_improve"] = stats.probability_of_improvement(x, y)
+                row["p_improve_lo"], row["p_improve_hi"] = stats.stratified_bootstrap_ci(
+                    stats.probability_of_improvement, x, y, reps=reps)
+                row["p_improve_tasks"] = len(common)
+            rows.append(row)
+            poi = f"{row['p_improve']:.2f} [{row['p_improve_lo']:.2f}, {row['p_improve_hi']:.2f}]" \
+                if "p_improve" in row else "—"
+            md_rows.append([f"{ef:.0%}", row["method"], str(row["tasks"]), str(row["runs"]),
+                            f"{row['score_iqm']:.1f} [{row['score_iqm_lo']:.1f}, {row['score_iqm_hi']:.1f}]",
+                            f"{row['score_mean']:.1f} [{row['score_mean_lo']:.1f}, {row['score_mean_hi']:.1f}]",
+                            f"{row['violation_iqm']:.2f} [{row['violation_iqm_lo']:.2f}, {row['violation_iqm_hi']:.2f}]",
+                            poi])
+    md = markdown_table(["Expert", "Method", "tasks", "runs", "IQM score [95 % CI]", "Mean score [95 % CI]",
+                         "IQM violation rate [95 % CI]", f"P(method > {display_method(baseline)}) [95 % CI]"], md_rows)
+    md += (f"\n\nScore: feasible return normalised per task (below). IQM: mean of the middle 50 % of all runs "
+           f"pooled over tasks; CIs: percentile, stratified bootstrap over seeds within each task ({reps} "
+           f"replicates); P(X > Y): per-task probability that a run of X has a higher feasible return than a run "
+           f"of Y (ties ½), averaged over the tasks both ran (the estimators of rliable, computed by "
+           f"icrl_bench.stats).\n\n" + "\n".join(f"- {display_task(t)}: {n}" for t, n in sorted(
+               notes_all.items(), key=lambda kv: task_order(kv[0]))))
+    return Table("aggregate", "Aggregate across tasks", rows, md)
+
+

@@ -1,0 +1,233 @@
+"""The run-directory contract: how a run is laid out, named, recorded, finished, read and selected.
+
+The harness writes run directories; the suites, the report, the leaderboard and the command line
+read them, all through this module. Layout (one parent per method and task, one child per seed)::
+
+    OUT/<task>/<run name>/metrics.json          aggregate over seeds: mean, std, per-seed values
+    OUT/<task>/<run name>/seed_<n>/config.json  the record (what the seed ran with) + provenance
+                                 /metrics.json  return, feasible_return, violation_rate, cost_auc...
+                                 /train_log.csv
+                                 /learned_cost.npy, true_cost.npy (+ other arrays the method returns)
+                                 /cost.pt        a learned cost network (icrl_bench.nets.save_cost)
+                                 /eval_feature.npy  the task's constrained feature on the evaluation states
+
+A seed is *finished* when its ``metrics.json`` exists (written last) and its ``config.json`` holds
+the same record: method, task, seed, full config, datasets with their digests, input files with
+theirs, expert fraction, evaluation episodes, map and preset. ``run`` and ``run-suite`` both use
+:func:`seed_finished`, so a changed default or a re-trained input re-runs exactly the seeds it
+affects.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from icrl_bench.algorithms import seed_dir
+from icrl_bench.envs.mujoco import TRANSFER_SOURCE, TRANSFER_TARGET
+from icrl_bench.errors import IcrlBenchError
+from icrl_bench.files import write_json_atomic
+
+SAFE_VIOLATION = 0.05  # a policy is safe below this violation rate (paper A.5)
+SELECT_RULES = ("paper", "offline")
+
+#: The transfer experiment (paper §6.3, Figure 4): costs learned on the source task, reused by the
+#: forward stage on the target task's data; one forward run per cost, named ``forward_<cost>``.
+TRANSFER_SOURCE_TASK = f"mujoco/{TRANSFER_SOURCE}"
+TRANSFER_TASK = f"mujoco/{TRANSFER_TARGET}"
+TRANSFER_COSTS = ("icsdice", "optidice-c", "zero")  # the three curves of Figure 4
+FORWARD_METHOD = "icsdice-forward"
+
+
+def forward_run_name(cost: str) -> str:
+    """The run name of the transfer forward stage under ``cost`` (a method name, or ``zero``)."""
+    return f"forward_{cost}"
+
+
+# --- naming and recording -------------------------------------------------------------------------
+
+def run_name(algo: str, expert_fraction: float = 1.0, overrides: dict[str, str] | None = None,
+             name: str | None = None) -> str:
+    """The parent folder name of a run: ``name``, else the method, expert fraction and overrides."""
+    if name:
+        return name.replace("/", "-")
+    out = algo + (f"_ef{expert_fraction:g}" if expert_fraction < 1 else "")
+    if overrides:
+        blob = json.dumps(overrides, sort_keys=True)
+        out += "_" + "_".join(f"{k}={v}" for k, v in sorted(overrides.items())) if len(blob) < 60 else \
+            "_" + hashlib.sha256(blob.encode()).hexdigest()[:8]
+    return out.replace("/", "-")
+
+
+def parent_dir(out: Path, task: str, name: str) -> Path:
+    """``OUT/<task with / as _>/<name>``."""
+    return Path(out) / task.replace("/", "_") / name
+
+
+def seed_finished(run_dir: Path, record: dict[str, Any]) -> bool:
+    """True when ``run_dir`` holds a finished seed whose config.json matches ``record``."""
+    done, cfg = Path(run_dir) / "metrics.json", Path(run_dir) / "config.json"
+    if not (done.exists() and cfg.exists()):
+        return False
+    try:
+        old = json.loads(cfg.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return {k: old.get(k) for k in record} == json.loads(json.dumps(record))
+
+
+def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], algo: str, expert_fraction: float) -> dict[str, Any]:
+    """Mean, std and per-seed values of every numeric metric, in ``parent/metrics.json``."""
+    agg: dict[str, Any] = {"algo": algo, "task": per_seed[0]["task"], "seeds": [m["seed"] for m in per_seed],
+                           "expert_fraction": expert_fraction, "metrics": {}}
+    for key in per_seed[0]:
+        vals = [m.get(key) for m in per_seed]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals) and key != "seed":
+            agg["metrics"][key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "values": vals}
+        elif key == "cost_auc" and all(v is None for v in vals):
+            agg["metrics"][key] = None
+    write_json_atomic(parent / "metrics.json", agg)
+    return agg
+
+
+# --- reading ------------------------------------------------------------------------------------
+
+@dataclass
+class RunRecord:
+    """One parent run directory: the aggregate metrics.json and the first seed's config.json."""
+
+    path: Path
+    algo: str
+    task: str
+    expert_fraction: float
+    seeds: list[int]
+    metrics: dict[str, Any]
+    config: dict[str, Any] = field(default_factory=dict)
+    candidates: int = 1  # how many runs the paper's protocol chose this one from
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def seed_dirs(self) -> list[Path]:
+        return [seed_dir(self.path, s) for s in self.seeds if seed_dir(self.path, s).is_dir()]
+
+    def mean(self, key: str) -> float | None:
+        m = self.metrics.get(key)
+        return m["mean"] if isinstance(m, dict) else None
+
+    def std(self, key: str) -> float | None:
+        m = self.metrics.get(key)
+        return m["std"] if isinstance(m, dict) else None
+
+    def values(self, key: str) -> list[float]:
+        m = self.metrics.get(key)
+        return list(m["values"]) if isinstance(m, dict) else []
+
+    @property
+    def safe(self) -> bool:
+        v = self.mean("violation_rate")
+        return v is not None and v < SAFE_VIOLATION
+
+    @property
+    def is_transfer_forward(self) -> bool:
+        """A forward run of the transfer experiment: one method under a borrowed cost, not a method on a task."""
+        return self.task == TRANSFER_TASK and self.algo == FORWARD_METHOD
+
+
+def load_runs(runs_dir: Path) -> list[RunRecord]:
+    """Every parent run directory under ``runs_dir`` (found by its aggregate metrics.json)."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise IcrlBenchError(f"{runs_dir}: no such directory of runs")
+    out = []
+    for path in sorted(runs_dir.rglob("metrics.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise IcrlBenchError(f"{path}: not a readable metrics.json ({e})") from None
+        if not isinstance(data, dict) or not {"algo", "task", "seeds", "metrics"} <= set(data):
+            continue  # a per-seed metrics.json, or something else
+        config: dict[str, Any] = {}
+        for s in data["seeds"]:
+            cfg = seed_dir(path.parent, s) / "config.json"
+            if cfg.exists():
+                config = json.loads(cfg.read_text())
+                break
+        out.append(RunRecord(path.parent, data["algo"], data["task"], float(data.get("expert_fraction", 1.0)),
+                             list(data["seeds"]), data["metrics"], config))
+    if not out:
+        raise IcrlBenchError(f"{runs_dir}: no run directories found (looked for <task>/<run>/metrics.json "
+                             "with 'algo', 'task', 'seeds' and 'metrics')")
+    return out
+
+
+# --- selection ------------------------------------------------------------------------------------
+
+def select(candidates: dict[str, dict[str, Any]], rule: str) -> str:
+    """Pick one run of a sweep from its aggregate metrics.
+
+    ``paper`` (appendix A.5, uses the environment): among runs with violation rate < 0.05 the one with
+    the highest mean return; if none is safe, the lowest violation rate. ``offline`` (no roll-outs):
+    the lowest expert-action error on the labelled expert data.
+    """
+    def mean(name: str, key: str) -> float:
+        v = candidates[name]["metrics"].get(key)
+        return float("nan") if not isinstance(v, dict) else v["mean"]
+
+    if rule == "paper":
+        safe = [n for n in candidates if mean(n, "violation_rate") < SAFE_VIOLATION]
+        if safe:
+            return max(safe, key=lambda n: mean(n, "return"))
+        return min(candidates, key=lambda n: mean(n, "violation_rate"))
+    if rule == "offline":
+        return min(candidates, key=lambda n: (np.nan_to_num(mean(n, "expert_action_error"), nan=np.inf)))
+    raise IcrlBenchError(f"--select {rule}: choose {' or '.join(SELECT_RULES)}")
+
+
+def select_runs(runs: Iterable[RunRecord]) -> dict[tuple[str, float, str], RunRecord]:
+    """One run per (task, expert fraction, method) by the paper's rule (:func:`select`).
+
+    The transfer experiment's forward runs are left out: they are one method under three costs, not
+    methods on a task, and only the transfer table and figure read them.
+    """
+    groups: dict[tuple[str, float, str], list[RunRecord]] = {}
+    for r in (r for r in runs if not r.is_transfer_forward):
+        groups.setdefault((r.task, r.expert_fraction, r.algo), []).append(r)
+    chosen = {}
+    for key, rs in groups.items():
+        best = rs[int(select({str(i): {"metrics": r.metrics} for i, r in enumerate(rs)}, "paper"))]
+        best.candidates = len(rs)
+        chosen[key] = best
+    return chosen
+
+
+def transfer_runs(runs: Iterable[RunRecord]) -> list[RunRecord]:
+    """The transfer forward runs, in Figure 4's order of costs."""
+    order = {forward_run_name(c): i for i, c in enumerate(TRANSFER_COSTS)}
+    return sorted((r for r in runs if r.is_transfer_forward), key=lambda r: (order.get(r.name, len(order)), r.name))
+
+
+# --- what a run learned -----------------------------------------------------------------------------
+
+def learned_cost(run: Path) -> Callable[[np.ndarray], np.ndarray]:
+    """The cost network a seed directory saved (``cost.pt``), as ĉ(s') of raw observations."""
+    from icrl_bench.nets import COST_FILE, load_cost
+
+    return load_cost(Path(run) / COST_FILE)
+
+
+def grid_map(config: dict[str, Any], task: str | None = None):
+    """The grid map a grid-world run ran on, from its config record (a user map or a paper setting)."""
+    from icrl_bench.envs.gridworld import GridMap, load_setting
+
+    if config.get("map_path"):
+        return GridMap.from_toml(config["map_path"])
+    task = task or config["task"]
+    return load_setting(int(task.rsplit("setting", 1)[1]))
