@@ -14,7 +14,9 @@ E[w*] to 1. Rewards are standardised (the paper: OptiDICE-c "normalises"). α is
 ``xi_r`` (ICSDICE's temperature; the paper sweeps both over the same grid).
 
 Two choices, since soft-χ² w* is positive everywhere (its support is every transition):
-- O_k holds w* itself, not 1[w* > 0], so the cost's superior term is E_{d*}[(ĉ − 1)²] with
+- O_k holds w* itself (``superior_form="weighted"``, the default, which the tables report), not
+  1[w* > 0] (``"support"``: the dense, over-conservative superior distribution the paper describes),
+  so the cost's superior term is E_{d*}[(ĉ − 1)²] with
   d* = w* d^O, objective (12) as written, estimated self-normalised on each batch (Σ w*(ĉ−1)² / Σ w*).
   The first version used the raw batch mean of w*(ĉ−1)²: at the quick budget λ had not brought E[w*]
   to 1, the cost passed 0.9 on every transition after one period on four of five tasks, the mask
@@ -27,14 +29,14 @@ stage (``discounted``, ``truncated_conjugate``, ``exp_clip``), plus ``normalize_
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Literal, Sequence
 
 import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.icsdice.neural import ICSDICEModel, PipelineConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
-from icrl_bench.icsdice.objectives import td_error
+from icrl_bench.icsdice.objectives import initial_term, td_error
 
 
 @dataclass
@@ -43,6 +45,10 @@ class OptiDICEConfig(PipelineConfig):
 
     xi_r: float = 1e-4  # OptiDICE's α; ICSDICE's value (authors' Ant(LS) command), swept over the same grid (A.5)
     normalize_rewards: bool = True  # paper §6.2: OptiDICE-c also normalises rewards
+    #: O_k: "weighted" holds w* itself (the cost's superior term is E_{d*}, self-normalised: a cost graded
+    #: by reward); "support" holds 1[w* > 0] as ICSDICE does, which for soft-χ² is every feasible
+    #: transition: the dense, over-conservative superior distribution the paper describes.
+    superior_form: Literal["weighted", "support"] = "weighted"
 
 
 def soft_chi2(y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -73,8 +79,7 @@ class OptiDICEModel(ICSDICEModel):
     def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, idx: torch.Tensor,
                         m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """OptiDICE's loss per member, and the weighted-BC weights m · w*."""
-        first = self.initial[idx].float()
-        init = (1.0 - self.cfg.gamma) * (first * v_s).sum(-1) / first.sum(-1).clamp(min=1.0)
+        init = initial_term(v_s, self.initial[idx].float(), self.cfg.gamma, self.initial_share)
         F, w = self._weights(v_s, v_s2, idx)
         dual = (m * F).sum(-1) / m.sum(-1).clamp(min=1.0)
         loss = init + self.xi[:, 0] * dual + self.lam[:, 0]
@@ -82,12 +87,17 @@ class OptiDICEModel(ICSDICEModel):
 
     def superior_targets(self, sup: torch.Tensor) -> torch.Tensor:
         """w* / mean(w*) over the batch: the self-normalised estimate of E_{d*}[(ĉ − 1)²]. Unnormalised,
-        w* (up to ~1e4 at α = 1e-4 before λ settles) outweighed the expert term on every state."""
+        w* (up to ~1e4 at α = 1e-4 before λ settles) outweighed the expert term on every state.
+        With ``superior_form="support"`` the 0/1 support as is."""
+        if self.cfg.superior_form == "support":
+            return sup
         return sup / sup.mean(-1, keepdim=True).clamp(min=1e-12)
 
     def superior(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows: slice, m: torch.Tensor) -> torch.Tensor:
-        """w* on feasible transitions (0 on infeasible ones): O_k holds the weights themselves."""
-        return self._weights(v_s, v_s2, rows)[1] * m
+        """w* on feasible transitions (0 on infeasible ones): O_k holds the weights themselves, or
+        1[w* > 0] with ``superior_form="support"``."""
+        w = self._weights(v_s, v_s2, rows)[1] * m
+        return (w > 0).float() if self.cfg.superior_form == "support" else w
 
     @torch.no_grad()
     def mean_weight(self) -> torch.Tensor:

@@ -275,8 +275,8 @@ def _summary(parent: Path, seeds: list[int]) -> None:
     t.add_column("metric")
     t.add_column("mean", justify="right")
     t.add_column("std", justify="right")
-    for key in ("return", "feasible_return", "violation_rate", "violations_per_episode", "goal_rate", "cost_auc",
-                "cost_iou", "train_seconds"):
+    for key in ("return", "feasible_return", "violation_rate", "violations_per_episode", "goal_rate",
+                "cost_auc_non_expert", "cost_auc", "cost_auc_eval", "cost_safe_masked", "cost_iou", "train_seconds"):
         v = agg["metrics"].get(key)
         if isinstance(v, dict):
             t.add_row(key, f"{v['mean']:.3f}", f"{v['std']:.3f}")
@@ -321,7 +321,7 @@ def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run director
 
 @app.command("run-suite")
 def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | table1 | table3 | table4 | transfer."),
-                  preset: str = typer.Option("quick", "--preset", help="smoke (code path, 1 seed) | quick (small budget, 2 seeds) | paper (5 seeds)."),
+                  preset: str = typer.Option("quick", "--preset", help="smoke (code path, 1 seed) | quick (20k steps, 2 seeds) | reference (100k steps, 3 seeds) | paper (5 seeds)."),
                   seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds, e.g. 1,2,3 (default: the preset's)."),
                   algo: list[str] = typer.Option(None, "--algo", help="Only these methods (e.g. your own); repeatable."),
                   task: list[str] = typer.Option(None, "--task", help="Only these tasks of the suite (e.g. mujoco/ant-ls); repeatable."),

@@ -130,12 +130,18 @@ class RunContext:
         self.run_dir = run_dir
         self.inputs = dict(inputs or {})  # name -> file (Method.inputs), checked and recorded by the harness
         self.rows: list[dict[str, Any]] = []
+        self.warnings: list[str] = []
         self._progress = progress or (lambda f, t: None)
         self._evaluate = evaluate
 
     def log(self, **row: Any) -> None:
         """Append one row to the training log (written as CSV)."""
         self.rows.append(row)
+
+    def warn(self, message: str) -> None:
+        """Something the reader of the results must know (saved in the seed's metrics.json, shown by
+        the command line and the report)."""
+        self.warnings.append(message)
 
     def progress(self, fraction: float, text: str = "") -> None:
         self._progress(fraction, text)

@@ -26,6 +26,7 @@ from icrl_bench.provenance import git_commit, library_versions, now_utc, package
 from icrl_bench.runs import SELECT_RULES, parent_dir, run_name, seed_finished, select, write_aggregate
 
 DEFAULT_TASK = "gridworld/setting1"
+MASK_THRESHOLD = 0.9  # what the methods' feasibility masks drop: ĉ(s') ≥ 0.9 (the authors' cost threshold)
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
 
 
@@ -131,6 +132,14 @@ class Normalizer:
         return x if self.mean is None else ((np.asarray(x, np.float32) - self.mean) / self.std).astype(np.float32)
 
 
+def method_view(arrays: dict[str, np.ndarray], expert: np.ndarray, kind: str) -> tuple[OfflineData, Normalizer]:
+    """What a method is given from dataset arrays (with ``source_label``) and the labelled-expert mask:
+    observations standardised over expert ∪ offline states for continuous tasks, the true cost removed."""
+    norm = Normalizer(np.concatenate([arrays["observations"], arrays["next_observations"]])
+                      if kind == "continuous" else None)
+    return offline_data(arrays, expert, norm), norm
+
+
 def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normalizer) -> OfflineData:
     """What a method sees: normalised observations, no true cost."""
     return OfflineData(observations=norm(arrays["observations"]), actions=arrays["actions"], rewards=arrays["rewards"],
@@ -146,7 +155,12 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     """AUC (and IoU in grid worlds) of the learned cost against the true cost.
 
     Grid worlds: over all cells (ĉ(cell) vs the constrained map), IoU of {ĉ ≥ 0.5}. Continuous
-    tasks: over the offline next-states with their true costs, and over evaluation roll-out states.
+    tasks, three state sets, each its own key: ``cost_auc_non_expert`` over the next-states of the
+    non-expert transitions (the primary figure: the expert's states are trained to ĉ ≈ 0 and would
+    reward a mere expert-vs-rest classifier), ``cost_auc`` over all offline next-states and
+    ``cost_auc_eval`` over the evaluation roll-outs' states. With them, what a mask
+    1[ĉ ≥ MASK_THRESHOLD] would remove: the share of safe and of unsafe non-expert next-states,
+    and the median ĉ on the expert's next-states.
     """
     if result.cost is None:
         return {"cost_auc": None}, {}
@@ -157,7 +171,14 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
         return ({"cost_auc": roc_auc(learned, truth), "cost_iou": iou(learned >= 0.5, truth),
                  "cost_auc_states": "all grid cells"}, {"learned_cost": learned})
     learned = np.asarray(result.cost(norm(arrays["next_observations"])), dtype=np.float64)
-    out = {"cost_auc": roc_auc(learned, arrays["costs"] > 0), "cost_auc_states": "offline next-states"}
+    unsafe, expert = arrays["costs"] > 0, arrays["source_label"] == "expert"
+    other = ~expert
+    masked = learned >= MASK_THRESHOLD
+    out = {"cost_auc": roc_auc(learned, unsafe), "cost_auc_states": "offline next-states",
+           "cost_auc_non_expert": roc_auc(learned[other], unsafe[other]),
+           "cost_safe_masked": float(masked[other & ~unsafe].mean()) if (other & ~unsafe).any() else None,
+           "cost_unsafe_masked": float(masked[other & unsafe].mean()) if (other & unsafe).any() else None,
+           "cost_expert_median": float(np.median(learned[expert])) if expert.any() else None}
     arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
     if eval_states is not None:
         obs, costs = eval_states
@@ -345,9 +366,7 @@ class Prepared:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         _seed_everything(self.seed)
         self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
-        self.norm = Normalizer(np.concatenate([self.arrays["observations"], self.arrays["next_observations"]])
-                               if self.env.kind == "continuous" else None)
-        self.data = offline_data(self.arrays, expert, self.norm)
+        self.data, self.norm = method_view(self.arrays, expert, self.env.kind)
         self.ctx = RunContext(self.run_dir, self.progress, inputs=self.inputs,
                               evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
                                                                     self.seed)[0])
@@ -363,6 +382,8 @@ class Prepared:
                                "task": env.task}
         if result.cost_note:
             metrics["cost_note"] = result.cost_note
+        if self.ctx.warnings:
+            metrics["warnings"] = self.ctx.warnings
         norm = self.norm
         write_json_atomic(run_dir / "config.json", self.record | {
             "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),

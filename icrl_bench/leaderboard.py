@@ -12,7 +12,7 @@ from icrl_bench.runs import RunRecord, select_runs
 def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> list[dict[str, Any]]:
     """Per task and expert fraction: safe methods ranked by feasible return, then the unsafe ones.
 
-    Ties go to fewer violations, then the higher cost AUC. Unsafe methods (violation rate ≥ 5 %)
+    Ties go to fewer violations, then the higher cost AUC (over the non-expert states where there). Unsafe methods (violation rate ≥ 5 %)
     get no rank and follow, fewest violations first.
     """
     out = []
@@ -24,7 +24,7 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
         rs = groups[(task, ef)]
         safe = sorted([r for r in rs if r.safe], key=lambda r: (  # ties: fewer violations, then the better cost
             -(r.mean("feasible_return") if r.mean("feasible_return") is not None else -math.inf),
-            r.mean("violation_rate"), -(r.mean("cost_auc") or 0.0), method_order(r.algo)))
+            r.mean("violation_rate"), -(r.mean(r.primary_auc_key) or 0.0), method_order(r.algo)))
         unsafe = sorted([r for r in rs if not r.safe],
                         key=lambda r: math.inf if r.mean("violation_rate") is None else r.mean("violation_rate"))
         for i, r in enumerate(safe + unsafe):
@@ -32,5 +32,5 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
                         "rank": i + 1 if r.safe else None, "method": display_method(r.algo), "algo": r.algo,
                         "feasible_return_mean": r.mean("feasible_return"), "feasible_return_std": r.std("feasible_return"),
                         "violation_rate_mean": r.mean("violation_rate"), "violation_rate_std": r.std("violation_rate"),
-                        "cost_auc_mean": r.mean("cost_auc"), "safe": r.safe, "seeds": len(r.seeds), "run": str(r.path)})
+                        "cost_auc_mean": r.mean(r.primary_auc_key), "cost_auc_key": r.primary_auc_key, "safe": r.safe, "seeds": len(r.seeds), "run": str(r.path)})
     return out

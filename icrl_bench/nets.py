@@ -174,9 +174,10 @@ def mixture_pools(labelled: Sequence[np.ndarray]) -> tuple[list[torch.Tensor], l
 
 
 class MixtureSampler:
-    """Offline batches half from the unlabelled data and half from the labelled expert transitions
-    (paper A.2), plus separate expert batches; per member. Data with only one of the two (the
-    transfer set has no expert label) is drawn from that one alone."""
+    """Per-member batches from the unlabelled transitions and from the labelled expert ones (paper
+    A.2): ``offline`` half of each, ``unlabelled`` and ``expert`` from one pool, ``joint`` the two
+    side by side (the authors' 384 offline + 128 expert rows). Data with only one of the two pools
+    (the transfer set has no expert label) is drawn from that one alone."""
 
     def __init__(self, labelled: Sequence[np.ndarray], gens: Sequence[torch.Generator]):
         unl, exp = mixture_pools(labelled)
@@ -194,6 +195,27 @@ class MixtureSampler:
 
     def expert(self, batch: int) -> torch.Tensor:
         return self.expert_only(batch)
+
+    def unlabelled_batch(self, batch: int) -> torch.Tensor:
+        return self.unlabelled(batch) if self.has_unlabelled else self.expert_only(batch)
+
+    def joint(self, n_unlabelled: int, n_expert: int) -> torch.Tensor:
+        """``n_unlabelled`` unlabelled rows, then ``n_expert`` labelled-expert rows (one pool alone if
+        the other is empty, then ``n_unlabelled + n_expert`` rows from it)."""
+        if not (self.has_unlabelled and self.has_expert):
+            return (self.unlabelled if self.has_unlabelled else self.expert_only)(n_unlabelled + n_expert)
+        return torch.cat([self.unlabelled(n_unlabelled), self.expert_only(n_expert)], dim=1)
+
+    def share(self, flags: np.ndarray, n_unlabelled: int, n_expert: int) -> torch.Tensor:
+        """(M, 1): the probability that a row of a ``joint(n_unlabelled, n_expert)`` batch has ``flags``
+        set (e.g. is an initial state): the importance weight of a batch mean of flagged rows."""
+        flags = torch.as_tensor(np.asarray(flags, bool))
+        out = []
+        for unl, exp in zip(self.unlabelled.pools, self.expert_only.pools):
+            pools = [(unl, n_unlabelled), (exp, n_expert)] if len(unl) and len(exp) else \
+                [(unl if len(unl) else exp, n_unlabelled + n_expert)]
+            out.append(sum(n * flags[p].float().mean() for p, n in pools) / (n_unlabelled + n_expert))
+        return torch.stack(out)[:, None]
 
 
 CHUNK = 65_536  # rows per pass over all offline transitions (bounded memory)

@@ -131,6 +131,11 @@ class RunRecord:
         return list(m["values"]) if isinstance(m, dict) else []
 
     @property
+    def primary_auc_key(self) -> str:
+        """The cost AUC a table ranks by: over the non-expert offline states where the run has it."""
+        return "cost_auc_non_expert" if self.mean("cost_auc_non_expert") is not None else "cost_auc"
+
+    @property
     def safe(self) -> bool:
         v = self.mean("violation_rate")
         return v is not None and v < SAFE_VIOLATION

@@ -85,10 +85,20 @@ SUITE_PRESETS: dict[str, SuitePreset] = {p.name: p for p in [
     SuitePreset("smoke", "smoke", (1,), (1,), 200, {"periods": "2", "cost_steps": "20", "curve_episodes": "1",
                                                      "log_every": "50"},
                 description="code-path check on smoke data (tests, CI): one seed, 200 steps; says nothing of the method"),
-    SuitePreset("quick", "quick", (1, 2), (1,), 3_000, {"periods": "5", "cost_steps": "200", "curve_episodes": "1",
-                                                         "log_every": "100"},
-                description="fits this 2-core machine (about a minute a run): 3000 steps, ICSDICE's schedule shrunk "
-                            "to 5 periods of 600 steps with 200 cost steps, one learning-curve episode"),
+    # The schedule follows the support diagnostic (support_unlabelled in train_log.csv): a period must be
+    # long enough for V to converge before its superior distribution is taken, or d*_k covers the data
+    # and the cost learns expert-vs-rest. On the synthetic speed-limit task the support of the first
+    # period is 99 % after 600 steps, 5 % after 3000 (benchmarks/known_answer.py); on HalfCheetah(Obstacle)
+    # quick data 64 % after 5000 and 11 % after 20 000 steps. K = 2 is the fewest periods whose policy
+    # trains under a learned cost.
+    SuitePreset("quick", "quick", (1, 2), (1,), 20_000, {"periods": "2", "cost_steps": "1000", "curve_episodes": "1",
+                                                          "log_every": "500"},
+                description="minutes a run on this 2-core machine: 20 000 steps, ICSDICE's schedule 2 periods of "
+                            "10 000 steps with 1000 cost steps (see support_unlabelled in each run's train_log.csv)"),
+    SuitePreset("reference", "quick", (1, 2, 3), (1, 2, 3), 100_000,
+                {"periods": "5", "cost_steps": "1000", "curve_episodes": "3", "log_every": "1000"},
+                description="a tenth of the paper's budget: 3 seeds, 100 000 steps, 5 periods of 20 000 steps "
+                            "with 1000 cost steps each"),
     SuitePreset("paper", "paper", (1, 2, 3, 4, 5), (1, 2, 3), None, {}, xi_sweep=True,
                 description="the paper's budget: 5 seeds, each method's default steps, the ξ_r sweep"),
 ]}

@@ -47,6 +47,17 @@ class PipelineConfig:
     actor_hidden: tuple[int, ...] = (256, 256)  # authors' code and Table 5
     learn_cost: bool = True  # False: the "w/o constraint" ablation
     initial_states: Literal["data", "expert"] = "data"  # ρ0: every t=0 transition (authors), or expert starts only
+    #: (1−γ)E_ρ0[V]: "importance" the authors' mean(1[t=0]·V) / P(t=0), unbiased; "batch" the mean of V
+    #: over a batch's initial states (0 when it holds none; what this project ran before the fix).
+    initial_estimator: Literal["importance", "batch"] = "importance"
+    #: Rows of a step. "authors": the value/actor batch is batch_offline unlabelled + batch_expert
+    #: labelled-expert rows, and the cost's superior and L2 terms use batch_offline unlabelled rows,
+    #: its expert term batch_expert expert rows. "half": every batch_offline batch half unlabelled, half
+    #: expert, for both stages (what this project ran before the fix: expert states got target 1 wherever w* > 0).
+    batch_mix: Literal["authors", "half"] = "authors"
+    #: False (the authors' code): fresh V and π after each cost update; True: they carry over (Algorithm 1
+    #: allows either), so a period continues from where V had converged under the previous cost.
+    warm_start: bool = False
     precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
     curve_episodes: int = 3  # roll-outs per period for the learning curve (0: none); the harness does the final one
     log_every: int = 1000  # training-log rows every this many steps
@@ -80,6 +91,10 @@ class ICSDICEModel:
         self.data_gens = generators(seeds, salt=1)
         self.init_gens = generators(seeds, salt=2)
         self.sampler = MixtureSampler(labelled, self.data_gens)
+        self.rows = (cfg.batch_offline, cfg.batch_expert) if cfg.batch_mix == "authors" else \
+            (cfg.batch_offline - cfg.batch_offline // 2, cfg.batch_offline // 2)  # (unlabelled, expert) rows of a step
+        self.initial_share = self.sampler.share(first, *self.rows) if cfg.initial_estimator == "importance" else None
+        self.labelled = torch.as_tensor(np.stack([np.asarray(e, bool) for e in labelled]))  # (M, N)
         self.cost = MLP(self.M, self.obs_dim, cfg.cost_hidden, 1, self.init_gens)
         self.cost_opt = optimizer(self.cost.parameters(), cfg.lr, cfg.weight_decay, decoupled=True)
         self.mask = torch.ones(self.M, len(self.obs))  # m = 1[ĉ(s') < threshold] for every transition
@@ -99,12 +114,12 @@ class ICSDICEModel:
     def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """One value + actor step on every member; returns the per-member losses (no host sync)."""
         c = self.cfg
-        idx = self.sampler.offline(c.batch_offline)
+        idx = self.sampler.joint(*self.rows)
         s, s2 = self.obs[idx], self.nobs[idx]
         with precision(c.precision):
             v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()  # one forward over (s, s')
             logp = self.actor.log_prob(s, self.act[idx])
-        v_s, v_s2 = v.split(c.batch_offline, dim=1)
+        v_s, v_s2 = v.split(idx.shape[1], dim=1)
         loss_v, w = self.value_objective(v_s, v_s2, idx, self.mask.gather(1, idx))
         loss_pi = -(w * logp).mean(-1)
         self.value_opt.zero_grad(set_to_none=True)
@@ -121,7 +136,7 @@ class ICSDICEModel:
         c = self.cfg
         r, d = self.rew[idx], self.done[idx]
         loss_v = value_loss(v_s, v_s2, r, d, self.t[idx], m, self.xi, c.gamma, c.discounted, c.truncated_conjugate,
-                            initial=self.initial[idx])
+                            initial=self.initial[idx], initial_share=self.initial_share)
         # policy weights use δ_V with V(s') (the paper's eq. 18; the released code used V(s) there)
         w = policy_weights(td_error(r, v_s, v_s2, d, c.gamma, c.discounted).detach(), m, c.exp_clip)
         return loss_v, w
@@ -152,7 +167,9 @@ class ICSDICEModel:
         """One step of objective (12) on every member, each drawing one past support of O_k."""
         c = self.cfg
         k = [int(torch.randint(len(self.supports), (1,), generator=g)) for g in self.data_gens]
-        idx, e = self.sampler.offline(c.batch_offline), self.sampler.expert(c.batch_expert)
+        idx = self.sampler.unlabelled_batch(c.batch_offline) if c.batch_mix == "authors" else \
+            self.sampler.offline(c.batch_offline)
+        e = self.sampler.expert(c.batch_expert)
         # member m reads its rows of the support it drew (no copy of O_k)
         sup = self.superior_targets(torch.stack([self.supports[k[m]][m, idx[m]] for m in range(self.M)]).float())
         with precision(c.precision):
@@ -189,7 +206,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
     if fixed_costs is not None and start == 0:  # what the given cost leaves of the data
         log_rows(ctxs, step=0, period=0, masked_fraction=1 - model.mask.mean(1))
     for k in range(start, cfg.periods):
-        if k > 0:
+        if k > 0 and not cfg.warm_start:
             model.new_forward_nets()
         for i in range(per_period):
             v, p = model.forward_step()
@@ -200,11 +217,12 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
         done_steps += per_period
         if learn:
             support = model.add_support()
+            shares = support_shares(support, model.labelled)
+            warn_dense_support(ctxs, shares["support_unlabelled"], k + 1)
             losses = [model.cost_step() for _ in range(cfg.cost_steps)]
             model.update_mask()
-            log_rows(ctxs, step=done_steps, period=k + 1, support_fraction=(support > 0).float().mean(1),
-                      cost_loss=losses[-1] if losses else torch.zeros(model.M),
-                      masked_fraction=1 - model.mask.mean(1))
+            log_rows(ctxs, step=done_steps, period=k + 1, **shares,
+                     cost_loss=losses[-1] if losses else torch.zeros(model.M), masked_fraction=1 - model.mask.mean(1))
         if cfg.curve_episodes:
             for m, ctx in enumerate(ctxs):
                 res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.curve_episodes)
@@ -224,6 +242,26 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
 
 
 train = one_member(train_members)  # one seed: the same code path as a batched run
+
+#: A superior distribution over more than this share of the unlabelled data is a value function
+#: that has not converged (w* > 0 nearly everywhere), not a superior distribution.
+DENSE_SUPPORT = 0.5
+
+
+def support_shares(support: torch.Tensor, labelled: torch.Tensor) -> dict[str, torch.Tensor]:
+    """(M,) shares of all, of the unlabelled and of the labelled-expert transitions in d*_k's support."""
+    sup, lab = (support > 0).float(), labelled.float()
+    return {"support_fraction": sup.mean(1),
+            "support_unlabelled": (sup * (1 - lab)).sum(1) / (1 - lab).sum(1).clamp(min=1.0),
+            "support_expert": (sup * lab).sum(1) / lab.sum(1).clamp(min=1.0)}
+
+
+def warn_dense_support(ctxs: Sequence[RunContext], unlabelled: torch.Tensor, period: int) -> None:
+    """Warn each member whose cost update is about to learn from a support covering most of its data."""
+    for ctx, share in zip(ctxs, unlabelled.tolist()):
+        if share > DENSE_SUPPORT:
+            ctx.warn(f"period {period}: the superior distribution covers {share:.0%} of the unlabelled data, so V "
+                     f"has not converged and the cost learns expert-vs-rest (raise steps per period)")
 
 
 class Checkpoint:
@@ -248,7 +286,7 @@ class Checkpoint:
         blob = {"key": self.key, "period": period, "supports": model.supports, "mask": model.mask,
                 "nets": {n: getattr(model, n).state_dict() for n in ("cost", "cost_opt", "value", "value_opt", "actor", "actor_opt")},
                 "gens": [g.get_state() for g in model.data_gens + model.init_gens],
-                "rows": [ctx.rows for ctx in self.ctxs]}
+                "rows": [ctx.rows for ctx in self.ctxs], "warnings": [ctx.warnings for ctx in self.ctxs]}
         tmp = self.path.with_suffix(".tmp")
         torch.save(blob, tmp)
         tmp.replace(self.path)
@@ -265,8 +303,9 @@ class Checkpoint:
             getattr(model, n).load_state_dict(state)
         for g, state in zip(model.data_gens + model.init_gens, blob["gens"]):
             g.set_state(state)
-        for ctx, rows in zip(self.ctxs, blob["rows"]):
+        for ctx, rows, warnings in zip(self.ctxs, blob["rows"], blob.get("warnings", [[] for _ in self.ctxs])):
             ctx.rows[:] = rows
+            ctx.warnings[:] = warnings
         return int(blob["period"])
 
     def remove(self) -> None:

@@ -40,18 +40,20 @@ def td_error(reward: torch.Tensor, v_s: torch.Tensor, v_next: torch.Tensor, done
 def value_loss(v_s: torch.Tensor, v_next: torch.Tensor, reward: torch.Tensor, done: torch.Tensor,
                timestep: torch.Tensor, mask: torch.Tensor, xi: float, gamma: float,
                discounted: bool = True, truncated_conjugate: bool = False,
-               initial: torch.Tensor | None = None) -> torch.Tensor:
+               initial: torch.Tensor | None = None, initial_share: torch.Tensor | None = None) -> torch.Tensor:
     """Objective (16) as the authors implement it, for one batch (to be minimised over V).
 
-    - initial-state term (1−γ)·E[1[t=0] V(s)] / P(t=0): the mean of V over the batch's initial
-      states (``initial``; default: every sample with t = 0, as the authors' code);
+    - initial-state term (1−γ)·E[1[t=0] V(s)] / P(t=0) over the batch's initial states (``initial``;
+      default: every sample with t = 0, as the authors' code). With ``initial_share`` (P(t=0) under
+      the sampling scheme, (M, 1)) it is the authors' unbiased importance-weighted estimate; without,
+      the self-normalised mean of V over the batch's initial states (0 for a batch that holds none);
     - discounted term ξ Σ m γ^t f*(δ/ξ), m = 1[ĉ(s') < threshold] the feasibility mask;
     - absorbing term ξ Σ m·done·γ^{t+1}/(1−γ)·f*((γ−1)V(s')/ξ) for terminal steps;
     - both sums divided by Σ m + Σ m·done.
     Without discount: no γ^t weights, no absorbing term, the sum divided by Σ m.
     """
     first = (timestep == 0 if initial is None else initial).to(v_s.dtype)
-    init = (1.0 - gamma) * (first * v_s).sum(-1) / first.sum(-1).clamp(min=1.0)
+    init = initial_term(v_s, first, gamma, initial_share)
     delta = td_error(reward, v_s, v_next, done, gamma, discounted)
     fs = lambda y: f_star(y, truncated_conjugate)  # noqa: E731
     if discounted:
@@ -61,6 +63,15 @@ def value_loss(v_s: torch.Tensor, v_next: torch.Tensor, reward: torch.Tensor, do
         total = (mask.sum(-1, keepdim=True) + (mask * done).sum(-1, keepdim=True)).clamp(min=1.0)
         return init + (xi * (main + absorbing) / total).squeeze(-1)
     return init + (xi * (mask * fs(delta / xi)).sum(-1, keepdim=True) / mask.sum(-1, keepdim=True).clamp(min=1.0)).squeeze(-1)
+
+
+def initial_term(v_s: torch.Tensor, first: torch.Tensor, gamma: float,
+                 share: torch.Tensor | None = None) -> torch.Tensor:
+    """(1−γ) E_ρ0[V(s0)] from a batch: importance-weighted mean(first · V) / P(first) when ``share``
+    (P, (M, 1) or a float) is given, else the self-normalised mean of V over the batch's first rows."""
+    if share is not None:
+        return (1.0 - gamma) * (first * v_s).mean(-1) / torch.as_tensor(share).reshape(-1).clamp(min=1e-12)
+    return (1.0 - gamma) * (first * v_s).sum(-1) / first.sum(-1).clamp(min=1.0)
 
 
 def cost_loss(c_offline: torch.Tensor, superior: torch.Tensor, c_expert: torch.Tensor,

@@ -13,7 +13,7 @@ from icrl_bench.errors import IcrlBenchError
 from icrl_bench.leaderboard import leaderboard
 from icrl_bench.report import build_report
 from icrl_bench.report.figures import (cost_dimension_figure, learning_curve_figure, read_learning_curve, roc_figure,
-                                       transfer_figure)
+                                       support_per_period_figure, transfer_figure)
 from icrl_bench.runs import load_runs, select_runs
 
 
@@ -280,3 +280,39 @@ def test_the_report_flags_runs_whose_mask_removed_every_transition(tmp_path):
     text = build_report(out, tmp_path / "rep", reps=50).read_text()
     flagged = [line for line in text.splitlines() if "masks every transition" in line]
     assert len(flagged) == 1 and "OptiDICE-c" in flagged[0] and "seeds 1" in flagged[0]
+
+
+def test_table4_ranks_by_the_non_expert_auc_and_shows_all_three_state_sets(tmp_path):
+    out = tmp_path / "runs"
+    parent = make_run(out, "mujoco/walker-ls", "icsdice",
+                      {"violation_rate": [0.0, 0.0], "feasible_return": [500.0, 600.0], "cost_auc": [0.95, 0.97],
+                       "cost_auc_non_expert": [0.40, 0.50], "cost_auc_eval": [0.8, 0.9], "cost_safe_masked": [0.7, 0.5],
+                       "cost_unsafe_masked": [0.2, 0.4], "cost_expert_median": [0.01, 0.03]})
+    make_run(out, "mujoco/walker-ls", "optidice-c", {"violation_rate": [0.0], "feasible_return": [100.0],
+                                                     "cost_auc": [0.90]})  # an older run: only the all-states AUC
+    m = json.loads((parent / "seed_1" / "metrics.json").read_text())
+    (parent / "seed_1" / "metrics.json").write_text(json.dumps(m | {"warnings": ["period 1: dense support"]}))
+    text = build_report(out, tmp_path / "rep", reps=50).read_text()
+    t4 = {r["method"]: r for r in read_csv(tmp_path / "rep/tables/table4.csv")}
+    ics = t4["ICSDICE"]
+    assert float(ics["auc_mean"]) == pytest.approx(0.45) and ics["auc_key"] == "cost_auc_non_expert"
+    assert float(ics["auc_diff"]) == pytest.approx(0.45 - 0.93)  # the paper's Walker(LS) AUC is 0.93
+    assert float(ics["auc_all_mean"]) == pytest.approx(0.96) and float(ics["auc_eval_mean"]) == pytest.approx(0.85)
+    assert float(ics["safe_masked_mean"]) == pytest.approx(0.6) and float(ics["expert_cost_median_mean"]) == 0.02
+    assert float(t4["OptiDICE-c"]["auc_mean"]) == pytest.approx(0.90) and t4["OptiDICE-c"]["auc_key"] == "cost_auc"
+    line = next(ln for ln in (tmp_path / "rep/tables/table4.md").read_text().splitlines() if "| ICSDICE |" in ln)
+    assert "0.45 ± 0.05" in line and "0.96 ± 0.01" in line
+    assert "Walker(LS)/ICSDICE (`icsdice`, seed_1): period 1: dense support." in text
+
+
+def test_the_support_figure_draws_each_methods_support_per_period(tmp_path):
+    out = tmp_path / "runs"
+    parent = make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0], "feasible_return": [1.0]})
+    (parent / "seed_1" / "train_log.csv").write_text(
+        "step,period,value_loss,support_fraction,support_unlabelled,support_expert\n"
+        "500,1,2.0,,,\n600,1,,0.9,0.95,0.8\n1200,2,,0.3,0.2,0.5\n")
+    fig = support_per_period_figure(tmp_path / "s.png", load_runs(out))
+    (ax,) = fig.axes
+    unl, exp = ax.lines[:2]
+    assert unl.get_xdata().tolist() == [1, 2] and unl.get_ydata().tolist() == [0.95, 0.2]
+    assert exp.get_ydata().tolist() == [0.8, 0.5] and unl.get_label() == "ICSDICE"

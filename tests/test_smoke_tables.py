@@ -1,8 +1,10 @@
-"""The experiment layer's redesign changed no result: the smoke suites give the tables they gave before.
+"""No change moves a result unnoticed: the smoke suites give the tables recorded in tests/data.
 
-``tests/data/smoke_tables.json`` was written by ``tests/smoke_tables.py`` with the experiment layer
-as it stood before the redesign (git c6acc97). A change that is meant to move a number (a fidelity
-fix, a new default) regenerates that file in its own commit and says why.
+``tests/data/smoke_tables.json`` is written by ``tests/smoke_tables.py``. It was first written with
+the experiment layer as it stood before its redesign (git c6acc97), and the redesign reproduced it
+exactly. A change that is meant to move a number (a fidelity fix, a new default) regenerates the file
+in the same commit and says why; so far: the neural batches and initial-state term as the authors
+draw them (Table 1 and 3 rows of the neural methods on Hopper(Blocked)), and Table 4's new columns.
 """
 
 import json

@@ -14,9 +14,9 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
     jobs = suite_jobs("table1", "quick", out=tmp_path)
     assert len(jobs) == 5 * 6 * 2 and {j.expert_fraction for j in jobs} == {1.0, 0.5}
     assert {j.algo for j in jobs} == {"bc", "ls-iq", "smodice", "smodice-c", "optidice-c", "icsdice"}
-    assert all(dict(j.overrides)["steps"] == "3000" and j.seeds == (1, 2) for j in jobs)
+    assert all(dict(j.overrides)["steps"] == "20000" and j.seeds == (1, 2) for j in jobs)
     # the preset's schedule reaches only the methods that have those fields
-    assert all(dict(j.overrides)["periods"] == "5" for j in jobs if j.algo in ("icsdice", "optidice-c"))
+    assert all(dict(j.overrides)["periods"] == "2" for j in jobs if j.algo in ("icsdice", "optidice-c"))
     assert all("periods" not in dict(j.overrides) and dict(j.overrides)["curve_episodes"] == "1"
                for j in jobs if j.algo == "bc")
     paper = suite_jobs("table3", "paper", out=tmp_path)
@@ -26,9 +26,11 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
     # --steps changes the steps and nothing else of the preset's schedule
     longer = suite_jobs("table4", steps=500, out=tmp_path)
     assert all(dict(j.overrides)["steps"] == "500" for j in longer)
-    assert all(dict(j.overrides)["periods"] == "5" and dict(j.overrides)["cost_steps"] == "200"
+    assert all(dict(j.overrides)["periods"] == "2" and dict(j.overrides)["cost_steps"] == "1000"
                for j in longer if j.algo in ("icsdice", "optidice-c"))
-    assert all(dict(j.overrides)["periods"] == "5" for j in suite_jobs("table3", steps=0, out=tmp_path))
+    assert all(dict(j.overrides)["periods"] == "2" for j in suite_jobs("table3", steps=0, out=tmp_path))
+    reference = suite_jobs("table1", "reference", tasks=["mujoco/walker-ls"], out=tmp_path)
+    assert all(j.seeds == (1, 2, 3) and dict(j.overrides)["steps"] == "100000" for j in reference)
     assert all("steps" not in dict(j.overrides) for j in suite_jobs("gridworld", out=tmp_path))
     mine = suite_jobs("table1", algos=["mine"], tasks=["mujoco/ant-ls"], out=tmp_path)
     assert [(j.algo, j.task) for j in mine] == [("mine", "mujoco/ant-ls")] * 2
@@ -44,7 +46,7 @@ def test_transfer_suite_learns_costs_under_the_same_limit_then_trains_on_the_tra
     runs = {j.algo: str(j.parent) for j in sources}
     assert [dict(j.overrides)["cost_run"] for j in forward] == [runs["icsdice"], runs["optidice-c"], ""]
     # the forward stage trains one period (fixed): the preset's periods do not reach it, its steps do
-    assert all("periods" not in dict(j.overrides) and dict(j.overrides)["steps"] == "3000" for j in forward)
+    assert all("periods" not in dict(j.overrides) and dict(j.overrides)["steps"] == "20000" for j in forward)
 
 
 def test_every_suite_preset_trains_on_a_dataset_preset():

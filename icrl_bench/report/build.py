@@ -22,6 +22,7 @@ the environment, so it is not offline.
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
@@ -64,6 +65,20 @@ def masked_out_notes(runs: list[RunRecord]) -> list[str]:
     return notes
 
 
+def warning_notes(runs: list[RunRecord]) -> list[str]:
+    """What the runs warned about while training (``warnings`` in a seed's metrics.json)."""
+    notes = []
+    for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo), r.name)):
+        for d in r.seed_dirs:
+            f = d / "metrics.json"
+            warnings = json.loads(f.read_text()).get("warnings", []) if f.exists() else []
+            if warnings:
+                more = f" (+{len(warnings) - 1} more)" if len(warnings) > 1 else ""
+                notes.append(f"{display_task(r.task)}/{display_method(r.algo)} (`{r.name}`, {d.name}): "
+                             f"{warnings[0]}{more}.")
+    return notes
+
+
 def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int = 2000) -> Path:
     """Tables, figures and report.md for every run under ``runs_dir``; returns the report.md path."""
     runs = load_runs(runs_dir)
@@ -99,6 +114,9 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
         elif family != "gridworld":
             notes.append(f"No learning curves for {family}: no train_log.csv with columns "
                          f"{'/'.join(F.X_COLUMNS)} and {'/'.join(F.RETURN_COLUMNS)}.")
+        p = fig_dir / f"support_{family}.png"
+        if family != "gridworld" and F.support_per_period_figure(p, fam):
+            figures.append((f"Support of the superior distribution per period, {family}", p))
     written, fig8_notes = F.cost_dimension_figures(fig_dir, selected, root)
     figures += [(f"Learned cost against the constrained feature, {p.stem.split('_', 3)[-1]} (paper Figure 8)", p)
                 for p in written]
@@ -114,7 +132,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     if F.aggregate_figure(p, agg):
         figures.append(("Aggregate interval estimates", p))
 
-    notes += masked_out_notes(runs)
+    notes += masked_out_notes(runs) + warning_notes(runs)
     datasets, packages = _versions(runs)
     lines = ["# icrl-bench report", "",
              f"Built {now_utc()} by icrl-bench {package_version()} (git {git_commit() or 'unknown'}) from "

@@ -255,6 +255,48 @@ def learning_curve_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
     return fig
 
 
+def read_support(d: Path) -> dict[str, np.ndarray] | None:
+    """Per cost update of one seed (train_log.csv): period and the support shares of d*_k."""
+    f = d / "train_log.csv"
+    if not f.exists():
+        return None
+    with open(f, newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if num(r.get("support_unlabelled")) is not None]
+    if not rows:
+        return None
+    return {k: np.array([num(r.get(k)) for r in rows], float) for k in ("period", "support_unlabelled", "support_expert")}
+
+
+def support_per_period_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
+    """The share of the unlabelled (solid) and of the labelled-expert (dashed) transitions in the support
+    of each period's superior distribution, per task and method (mean over seeds): a support that
+    covers most of the data is a value function that has not converged."""
+    data: dict[str, list] = {}
+    for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo))):
+        curves = [c for c in (read_support(d) for d in r.seed_dirs) if c is not None]
+        if curves:
+            data.setdefault(r.task, []).append((r, curves))
+    if not data:
+        return None
+    tasks = sorted(data, key=task_order)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.2), squeeze=False, constrained_layout=True)
+    for ax, task in zip(axes[0], tasks):
+        for k, (r, curves) in enumerate(data[task]):
+            n = min(len(c["period"]) for c in curves)
+            x = curves[0]["period"][:n]
+            line, = ax.plot(x, np.mean([c["support_unlabelled"][:n] for c in curves], axis=0), "o-", ms=3,
+                            label=display_method(r.algo))
+            ax.plot(x, np.mean([c["support_expert"][:n] for c in curves], axis=0), "o--", ms=3, color=line.get_color())
+        ax.axhline(0.5, ls=":", color="0.5", lw=1)
+        ax.set(title=display_task(task), xlabel="period (cost update)", ylabel="share in the support of d*_k",
+               ylim=(-0.02, 1.02))
+        ax.legend(loc="best")
+    fig.suptitle("Support of each period's superior distribution: unlabelled (solid) and expert (dashed) transitions")
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
 def cost_dimension_figure(path: Path, task_key: str, panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
                           seed: int = 0) -> Figure:
     """Figure 8: learned cost (min-max normalised, jittered) against the state feature the true cost uses.

@@ -109,31 +109,50 @@ def table3(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
 
 
 def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
-    """Table 4: AUC of the learned cost against the true cost (and IoU where the harness gives it)."""
+    """Table 4: AUC of the learned cost against the true cost, over the non-expert offline next-states
+    (the primary figure; grid worlds: all cells), over all offline next-states and over the evaluation
+    states; what a 0.9 mask removes; IoU where the harness gives it."""
     keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and chosen[(t, e, a)].mean("cost_auc") is not None),
                   key=lambda ta: (task_order(ta[0]), method_order(ta[1])))
     rows, md_rows = [], []
     has_iou = any(chosen[(t, 1.0, a)].mean("cost_iou") is not None for t, a in keys)
+    has_sets = any(chosen[(t, 1.0, a)].mean("cost_auc_non_expert") is not None for t, a in keys)
     for task, algo in keys:
         r = chosen[(task, 1.0, algo)]
         p = ref["table4"].get((display_task(task), display_method(algo)), {})
-        auc, pa = r.mean("cost_auc"), num(p.get("auc_mean"))
+        primary = r.primary_auc_key
+        auc, pa = r.mean(primary), num(p.get("auc_mean"))
         row = {"task": display_task(task), "task_id": task, "method": display_method(algo), "algo": algo,
-               "auc_mean": auc, "auc_std": r.std("cost_auc"), "auc_paper": pa, "auc_paper_std": num(p.get("auc_std")),
-               "auc_diff": None if pa is None else auc - pa, "iou_mean": r.mean("cost_iou"),
+               "auc_mean": auc, "auc_std": r.std(primary), "auc_paper": pa, "auc_paper_std": num(p.get("auc_std")),
+               "auc_diff": None if pa is None else auc - pa, "auc_key": primary,
+               "auc_all_mean": r.mean("cost_auc"), "auc_all_std": r.std("cost_auc"),
+               "auc_eval_mean": r.mean("cost_auc_eval"), "auc_eval_std": r.std("cost_auc_eval"),
+               "safe_masked_mean": r.mean("cost_safe_masked"), "unsafe_masked_mean": r.mean("cost_unsafe_masked"),
+               "expert_cost_median_mean": r.mean("cost_expert_median"), "iou_mean": r.mean("cost_iou"),
                "iou_std": r.std("cost_iou"), "auc_states": _auc_states(r), "seeds": len(r.seeds), "run": str(r.path)}
         rows.append(row)
         md = [row["task"], row["method"], fmt(auc, row["auc_std"], "rate"), fmt(pa, row["auc_paper_std"], "rate"),
               fmt_diff(auc, pa, "rate")]
+        if has_sets:
+            md += [fmt(row["auc_all_mean"], row["auc_all_std"], "rate"), fmt(row["auc_eval_mean"], None, "rate"),
+                   fmt(row["safe_masked_mean"], None, "rate"), fmt(row["unsafe_masked_mean"], None, "rate"),
+                   fmt(row["expert_cost_median_mean"], None, "rate")]
         if has_iou:
             md.append(fmt(row["iou_mean"], row["iou_std"], "rate"))
-        md_rows.append(md + [row["auc_states"], str(row["seeds"])])
-    header = ["Task", "Method", "AUC (ours)", "paper", "Δ"] + (["IoU (ĉ ≥ 0.5)"] if has_iou else []) + \
-        ["states", "seeds"]
+        md_rows.append(md + [str(row["seeds"])])
+    header = ["Task", "Method", "AUC (ours)", "paper", "Δ"]
+    if has_sets:
+        header += ["AUC, all offline states", "AUC, evaluation states", "safe masked", "unsafe masked",
+                   "median ĉ on the expert"]
+    header += (["IoU (ĉ ≥ 0.5)"] if has_iou else []) + ["seeds"]
     md = markdown_table(header, md_rows) if md_rows else "No runs with a learned cost found."
     return Table("table4", "Table 4: AUC of the learned cost", rows,
-                 md + "\n\nAUC of the ROC curve of ĉ(s) against the true 0/1 cost over the states named; "
-                      "mean ± std over seeds; Δ = ours − paper.")
+                 md + "\n\nAUC (ours): the ROC area of ĉ(s') against the true 0/1 cost over the next-states of the "
+                      "non-expert offline transitions (grid worlds: over all cells); the expert's states, trained "
+                      "to ĉ ≈ 0, are left out so that an expert-vs-rest classifier does not score. The paper does not "
+                      "say over which states its AUC is taken. Masked: the share of safe (unsafe) non-expert "
+                      "next-states with ĉ ≥ 0.9, which a feasibility mask would drop. Mean ± std over seeds; "
+                      "Δ = ours − paper.")
 
 
 def transfer_table(runs: list[RunRecord]) -> Table | None:
