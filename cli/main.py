@@ -173,12 +173,18 @@ def _parse_sets(items: list[str] | None) -> dict[str, str]:
 
 
 def _parse_seeds(seed: Optional[int], seeds: Optional[str]) -> list[int]:
-    if seeds:
+    if seeds is not None:
         try:
-            return [int(x) for x in seeds.split(",") if x.strip()]
+            out = [int(x) for x in seeds.split(",") if x.strip()]
         except ValueError:
             raise IcrlBenchError(f"--seeds {seeds}: expected integers separated by commas, e.g. 1,2,3") from None
-    return [seed if seed is not None else 1]
+        if not out or len(set(out)) != len(out):
+            raise IcrlBenchError(f"--seeds {seeds}: expected distinct integers separated by commas, e.g. 1,2,3")
+    else:
+        out = [seed if seed is not None else 1]
+    if min(out) < 0:
+        raise IcrlBenchError(f"--seed {min(out)}: seeds are integers ≥ 0")
+    return out
 
 
 @app.command("run")
@@ -385,13 +391,56 @@ def leaderboard_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run dir
         console.print(t)
 
 
+#: Operating-system errors as a user can act on them (errno name -> what to do).
+OS_FIXES = {"EROFS": "the file system is read-only: use a writable store (--root DIR or $ICRL_BENCH_HOME) or --out",
+            "ENOSPC": "no space left on the device: free some, or use a store on another disk (--root)",
+            "EDQUOT": "disk quota exceeded: free some space, or use a store on another disk (--root)",
+            "EACCES": "permission denied: use a path you may write (--root, --out)",
+            "EPERM": "operation not permitted: use a path you may write (--root, --out)",
+            "ENAMETOOLONG": "file name too long: use a shorter id or name",
+            "EISDIR": "is a directory: give a file path",
+            "ENOTDIR": "a part of the path is a file, not a directory: give a directory",
+            "ENOENT": "no such file or directory"}
+
+
+def describe_os_error(e: OSError) -> str:
+    """One line for an operating-system error: the path, what happened, the fix."""
+    import errno
+
+    name = errno.errorcode.get(e.errno or 0, "")
+    where = e.filename if e.filename is not None else ""
+    return f"{where}: {OS_FIXES.get(name, e.strerror or str(e))}" if where else OS_FIXES.get(name, str(e))
+
+
 def main() -> None:
-    """Console entry point: our errors become one red line and exit code 1, never a stack trace."""
+    """Console entry point: our errors, the operating system's and the libraries' become one red line
+    and a non-zero exit, never a stack trace (``--debug`` anywhere, or ICRL_BENCH_DEBUG=1, shows it)."""
+    import os
+
+    from rich.markup import escape
+
+    debug = "--debug" in sys.argv or os.environ.get("ICRL_BENCH_DEBUG") == "1"
+    if "--debug" in sys.argv:
+        sys.argv.remove("--debug")
+
+    def fail(message: str, code: int = 1) -> None:
+        if debug:
+            raise
+        err.print(f"[red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+        sys.exit(code)
+
     try:
-        app()
+        app()  # typer prints usage errors itself and turns Ctrl-C into exit code 130
     except IcrlBenchError as e:
-        err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
-        sys.exit(1)
+        fail(str(e))
+    except SystemExit as e:
+        if e.code == 130:
+            err.print("[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume")
+        raise
     except KeyboardInterrupt:
         err.print("[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume")
         sys.exit(130)
+    except OSError as e:
+        fail(describe_os_error(e))
+    except (ValueError, KeyError, TypeError, AttributeError) as e:  # a library's or a file's surprise, never a trace
+        fail(f"{type(e).__name__}: {e} (run again with --debug for the trace, and please report it)")

@@ -205,14 +205,35 @@ class Method:
         return {f.name for f in dataclasses.fields(self.configs[kind])} - set(self.fixed) - self.unused
 
 
+#: Range rules by field name, shared by every method's config (a field a config lacks is skipped).
+POSITIVE = {"steps", "periods", "outer_iterations", "batch", "batch_offline", "batch_expert", "log_every",  # ints ≥ 1
+            "xi_r", "lr", "critic_lr", "actor_lr", "tau", "alpha"}  # floats > 0
+NON_NEGATIVE = {"cost_steps", "curve_episodes", "cost_l2", "expert_weight", "weight_decay", "exp_clip"}
+UNIT_INTERVAL = {"gamma"}  # strictly between 0 and 1
+
+
 def check_config(cfg: Any, where: str) -> Any:
-    """One-line error unless every ``Literal`` field holds one of its values and no float is NaN."""
+    """One-line error unless every ``Literal`` field holds one of its values, every number is finite
+    and the fields named in POSITIVE, NON_NEGATIVE and UNIT_INTERVAL are in range."""
     for name, tp in typing.get_type_hints(type(cfg)).items():
         value = getattr(cfg, name)
         if typing.get_origin(tp) is Literal and value not in typing.get_args(tp):
             raise IcrlBenchError(f"--set {name}={value}: '{where}' allows {' | '.join(map(str, typing.get_args(tp)))}")
-        if isinstance(value, float) and math.isnan(value):
-            raise IcrlBenchError(f"--set {name}=nan: '{where}' needs a number")
+        if isinstance(value, bool) or not isinstance(value, (int, float, tuple)):
+            continue
+        numbers = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
+            raise IcrlBenchError(f"--set {name}={value}: '{where}' needs a finite number")
+        if isinstance(value, tuple) and name.endswith("hidden") and (not value or min(value) < 1):
+            raise IcrlBenchError(f"--set {name}={','.join(map(str, value))}: layer sizes must be at least 1")
+        if isinstance(value, tuple):
+            continue
+        if name in POSITIVE and value <= 0:
+            raise IcrlBenchError(f"--set {name}={value}: must be positive")
+        if name in NON_NEGATIVE and value < 0:
+            raise IcrlBenchError(f"--set {name}={value}: must not be negative")
+        if name in UNIT_INTERVAL and not 0 < value < 1:
+            raise IcrlBenchError(f"--set {name}={value}: must be between 0 and 1 (exclusive)")
     return cfg
 
 

@@ -287,11 +287,16 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
     recipes = resolve_recipes(spec)
+    tasks = sorted({r.task for r in recipes})
+    if len(tasks) > 1:
+        raise IcrlBenchError(f"--dataset: one run trains on one task's data, got {', '.join(tasks)}; run each "
+                             f"task on its own")
     kind = "tabular" if recipes[0].suite == "gridworld" else "continuous"
     subs = [dataclasses.replace(spec, overrides={**spec.overrides, **v}, name=spec.name if not v else None)
             for v in variants]
-    for sub in subs:  # a bad --set fails before any data is built
+    for sub in subs:  # a bad --set or --name fails before any data is built
         method.config(kind, recipes[0].task, sub.overrides)
+        spec_run_name(sub)
     datasets = ensure_datasets(recipes, spec.root, on_data)
     task = recipes[0].task
     env = env_spec_of(datasets[0], task)

@@ -53,9 +53,13 @@ def forward_run_name(cost: str) -> str:
 
 def run_name(algo: str, expert_fraction: float = 1.0, overrides: dict[str, str] | None = None,
              name: str | None = None) -> str:
-    """The parent folder name of a run: ``name``, else the method, expert fraction and overrides."""
-    if name:
-        return name.replace("/", "-")
+    """The parent folder name of a run: ``name`` (one folder name), else the method, expert fraction and
+    overrides."""
+    if name is not None:
+        if not name or "/" in name or "\\" in name or name in (".", "..") or len(name) > 200:
+            raise IcrlBenchError(f"--name {name!r}: a run name is one folder name (no '/', not '.' or '..', "
+                                 f"at most 200 characters)")
+        return name
     out = algo + (f"_ef{expert_fraction:g}" if expert_fraction < 1 else "")
     if overrides:
         blob = json.dumps(overrides, sort_keys=True)

@@ -39,6 +39,8 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
                  progress: Progress | None = None, on_wait: Callable[[], None] | None = None, jobs: int = 1) -> str:
     """Build one recipe into the store unless the same recipe is already there. Returns its status."""
     store = Store(root)
+    if not force and store.exists(recipe.id) and store.manifest(recipe.id).get("recipe_fingerprint") == recipe.fingerprint():
+        return "exists"  # no lock needed to read: a dataset appears only by an atomic rename (read-only stores work)
     with store.lock(recipe.id, on_wait=on_wait):
         if store.exists(recipe.id):
             old = store.manifest(recipe.id)
@@ -152,6 +154,17 @@ def check_array_hashes(ds: Dataset, where: object) -> None:
         raise DatasetError(f"{where}: field 'sha256' of the manifest does not match its array hashes")
 
 
+def check_file_names(manifest: dict[str, Any], where: object) -> None:
+    """Every side file a manifest lists is a plain name inside the dataset's folder (no path escapes)."""
+    files = manifest.get("files", {})
+    if not isinstance(files, dict):
+        raise DatasetError(f"{where}: manifest field 'files' must map file names to SHA-256 digests")
+    for name in files:
+        if not isinstance(name, str) or Path(name).name != name or name in (".", "..") or "\\" in name:
+            raise DatasetError(f"{where}: manifest field 'files' lists {name!r}, which is not a plain file name "
+                               f"inside the dataset's folder")
+
+
 def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str, Any]:
     """Recompute every hash and check episode structure; raise DatasetError naming what differs."""
     store = Store(root)
@@ -162,6 +175,7 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
         raise DatasetError(f"{path}: the embedded manifest differs from {store.path(dataset_id) / 'manifest.json'}")
     check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
+    check_file_names(manifest, store.path(dataset_id) / "manifest.json")
     for name, digest in manifest.get("files", {}).items():
         f = store.path(dataset_id) / name
         if not f.exists() or file_sha256(f) != digest:
@@ -210,9 +224,35 @@ def read_any(path: str | Path) -> Dataset:
     if "id" not in ds.manifest:
         raise DatasetError(f"{path}: manifest lacks field 'id'")
     parse_id(ds.manifest["id"])
+    check_file_names(ds.manifest, path)
     check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
+    check_values(ds, path)
     return ds
+
+
+def check_values(ds: Dataset, where: object) -> None:
+    """Finite rewards, costs and observations, and actions inside the manifest's action space."""
+    for name in ("observations", "next_observations", "rewards", "costs"):
+        a = ds.arrays.get(name)
+        if a is not None and np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
+            raise DatasetError(f"{where}: array '{name}' holds NaN or infinite values at row "
+                               f"{int(np.flatnonzero(~np.isfinite(a).reshape(len(a), -1).all(axis=1))[0])}")
+    space, actions = ds.manifest.get("action_space") or {}, ds.arrays.get("actions")
+    if actions is None or not isinstance(space, dict):
+        return
+    if space.get("type") == "Discrete":
+        bad = (actions < 0) | (actions >= int(space["n"])) | (actions != np.round(actions))
+    elif space.get("type") == "Box":
+        low, high = np.asarray(space["low"], float), np.asarray(space["high"], float)
+        flat = actions.reshape(len(actions), -1)
+        bad = ((flat < low.reshape(-1) - 1e-6) | (flat > high.reshape(-1) + 1e-6)).any(axis=1)
+    else:
+        return
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise DatasetError(f"{where}: array 'actions' row {row} ({actions[row].tolist()}) is outside the action space "
+                           f"{space.get('type')} of the manifest")
 
 
 def import_dataset(path: str | Path, root: str | Path | None = None) -> str:

@@ -51,6 +51,14 @@ def read_manifest_hdf5(path: Path) -> dict[str, Any]:
 
 def read_hdf5(path: Path, names: list[str] | None = None) -> Dataset:
     """Read the arrays (all, or ``names``) and the manifest of an HDF5 dataset file."""
+    try:
+        return _read(path, names)
+    except (KeyError, OSError, ValueError) as e:  # h5py's own errors for damaged metadata (not our DatasetError)
+        raise DatasetError(f"{path}: the HDF5 metadata cannot be read ({str(e).split('(')[0].strip() or type(e).__name__}); "
+                           f"the file is corrupt, rebuild it") from None
+
+
+def _read(path: Path, names: list[str] | None) -> Dataset:
     with _open(path) as f:
         manifest = _manifest(f, path)
         specs = manifest.get("arrays", {})

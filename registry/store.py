@@ -23,16 +23,19 @@ from icrl_bench.files import write_json_atomic
 from icrl_bench.registry.hdf5 import read_hdf5, write_hdf5
 
 ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.+-]*/[a-z0-9][a-z0-9_.+-]*/([a-z0-9][a-z0-9_.+-]*)-v(\d+)$")
+MAX_ID_LENGTH = 200  # characters; file systems limit a name to 255 bytes
 DATA_FILE = "data.h5"
 MANIFEST_FILE = "manifest.json"
 
 
 def parse_id(dataset_id: str) -> tuple[str, int]:
     """Split ``namespace/env/name-vN`` into (id without version, N); raise on a malformed id."""
-    m = ID_PATTERN.match(dataset_id)
+    m = ID_PATTERN.fullmatch(dataset_id) if isinstance(dataset_id, str) and len(dataset_id) <= MAX_ID_LENGTH else None
     if not m:
-        raise RecipeError(f"dataset id '{dataset_id}' is not of the form namespace/env/name-vN "
-                          f"(lower case, e.g. gridworld/setting1/random-walk-v1)")
+        shown = repr(dataset_id[:60] + ("..." if len(dataset_id) > 60 else "")) if isinstance(dataset_id, str) else \
+            repr(dataset_id)
+        raise RecipeError(f"dataset id {shown} is not of the form namespace/env/name-vN (lower case, at most "
+                          f"{MAX_ID_LENGTH} characters, e.g. gridworld/setting1/random-walk-v1)")
     return dataset_id[: dataset_id.rindex("-v")], int(m.group(2))
 
 
@@ -57,6 +60,8 @@ class Store:
 
     def __init__(self, root: str | Path | None = None):
         self.root = Path(root).expanduser() if root else default_root()
+        if self.root.exists() and not self.root.is_dir():
+            raise DatasetError(f"{self.root}: a file, not a store directory (give --root a directory)")
 
     # --- paths --------------------------------------------------------------------------
     def path(self, dataset_id: str) -> Path:
@@ -86,13 +91,28 @@ class Store:
             raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root} "
                                f"(build it: icrl-bench build-data {dataset_id})")
         try:
-            return json.loads(p.read_text())
+            manifest = json.loads(p.read_text())
         except ValueError:
             raise DatasetError(f"{p}: not valid JSON; remove the dataset (icrl-bench data rm {dataset_id}) and rebuild") from None
+        if not isinstance(manifest, dict):
+            raise DatasetError(f"{p}: not a manifest (a JSON object); remove the dataset (icrl-bench data rm "
+                               f"{dataset_id}) and rebuild")
+        return manifest
 
     def read(self, dataset_id: str, names: list[str] | None = None) -> Dataset:
-        self.manifest(dataset_id)
-        return read_hdf5(self.data_path(dataset_id), names)
+        """The dataset's arrays; refused when its data file is not the one its manifest.json describes."""
+        manifest = self.manifest(dataset_id)
+        path = self.data_path(dataset_id)
+        if not path.is_file():
+            raise DatasetError(f"{path}: missing; remove the dataset (icrl-bench data rm {dataset_id}) and rebuild")
+        ds = read_hdf5(path, names)
+        for field, width in (("id", MAX_ID_LENGTH), ("sha256", 12)):
+            if ds.manifest.get(field) != manifest.get(field):
+                raise DatasetError(f"{path}: holds {field} {str(ds.manifest.get(field))[:width]!r} but "
+                                   f"{self.path(dataset_id) / MANIFEST_FILE} describes {str(manifest.get(field))[:width]!r}: "
+                                   f"the data file was replaced; remove the dataset (icrl-bench data rm "
+                                   f"{dataset_id}) and rebuild")
+        return ds
 
     # --- writing ------------------------------------------------------------------------
     @contextlib.contextmanager

@@ -73,10 +73,14 @@ class GridMap:
     def from_toml(cls, path: str | Path) -> "GridMap":
         """Read a map file: ``layout`` (list of strings or one multi-line string) and options."""
         path = Path(path)
+        if path.is_dir():
+            raise IcrlBenchError(f"{path}: a directory, not a map file (give a .toml file)")
         try:
             data = tomllib.loads(path.read_text())
         except FileNotFoundError:
             raise IcrlBenchError(f"{path}: map file not found") from None
+        except UnicodeDecodeError:
+            raise IcrlBenchError(f"{path}: not a text file (a map is TOML text)") from None
         except tomllib.TOMLDecodeError as e:
             raise IcrlBenchError(f"{path}: not valid TOML ({e})") from None
         return cls.from_dict(data, source=str(path), default_name=path.stem)
@@ -97,15 +101,17 @@ class GridMap:
             raise IcrlBenchError(f"{where}: field 'layout' must be a list of strings")
         layout = [r.replace(" ", "") for r in layout]
         starts = data.get("random_walk_starts")
-        try:
-            starts_t = tuple((int(c[0]), int(c[1])) for c in starts) if starts else ()
-        except (TypeError, ValueError, IndexError):
-            raise IcrlBenchError(f"{where}: field 'random_walk_starts' must be a list of [row, col] pairs") from None
+        if starts is not None and not (isinstance(starts, list) and all(
+                isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in c)
+                for c in starts)):
+            raise IcrlBenchError(f"{where}: field 'random_walk_starts' must be a list of [row, col] pairs of integers")
+        starts_t = tuple((c[0], c[1]) for c in starts) if starts else ()
         ints = {}
-        for key, default, lo in (("n_random_walks", 10, 1), ("n_expert_trajectories", 100, 1), ("max_steps", 50, 2)):
+        for key, default, lo, hi in (("n_random_walks", 10, 1, 10_000), ("n_expert_trajectories", 100, 1, 100_000),
+                                     ("max_steps", 50, 2, 10_000)):
             v = data.get(key, default)
-            if not isinstance(v, int) or v < lo:
-                raise IcrlBenchError(f"{where}: field '{key}' must be an integer >= {lo}, got {v!r}")
+            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+                raise IcrlBenchError(f"{where}: field '{key}' must be an integer from {lo} to {hi}, got {v!r}")
             ints[key] = v
         grid = cls(name=str(data.get("name", default_name)), layout=tuple(layout), random_walk_starts=starts_t,
                    source=source, **ints)
