@@ -126,14 +126,24 @@ def data_verify(ids: list[str] = typer.Argument(None, help="Ids to verify (defau
     from icrl_bench.registry.api import verify_dataset
     from icrl_bench.registry.store import Store
 
+    from icrl_bench.errors import IcrlBenchError as Bad
+
     targets = ids or Store(root).ids()
     results = []
-    for i in targets:
-        results.append(verify_dataset(i, root))
+    for i in targets:  # every dataset is checked; a bad one is reported and the next one checked
+        try:
+            results.append(verify_dataset(i, root))
+        except (Bad, OSError) as e:
+            results.append({"id": i, "ok": False, "error": str(e)})
+        r = results[-1]
         if not as_json:
-            console.print(f"[green]ok[/] {i} ({results[-1]['steps']} steps, sha256 {results[-1]['sha256'][:12]})")
+            console.print(f"[green]ok[/] {i} ({r['steps']} steps, sha256 {r['sha256'][:12]})" if r["ok"] else
+                          f"[red]bad[/] {i}: {r['error']}", highlight=False, soft_wrap=True)
     if as_json:
         print(json.dumps({"verified": results}, indent=2))
+    bad = [r["id"] for r in results if not r["ok"]]
+    if bad:
+        raise Bad(f"{len(bad)} of {len(results)} datasets failed verification (first: {bad[0]})")
 
 
 @data_app.command("export")

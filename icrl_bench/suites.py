@@ -297,13 +297,23 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
               root: Path | None = None, executor: str = "local", n_jobs: int = 1, address: str | None = None,
               force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
               on_result: Callable[[JobResult, int, int], None] | None = None) -> tuple[list[JobResult], Path | None]:
-    """Run (or resume) every run of a suite, write ``OUT/suite_<name>.json``, then the report."""
+    """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
+    with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
     jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks)
     validate(jobs)
-    results = run_jobs(jobs, executor, n_jobs, address, force, on_result)
-    write_json_atomic(Path(out) / f"suite_{suite}.json", {"suite": suite, "preset": preset, "jobs": [
-        {**dataclasses.asdict(r.job), "status": r.status, "seconds": r.seconds, "error": r.error, "path": r.path}
-        for r in results]})
+    ended: dict[Job, JobResult] = {}
+
+    def record(r: JobResult, done: int, total: int) -> None:
+        ended[r.job] = r
+        write_json_atomic(Path(out) / f"suite_{suite}.json", {"suite": suite, "preset": preset, "jobs": [
+            {**dataclasses.asdict(j), "status": ended[j].status if j in ended else "pending",
+             "seconds": ended[j].seconds if j in ended else None, "error": ended[j].error if j in ended else "",
+             "path": ended[j].path if j in ended else ""} for j in jobs]})
+        if on_result:
+            on_result(r, done, total)
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    results = run_jobs(jobs, executor, n_jobs, address, force, record)
     report_path = None
     if report and any(r.status != "failed" for r in results):
         from icrl_bench.report import build_report  # the report reads runs; the suite only calls it

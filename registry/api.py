@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import uuid
@@ -19,8 +20,8 @@ from icrl_bench.registry.builders import BUILDERS, BuildContext
 import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
 from icrl_bench.registry.catalog import CATALOGUE, find
-from icrl_bench.registry.hdf5 import read_hdf5
-from icrl_bench.registry.mcap_format import read_mcap, write_mcap
+from icrl_bench.registry.hdf5 import add_files_hdf5, read_files_hdf5, read_hdf5
+from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
 from icrl_bench.registry.store import Store, parse_id
 
@@ -39,6 +40,8 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
                  progress: Progress | None = None, on_wait: Callable[[], None] | None = None, jobs: int = 1) -> str:
     """Build one recipe into the store unless the same recipe is already there. Returns its status."""
     store = Store(root)
+    if store.path(recipe.id).is_dir() and not store.exists(recipe.id):
+        store.manifest(recipe.id)  # raises: a damaged entry, with the fix, before any work
     if not force and store.exists(recipe.id) and store.manifest(recipe.id).get("recipe_fingerprint") == recipe.fingerprint():
         return "exists"  # no lock needed to read: a dataset appears only by an atomic rename (read-only stores work)
     with store.lock(recipe.id, on_wait=on_wait):
@@ -176,11 +179,15 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
     check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
     check_file_names(manifest, store.path(dataset_id) / "manifest.json")
+    absent = set(manifest.get("files_not_exported", []))
     for name, digest in manifest.get("files", {}).items():
         f = store.path(dataset_id) / name
+        if name in absent and not f.exists():
+            continue  # imported from a file that did not carry it: said in the manifest, not corrupt
         if not f.exists() or file_sha256(f) != digest:
             raise DatasetError(f"{f}: file '{name}' is missing or does not match its SHA-256 in the manifest")
-    return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds)}
+    return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds),
+            "files_not_exported": sorted(absent)}
 
 
 def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | Path | None = None) -> Path:
@@ -188,16 +195,19 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     store = Store(root)
     ds = store.read(dataset_id)
     check_array_hashes(ds, store.data_path(dataset_id))
+    if format not in ("hdf5", "mcap"):
+        raise RecipeError(f"unknown export format '{format}'; choose hdf5 or mcap")
+    files = {name: (store.path(dataset_id) / name).read_bytes() for name in ds.manifest.get("files", {})
+             if (store.path(dataset_id) / name).exists()}  # the side files travel with the data
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         if format == "hdf5":
             shutil.copyfile(store.data_path(dataset_id), tmp)
-        elif format == "mcap":
-            write_mcap(tmp, ds)
+            add_files_hdf5(tmp, files)
         else:
-            raise RecipeError(f"unknown export format '{format}'; choose hdf5 or mcap")
+            write_mcap(tmp, ds, files=files)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -255,9 +265,29 @@ def check_values(ds: Dataset, where: object) -> None:
                            f"{space.get('type')} of the manifest")
 
 
+def side_files(path: Path, manifest: dict[str, Any]) -> tuple[dict[str, bytes], list[str]]:
+    """The side files a dataset file carries, checked against the manifest's digests, and the names
+    the manifest lists that the file does not carry."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        carried = read_files_hdf5(path) if f.read(8) == HDF5_MAGIC else read_mcap_files(path)
+    listed = manifest.get("files", {})
+    for name, data in carried.items():
+        if name not in listed:
+            raise DatasetError(f"{path}: carries a file '{name}' its manifest does not list")
+        got = hashlib.sha256(data).hexdigest()
+        if got != listed[name]:
+            raise DatasetError(f"{path}: file '{name}' does not match its SHA-256 in the manifest; the file is corrupt")
+    return carried, sorted(set(listed) - set(carried))
+
+
 def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
-    """Add a dataset file (HDF5 or MCAP) to the store under its manifest id. Returns the id."""
+    """Add a dataset file (HDF5 or MCAP) to the store under its manifest id, with the side files it
+    carries (those it does not are listed as ``files_not_exported``). Returns the id."""
     ds = read_any(path)
+    files, absent = side_files(path, ds.manifest)
+    if absent:
+        ds = Dataset(ds.arrays, {**ds.manifest, "files_not_exported": absent})
     store = Store(root)
     dataset_id = ds.manifest["id"]
     for r in CATALOGUE:
@@ -272,6 +302,8 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
                               f"versions are immutable (remove it first with `icrl-bench data rm {dataset_id}`)")
         scratch = store.scratch(dataset_id)
         try:
+            for name, data in files.items():
+                (scratch / name).write_bytes(data)
             store.commit(ds, scratch)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)

@@ -62,13 +62,14 @@ def find(selectors: list[str] | None = None, suite: str | None = None, preset: s
         raise RecipeError(f"unknown suite '{suite}'; choose one of {', '.join(DATA_SUITES + ('all',))}")
     if preset is not None and preset not in DATA_PRESETS:
         raise RecipeError(f"unknown preset '{preset}'; choose one of {', '.join(DATA_PRESETS)}")
-    out = [r for r in pool if suite in (None, "all") or r.suite == suite]
-    out = [r for r in out if r.preset is None or preset is None or r.preset == preset]
+    in_suite = [r for r in pool if suite in (None, "all") or r.suite == suite]
+    out = [r for r in in_suite if r.preset is None or preset is None or r.preset == preset]
     if selectors:
         chosen = []
         for sel in selectors:
             sel = sel.rstrip("/")
-            hits = [r for r in out if r.id == sel or r.id.startswith(sel + "/")]
+            exact = [r for r in in_suite if r.id == sel]  # a full id names its preset itself
+            hits = exact or [r for r in out if r.id.startswith(sel + "/")]
             if not hits:
                 known = sorted({r.task for r in pool})
                 raise RecipeError(f"no recipe matches '{sel}' (tasks: {', '.join(known)}; or a full id from `icrl-bench data list --all`)")

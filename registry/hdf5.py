@@ -115,3 +115,25 @@ def check_manifest_version(manifest: dict[str, Any], where: object) -> None:
     if v != MANIFEST_FORMAT_VERSION:
         raise DatasetError(f"{where}: field 'format_version' is {v!r}; this icrl-bench reads version "
                            f"{MANIFEST_FORMAT_VERSION} (upgrade icrl-bench or rebuild the dataset)")
+
+
+FILES_GROUP = "files"  # an exported copy carries the dataset's side files here, one uint8 array each
+
+
+def add_files_hdf5(path: Path, files: dict[str, bytes]) -> None:
+    """Append side files to an HDF5 dataset file (an export) as ``/files/<name>`` byte arrays."""
+    with h5py.File(path, "r+") as f:
+        g = f.require_group(FILES_GROUP)
+        for name, data in sorted(files.items()):
+            g.create_dataset(name, data=np.frombuffer(data, dtype=np.uint8), fletcher32=True)
+
+
+def read_files_hdf5(path: Path) -> dict[str, bytes]:
+    """The side files an exported HDF5 dataset file carries (name -> bytes); {} for a store file."""
+    try:
+        with _open(path) as f:
+            if FILES_GROUP not in f:
+                return {}
+            return {name: f[FILES_GROUP][name][()].tobytes() for name in f[FILES_GROUP]}
+    except (KeyError, OSError, ValueError) as e:
+        raise DatasetError(f"{path}: its side files cannot be read ({e})") from None

@@ -4,8 +4,9 @@ Each transition is a message on topic ``/icrl_bench/transitions`` with schema
 ``icrl_bench.Transition`` (a JSON schema, so tools such as Foxglove can decode it); its fields
 are the dataset's array names, each holding that row's value. ``log_time`` is the row index in
 nanoseconds, so row order survives any reader. The manifest is the metadata record
-``icrl_bench.manifest`` (key ``json``). Chunks are zstd-compressed with CRCs on. float32 values
-go through Python floats, which is exact, so a round trip reproduces every array hash.
+``icrl_bench.manifest`` (key ``json``); the files saved next to the data (the policies that
+generated it) are MCAP attachments under their names. Chunks are zstd-compressed with CRCs on.
+float32 values go through Python floats, which is exact, so a round trip reproduces every array hash.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ def _json_schema(manifest: dict[str, Any]) -> dict[str, Any]:
     return {"title": SCHEMA_NAME, "type": "object", "properties": props, "required": sorted(props)}
 
 
-def write_mcap(path: Path, dataset: Dataset, progress: Any = None) -> None:
-    """Export ``dataset`` to an MCAP file at ``path`` (fsynced)."""
+def write_mcap(path: Path, dataset: Dataset, progress: Any = None, files: dict[str, bytes] | None = None) -> None:
+    """Export ``dataset`` (and its side ``files``, as attachments) to an MCAP file at ``path`` (fsynced)."""
     names = sorted(dataset.arrays)
     columns = [dataset.arrays[n].tolist() for n in names]
     with open(path, "wb") as f:
@@ -48,6 +49,8 @@ def write_mcap(path: Path, dataset: Dataset, progress: Any = None) -> None:
         schema = w.register_schema(SCHEMA_NAME, "jsonschema", json.dumps(_json_schema(dataset.manifest)).encode())
         chan = w.register_channel(TOPIC, "json", schema)
         w.add_metadata(METADATA_NAME, {"json": json.dumps(dataset.manifest, sort_keys=True)})
+        for name, data in sorted((files or {}).items()):
+            w.add_attachment(create_time=0, log_time=0, name=name, media_type="application/octet-stream", data=data)
         dumps = json.JSONEncoder(separators=(",", ":")).encode
         for i, row in enumerate(zip(*columns)):
             w.add_message(chan, log_time=i, publish_time=i, sequence=i % (1 << 32),
@@ -102,3 +105,12 @@ def read_mcap(path: Path) -> Dataset:
             raise DatasetError(f"{path}: array '{k}' has shape {list(a.shape)}, manifest says {spec['shape']}")
         arrays[k] = a
     return Dataset(arrays, manifest)
+
+
+def read_mcap_files(path: Path) -> dict[str, bytes]:
+    """The side files an MCAP dataset file carries as attachments (name -> bytes)."""
+    try:
+        with open(path, "rb") as f:
+            return {a.name: bytes(a.data) for a in make_reader(f, validate_crcs=True).iter_attachments()}
+    except (McapError, ValueError, OSError, EOFError, AssertionError) as e:
+        raise DatasetError(f"{path}: its attachments cannot be read ({type(e).__name__}: {e})") from None

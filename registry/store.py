@@ -87,6 +87,9 @@ class Store:
     # --- reading ------------------------------------------------------------------------
     def manifest(self, dataset_id: str) -> dict:
         p = self.path(dataset_id) / MANIFEST_FILE
+        if not p.exists() and p.parent.is_dir():
+            raise DatasetError(f"{p.parent}: a damaged store entry (no {MANIFEST_FILE}); remove it "
+                               f"(icrl-bench data rm {dataset_id}) and build or import it again")
         if not p.exists():
             raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root} "
                                f"(build it: icrl-bench build-data {dataset_id})")
@@ -155,6 +158,9 @@ class Store:
         final = self.path(dataset_id)
         final.parent.mkdir(parents=True, exist_ok=True)
         trash = None
+        if final.exists() and not (final / MANIFEST_FILE).exists():
+            raise DatasetError(f"{final}: a damaged store entry (no {MANIFEST_FILE}); remove it "
+                               f"(icrl-bench data rm {dataset_id}) and build or import it again")
         if final.exists():
             if not replace:
                 raise RecipeError(f"dataset '{dataset_id}' already exists in {self.root}")

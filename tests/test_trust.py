@@ -1,8 +1,10 @@
 """A store that cannot be fooled, and bad input that never becomes a traceback (issue: hostile probes)."""
 
 import errno
+import json
 import re
 import shutil
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -10,10 +12,13 @@ import h5py
 import numpy as np
 import pytest
 
-from icrl_bench import build_dataset, export_dataset, import_dataset, load_dataset
+from icrl_bench import build_dataset, export_dataset, import_dataset, load_dataset, verify_dataset
 from icrl_bench.dataset import Dataset, array_specs, digest_of
 from icrl_bench.errors import DatasetError
 from icrl_bench.harness import RunSpec, run
+from icrl_bench.registry.api import build_recipe
+from icrl_bench.registry.builders import BUILDERS, builder
+from icrl_bench.registry.catalog import find
 from icrl_bench.registry.hdf5 import write_hdf5
 from icrl_bench.registry.store import Store
 
@@ -25,8 +30,9 @@ def cli(*args, env=None):
     return p
 
 
-def one_error_line(p, needle):
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+def one_error_line(p, needle, progress_allowed=False):
+    """A non-zero exit, no trace, and one error line holding ``needle`` (besides progress bars, if allowed)."""
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and (not progress_allowed or "error" in ln.lower())]
     assert p.returncode != 0 and "Traceback" not in p.stderr, p.stderr
     assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], p.stderr
 
@@ -144,3 +150,67 @@ def test_a_tampered_hdf5_metadata_block_is_one_line(root, tmp_path):
     path.write_bytes(bytes(raw))
     p = cli("data", "verify", EXPERT, "--root", str(root))
     assert p.returncode != 0 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+@builder("test.with-file")
+def _builder_with_a_side_file(config, seed, ctx):
+    """The grid expert data, plus a file saved next to it (as the MuJoCo builders save their policies)."""
+    out = BUILDERS["gridworld.expert"](config["base"], seed, ctx)
+    ctx.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    (ctx.checkpoint_dir / "policy.bin").write_bytes(bytes(range(256)) * 3)
+    out.files = {"policy.bin": ctx.checkpoint_dir / "policy.bin"}
+    return out
+
+
+def test_exports_carry_the_side_files_so_verify_passes_after_any_round_trip(root, tmp_path):
+    base = find([EXPERT])[0]
+    recipe = replace(base, id="test/files/x-v1", builder="test.with-file", config={"base": base.config})
+    build_recipe(recipe, root=root)
+    for fmt in ("hdf5", "mcap"):
+        other = tmp_path / f"other-{fmt}"
+        exported = export_dataset(recipe.id, fmt, tmp_path / f"x.{fmt}", root=root)
+        assert import_dataset(exported, root=other) == recipe.id
+        result = verify_dataset(recipe.id, root=other)
+        assert result["ok"] and result["files_not_exported"] == []
+        assert (Store(other).path(recipe.id) / "policy.bin").read_bytes() == bytes(range(256)) * 3
+    # a file exported without its side files (an older export) imports, and says what it lacks
+    bare = tmp_path / "bare.h5"
+    shutil.copyfile(Store(root).data_path(recipe.id), bare)
+    third = tmp_path / "third"
+    import_dataset(bare, root=third)
+    assert verify_dataset(recipe.id, root=third)["files_not_exported"] == ["policy.bin"]
+    # a carried file that does not match its digest is refused
+    with h5py.File(exported := export_dataset(recipe.id, "hdf5", tmp_path / "bad.h5", root=root), "r+") as f:
+        data = f["files"]["policy.bin"][()]
+        data[0] ^= 1
+        del f["files"]["policy.bin"]
+        f["files"].create_dataset("policy.bin", data=data)
+    with pytest.raises(DatasetError, match="'policy.bin' does not match its SHA-256"):
+        import_dataset(exported, root=tmp_path / "fourth")
+
+
+def test_verify_json_reports_every_dataset_and_goes_on_past_a_bad_one(root):
+    build_dataset("gridworld/setting1")
+    with h5py.File(Store(root).data_path(EXPERT), "r+") as f:  # change one reward, keep the file valid HDF5
+        r = f["data"]["rewards"][()]
+        r[0] += 1
+        f["data"]["rewards"][...] = r
+    p = cli("data", "verify", "--json", "--root", str(root))
+    out = json.loads(p.stdout)["verified"]
+    assert p.returncode == 1 and [(r["id"], r["ok"]) for r in out] == [(EXPERT, False), (WALKS, True)]
+    assert "'rewards' does not match its SHA-256" in out[0]["error"]
+
+
+def test_a_deleted_manifest_is_the_same_one_line_everywhere_and_rm_repairs_it(root):
+    build_dataset("gridworld/setting1")
+    (Store(root).path(EXPERT) / "manifest.json").unlink()
+    for args in (("data", "show", EXPERT), ("build-data", "gridworld/setting1"), ("run",)):
+        one_error_line(cli(*args, "--root", str(root)), "a damaged store entry (no manifest.json)", progress_allowed=True)
+    assert cli("data", "rm", EXPERT, "--root", str(root)).returncode == 0
+    assert cli("build-data", "gridworld/setting1", "--root", str(root)).returncode == 0
+
+
+def test_a_full_dataset_id_names_its_preset_itself():
+    (r,) = find(["mujoco/ant-ls/sac-smoke-v1"], preset="quick")  # the run command's default preset is quick
+    assert r.id == "mujoco/ant-ls/sac-smoke-v1"
+    assert {x.preset for x in find(["mujoco/ant-ls"], preset="smoke")} == {"smoke"}
