@@ -75,6 +75,38 @@ def array_specs(arrays: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
     }
 
 
+def check_manifest(manifest: Any, where: object) -> None:
+    """The fields every reader relies on have the right types (one-line DatasetError naming the field)."""
+    def bad(field: str, want: str) -> DatasetError:
+        return DatasetError(f"{where}: manifest field '{field}' must be {want}")
+
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{where}: the manifest is not a JSON object")
+    if not isinstance(manifest.get("id"), str):
+        raise bad("id", "a dataset id string")
+    if not isinstance(manifest.get("sha256"), str):
+        raise bad("sha256", "a SHA-256 hex string")
+    arrays = manifest.get("arrays")
+    if not isinstance(arrays, dict) or not arrays:
+        raise bad("arrays", "an object of array specs")
+    for name, spec in arrays.items():
+        if not (isinstance(spec, dict) and isinstance(spec.get("dtype"), str) and isinstance(spec.get("sha256"), str)
+                and isinstance(spec.get("shape"), list) and all(isinstance(n, int) and not isinstance(n, bool)
+                                                                 and n >= 0 for n in spec["shape"])):
+            raise bad(f"arrays.{name}", "{'dtype': str, 'shape': [int, ...], 'sha256': str}")
+        try:
+            np.dtype(spec["dtype"])
+        except TypeError:
+            raise bad(f"arrays.{name}.dtype", "a numpy dtype string such as '<f4'") from None
+    for field, kind, want in (("files", dict, "an object of file name -> SHA-256"), ("counts", dict, "an object"),
+                              ("action_space", dict, "an object"), ("observation_space", dict, "an object"),
+                              ("source_names", list, "a list of names"), ("env_spec", dict, "an object")):
+        if field in manifest and not isinstance(manifest[field], kind):
+            raise bad(field, want)
+    if not all(isinstance(v, str) for v in manifest.get("files", {}).values()):
+        raise bad("files", "an object of file name -> SHA-256")
+
+
 def check_transitions(arrays: dict[str, np.ndarray], where: str = "dataset") -> None:
     """Raise DatasetError unless the arrays form valid, exactly delimited episodes."""
     missing = [k for k in FIELDS if k not in arrays]

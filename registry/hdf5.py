@@ -10,7 +10,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset
+from icrl_bench.dataset import Dataset, MANIFEST_FORMAT_VERSION, check_manifest
 from icrl_bench.errors import DatasetError
 
 FORMAT_TAG = "icrl-bench-dataset"
@@ -53,7 +53,9 @@ def read_hdf5(path: Path, names: list[str] | None = None) -> Dataset:
     """Read the arrays (all, or ``names``) and the manifest of an HDF5 dataset file."""
     try:
         return _read(path, names)
-    except (KeyError, OSError, ValueError) as e:  # h5py's own errors for damaged metadata (not our DatasetError)
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - h5py's errors for damaged metadata: KeyError, RuntimeError, OSError...
         raise DatasetError(f"{path}: the HDF5 metadata cannot be read ({str(e).split('(')[0].strip() or type(e).__name__}); "
                            f"the file is corrupt, rebuild it") from None
 
@@ -110,11 +112,13 @@ def _manifest(f: h5py.File, path: Path) -> dict[str, Any]:
 
 
 def check_manifest_version(manifest: dict[str, Any], where: object) -> None:
-    """Refuse manifests of another format version, with the fix."""
-    v = manifest.get("format_version")
+    """Refuse manifests of another format version, with the fix, and manifests whose fields a reader
+    relies on have the wrong types."""
+    v = manifest.get("format_version") if isinstance(manifest, dict) else None
     if v != MANIFEST_FORMAT_VERSION:
         raise DatasetError(f"{where}: field 'format_version' is {v!r}; this icrl-bench reads version "
                            f"{MANIFEST_FORMAT_VERSION} (upgrade icrl-bench or rebuild the dataset)")
+    check_manifest(manifest, where)
 
 
 FILES_GROUP = "files"  # an exported copy carries the dataset's side files here, one uint8 array each
@@ -135,5 +139,7 @@ def read_files_hdf5(path: Path) -> dict[str, bytes]:
             if FILES_GROUP not in f:
                 return {}
             return {name: f[FILES_GROUP][name][()].tobytes() for name in f[FILES_GROUP]}
-    except (KeyError, OSError, ValueError) as e:
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - as in read_hdf5
         raise DatasetError(f"{path}: its side files cannot be read ({e})") from None

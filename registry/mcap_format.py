@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -94,7 +93,7 @@ def read_mcap(path: Path) -> Dataset:
         raise
     except KeyError as e:
         raise DatasetError(f"{path}: a message lacks field {e}; not written with the {SCHEMA_NAME} schema") from None
-    except (McapError, ValueError, OSError, EOFError, AssertionError) as e:
+    except Exception as e:  # noqa: BLE001 - any failure of the reader on these bytes means a damaged file
         raise DatasetError(f"{path}: not a readable MCAP file ({type(e).__name__}: {e}); truncated or corrupt") from None
     if not seen_schema:
         raise DatasetError(f"{path}: no messages with schema '{SCHEMA_NAME}' on topic '{TOPIC}'")
@@ -112,5 +111,5 @@ def read_mcap_files(path: Path) -> dict[str, bytes]:
     try:
         with open(path, "rb") as f:
             return {a.name: bytes(a.data) for a in make_reader(f, validate_crcs=True).iter_attachments()}
-    except (McapError, ValueError, OSError, EOFError, AssertionError) as e:
+    except Exception as e:  # noqa: BLE001 - as in read_mcap
         raise DatasetError(f"{path}: its attachments cannot be read ({type(e).__name__}: {e})") from None

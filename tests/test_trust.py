@@ -214,3 +214,88 @@ def test_a_full_dataset_id_names_its_preset_itself():
     (r,) = find(["mujoco/ant-ls/sac-smoke-v1"], preset="quick")  # the run command's default preset is quick
     assert r.id == "mujoco/ant-ls/sac-smoke-v1"
     assert {x.preset for x in find(["mujoco/ant-ls"], preset="smoke")} == {"smoke"}
+
+
+# --- fuzzing: every mutated input is a clean import or a one-line error, and the store stays as it was
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from icrl_bench.errors import IcrlBenchError  # noqa: E402
+from icrl_bench.envs.gridworld import GridMap  # noqa: E402
+
+_FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """One real dataset exported as HDF5 and as MCAP (built once for the fuzz tests)."""
+    d = tmp_path_factory.mktemp("fuzz")
+    build_dataset(EXPERT, root=d / "store")
+    return {fmt: export_dataset(EXPERT, fmt, d / f"e.{fmt}", root=d / "store") for fmt in ("hdf5", "mcap")}
+
+
+def _store_listing(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if ".locks" not in p.parts) if root.exists() else []
+
+
+def _import_or_one_line(path, root):
+    """The id imported, or None after a one-line error that left the store as it was."""
+    before = _store_listing(root)
+    try:
+        return import_dataset(path, root=root)
+    except IcrlBenchError as e:
+        assert "\n" not in str(e) and str(e), repr(e)
+        assert _store_listing(root) == before  # a refused import leaves the store as it was
+        return None
+
+
+@_FUZZ
+@given(fmt=st.sampled_from(["hdf5", "mcap"]), data=st.data())
+def test_fuzzed_dataset_files_import_cleanly_or_fail_in_one_line(exported, tmp_path_factory, fmt, data):
+    raw = bytearray(exported[fmt].read_bytes())
+    kind = data.draw(st.sampled_from(["flip", "truncate", "zero-run"]))
+    at = data.draw(st.integers(0, len(raw) - 1))
+    if kind == "flip":
+        raw[at] ^= data.draw(st.integers(1, 255))
+    elif kind == "truncate":
+        raw = raw[:at]
+    else:
+        n = data.draw(st.integers(1, 512))
+        raw[at:at + n] = bytes(len(raw[at:at + n]))
+    d = tmp_path_factory.mktemp("case")
+    path = d / f"x.{fmt}"
+    path.write_bytes(bytes(raw))
+    got = _import_or_one_line(path, d / "store")
+    if got is not None:  # whatever got in (a flipped id is another, self-consistent dataset) verifies
+        assert verify_dataset(got, root=d / "store")["ok"]
+
+
+_JSONISH = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8),
+                        lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3),
+                        max_leaves=6)
+
+
+@_FUZZ
+@given(field=st.sampled_from(["id", "arrays", "sha256", "files", "format_version", "action_space", "counts"]),
+       value=_JSONISH)
+def test_fuzzed_manifests_import_cleanly_or_fail_in_one_line(exported, tmp_path_factory, field, value):
+    d = tmp_path_factory.mktemp("case")
+    path = d / "x.h5"
+    path.write_bytes(exported["hdf5"].read_bytes())
+    with h5py.File(path, "r+") as f:
+        m = json.loads(f.attrs["manifest"])
+        m[field] = value
+        f.attrs["manifest"] = json.dumps(m)
+    _import_or_one_line(path, d / "store")
+
+
+@_FUZZ
+@given(layout=st.lists(st.text(alphabet="SGT#.x ", max_size=17), max_size=17) | _JSONISH,
+       extra=st.dictionaries(st.sampled_from(["random_walk_starts", "n_random_walks", "n_expert_trajectories",
+                                              "max_steps", "name", "bogus"]), _JSONISH, max_size=3))
+def test_fuzzed_maps_build_or_fail_in_one_line(layout, extra):
+    try:
+        GridMap.from_dict({"layout": layout, **extra}, source="fuzz.toml")
+    except IcrlBenchError as e:
+        assert "\n" not in str(e) and "fuzz.toml" in str(e)
