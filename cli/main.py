@@ -13,6 +13,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from icrl_bench.errors import IcrlBenchError
+from icrl_bench.files import dumps
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports.")
@@ -87,7 +88,7 @@ def data_list(root: Optional[Path] = RootOpt, as_json: bool = JsonOpt,
     for r in rows:
         r["built"] = r["path"] is not None
     if as_json:
-        print(json.dumps({"root": str(Store(root).root), "datasets": rows}, indent=2))
+        print(dumps({"root": str(Store(root).root), "datasets": rows}, indent=2))
         return
     t = Table(title=f"datasets in {Store(root).root}")
     for col in ("id", "steps", "episodes", "sha256", "description"):
@@ -105,7 +106,7 @@ def data_show(dataset_id: str, root: Optional[Path] = RootOpt, as_json: bool = J
 
     m = Store(root).manifest(dataset_id)
     if as_json:
-        print(json.dumps(m, indent=2, sort_keys=True))
+        print(dumps(m, indent=2, sort_keys=True))
         return
     t = Table(title=dataset_id, show_header=False)
     for k in ("description", "builder", "seed", "preset", "sha256", "package_version", "git_commit", "created_at"):
@@ -140,7 +141,7 @@ def data_verify(ids: list[str] = typer.Argument(None, help="Ids to verify (defau
             console.print(f"[green]ok[/] {i} ({r['steps']} steps, sha256 {r['sha256'][:12]})" if r["ok"] else
                           f"[red]bad[/] {i}: {r['error']}", highlight=False, soft_wrap=True)
     if as_json:
-        print(json.dumps({"verified": results}, indent=2))
+        print(dumps({"verified": results}, indent=2))
     bad = [r["id"] for r in results if not r["ok"]]
     if bad:
         raise Bad(f"{len(bad)} of {len(results)} datasets failed verification (first: {bad[0]})")
@@ -382,7 +383,7 @@ def leaderboard_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run dir
 
     rows = leaderboard(load_runs(runs_dir), expert_fraction)
     if as_json:
-        print(json.dumps({"runs_dir": str(runs_dir), "leaderboard": rows}, indent=2))
+        print(dumps({"runs_dir": str(runs_dir), "leaderboard": rows}, indent=2))
         return
     groups: dict = {}
     for r in rows:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import os
 import uuid
 from pathlib import Path
@@ -20,12 +21,29 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def strict_json(data: Any) -> Any:
+    """``data`` with every non-finite float written as the string "inf", "-inf" or "nan", so that
+    strict JSON parsers (JavaScript's, Python's with a strict parse_constant) read it."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return "nan" if math.isnan(data) else ("inf" if data > 0 else "-inf")
+    if isinstance(data, dict):
+        return {k: strict_json(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [strict_json(v) for v in data]
+    return data
+
+
+def dumps(data: Any, **kwargs: Any) -> str:
+    """Strict JSON text of ``data`` (see :func:`strict_json`); what every file and ``--json`` output uses."""
+    return json.dumps(strict_json(data), allow_nan=False, **kwargs)
+
+
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON to ``path`` through a temporary file, fsync and a rename (never half a file)."""
+    """Write strict JSON to ``path`` through a temporary file, fsync and a rename (never half a file)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
+        f.write(dumps(data, indent=2, sort_keys=True))
         f.write("\n")
         f.flush()
         os.fsync(f.fileno())

@@ -13,7 +13,7 @@ import numpy as np
 
 from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
 from icrl_bench.errors import DatasetError, RecipeError
-from icrl_bench.files import file_sha256
+from icrl_bench.files import file_sha256, strict_json
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 from icrl_bench.registry import builders as _builders
 from icrl_bench.registry.builders import BUILDERS, BuildContext
@@ -69,6 +69,11 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
 
 
 def _manifest(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
+    """The manifest of a build, in strict JSON values (non-finite bounds of a space as strings)."""
+    return strict_json(_manifest_fields(recipe, out))
+
+
+def _manifest_fields(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
     a = out.arrays
     ends = a["terminals"] | a["timeouts"]
     per_source = {name: {"steps": int(np.sum(a["sources"] == i)),

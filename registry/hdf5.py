@@ -12,6 +12,7 @@ import numpy as np
 
 from icrl_bench.dataset import Dataset, MANIFEST_FORMAT_VERSION, check_manifest
 from icrl_bench.errors import DatasetError
+from icrl_bench.files import dumps
 
 FORMAT_TAG = "icrl-bench-dataset"
 CHUNK_ROWS = 65_536
@@ -26,7 +27,7 @@ def write_hdf5(path: Path, dataset: Dataset) -> None:
     """Write ``dataset`` to ``path`` and fsync it (the caller makes the write atomic)."""
     with h5py.File(path, "w", libver="latest") as f:
         f.attrs["format"] = FORMAT_TAG
-        f.attrs["manifest"] = json.dumps(dataset.manifest, sort_keys=True)
+        f.attrs["manifest"] = dumps(dataset.manifest, sort_keys=True)
         g = f.create_group("data")
         for name, arr in sorted(dataset.arrays.items()):
             arr = np.ascontiguousarray(arr)

@@ -22,6 +22,7 @@ from mcap.writer import CompressionType, Writer
 
 from icrl_bench.dataset import Dataset, FIELDS
 from icrl_bench.errors import DatasetError
+from icrl_bench.files import dumps
 from icrl_bench.registry.hdf5 import check_manifest_version
 
 SCHEMA_NAME = "icrl_bench.Transition"
@@ -45,15 +46,15 @@ def write_mcap(path: Path, dataset: Dataset, progress: Any = None, files: dict[s
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
         w.start(profile="", library="icrl-bench")
-        schema = w.register_schema(SCHEMA_NAME, "jsonschema", json.dumps(_json_schema(dataset.manifest)).encode())
+        schema = w.register_schema(SCHEMA_NAME, "jsonschema", dumps(_json_schema(dataset.manifest)).encode())
         chan = w.register_channel(TOPIC, "json", schema)
-        w.add_metadata(METADATA_NAME, {"json": json.dumps(dataset.manifest, sort_keys=True)})
+        w.add_metadata(METADATA_NAME, {"json": dumps(dataset.manifest, sort_keys=True)})
         for name, data in sorted((files or {}).items()):
             w.add_attachment(create_time=0, log_time=0, name=name, media_type="application/octet-stream", data=data)
-        dumps = json.JSONEncoder(separators=(",", ":")).encode
+        encode = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode  # strict JSON per message
         for i, row in enumerate(zip(*columns)):
             w.add_message(chan, log_time=i, publish_time=i, sequence=i % (1 << 32),
-                          data=dumps(dict(zip(names, row))).encode())
+                          data=encode(dict(zip(names, row))).encode())
             if progress is not None and i % 10_000 == 0:
                 progress(i)
         w.finish()

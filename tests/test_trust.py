@@ -299,3 +299,24 @@ def test_fuzzed_maps_build_or_fail_in_one_line(layout, extra):
         GridMap.from_dict({"layout": layout, **extra}, source="fuzz.toml")
     except IcrlBenchError as e:
         assert "\n" not in str(e) and "fuzz.toml" in str(e)
+
+
+def _strict(text):
+    def refuse(token):
+        raise ValueError(f"non-strict JSON token {token}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_manifests_and_json_outputs_are_strict_json(root):
+    """MuJoCo observation spaces are unbounded: their infinite bounds must not become `Infinity`."""
+    build_dataset("mujoco/hopper-blocked/expert-smoke-v1", root=root)
+    d = Store(root).path("mujoco/hopper-blocked/expert-smoke-v1")
+    manifest = _strict((d / "manifest.json").read_text())
+    assert manifest["observation_space"]["high"][0] == "inf"
+    with h5py.File(d / "data.h5") as f:
+        assert _strict(f.attrs["manifest"]) == manifest
+    for args in (("data", "show", "mujoco/hopper-blocked/expert-smoke-v1", "--json"), ("data", "list", "--json"),
+                 ("data", "verify", "--json")):
+        p = cli(*args, "--root", str(root))
+        assert p.returncode == 0 and _strict(p.stdout), p.stderr
+    assert verify_dataset("mujoco/hopper-blocked/expert-smoke-v1", root=root)["ok"]
