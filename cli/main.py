@@ -84,18 +84,21 @@ def data_list(root: Optional[Path] = RootOpt, as_json: bool = JsonOpt,
     if all_:
         have = {r["id"] for r in rows}
         rows += [{"id": r.id, "version": r.version, "steps": None, "episodes": None, "sha256": None,
-                  "preset": r.preset, "description": r.description, "path": None} for r in CATALOGUE if r.id not in have]
+                  "preset": r.preset, "description": r.description, "path": None, "origin": None, "imported": None}
+                 for r in CATALOGUE if r.id not in have]
     for r in rows:
         r["built"] = r["path"] is not None
     if as_json:
         print(dumps({"root": str(Store(root).root), "datasets": rows}, indent=2))
         return
     t = Table(title=f"datasets in {Store(root).root}")
-    for col in ("id", "steps", "episodes", "sha256", "description"):
-        t.add_column(col, overflow="fold")
+    for col in ("id", "steps", "episodes", "sha256", "origin", "description"):
+        t.add_column(col, overflow="fold", no_wrap=col == "id")
     for r in rows:
+        origin = f"imported {r['imported']['at'][:10]} from {r['imported']['file']}" if r.get("imported") else \
+            (r.get("origin") or "-")
         t.add_row(r["id"], str(r["steps"] or "-"), str(r["episodes"] or "-"), (r["sha256"] or "not built")[:12],
-                  (r["description"] or "")[:60])
+                  origin, (r["description"] or "")[:60])
     console.print(t)
 
 

@@ -19,7 +19,7 @@ from icrl_bench.registry import builders as _builders
 from icrl_bench.registry.builders import BUILDERS, BuildContext
 import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
-from icrl_bench.registry.catalog import CATALOGUE, find
+from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digest
 from icrl_bench.registry.hdf5 import add_files_hdf5, read_files_hdf5, read_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
@@ -42,6 +42,11 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
     store = Store(root)
     if store.path(recipe.id).is_dir() and not store.exists(recipe.id):
         store.manifest(recipe.id)  # raises: a damaged entry, with the fix, before any work
+    pinned = pinned_digest(recipe.id)
+    if store.exists(recipe.id) and pinned and store.manifest(recipe.id).get("sha256") != pinned:
+        raise DatasetError(f"{store.path(recipe.id)}: its data (sha256 {store.manifest(recipe.id).get('sha256', '')[:12]}) "
+                           f"is not the catalogue's {recipe.id} (pinned {pinned[:12]}); remove it (icrl-bench data "
+                           f"rm {recipe.id}) and build it again")
     if not force and store.exists(recipe.id) and store.manifest(recipe.id).get("recipe_fingerprint") == recipe.fingerprint():
         return "exists"  # no lock needed to read: a dataset appears only by an atomic rename (read-only stores work)
     with store.lock(recipe.id, on_wait=on_wait):
@@ -61,6 +66,10 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
             for name, src in out.files.items():
                 shutil.copyfile(src, scratch / name)
             dataset = Dataset(out.arrays, _manifest(recipe, out))
+            if pinned and dataset.manifest["sha256"] != pinned:
+                raise DatasetError(f"{recipe.id}: this build's data (sha256 {dataset.manifest['sha256'][:12]}) differs "
+                                   f"from the catalogue's pinned digest {pinned[:12]}; nothing registered. Other library "
+                                   f"versions give other data: install the tested ones (requirements/tested.txt)")
             store.commit(dataset, scratch, replace=force)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -127,7 +136,8 @@ def list_datasets(root: str | Path | None = None) -> list[dict[str, Any]]:
         out.append({"id": i, "version": m.get("version"), "steps": m.get("counts", {}).get("steps"),
                     "episodes": m.get("counts", {}).get("episodes"), "sha256": m.get("sha256"),
                     "preset": m.get("preset"), "description": m.get("description"),
-                    "path": str(store.path(i))})
+                    "path": str(store.path(i)), "origin": "imported" if "imported" in m else "built",
+                    "imported": m.get("imported")})
     return out
 
 
@@ -291,18 +301,22 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
     carries (those it does not are listed as ``files_not_exported``). Returns the id."""
     ds = read_any(path)
     files, absent = side_files(path, ds.manifest)
-    if absent:
-        ds = Dataset(ds.arrays, {**ds.manifest, "files_not_exported": absent})
     store = Store(root)
     dataset_id = ds.manifest["id"]
     for r in CATALOGUE:
         if r.id == dataset_id and ds.manifest.get("recipe_fingerprint") != r.fingerprint():
             raise RecipeError(f"{path}: id '{dataset_id}' belongs to a catalogue recipe but the file was built "
                               f"from another recipe; give it a new name or version")
+    pinned = pinned_digest(dataset_id)
+    if pinned and ds.manifest["sha256"] != pinned:
+        raise DatasetError(f"{path}: its data (sha256 {ds.manifest['sha256'][:12]}) is not the catalogue's "
+                           f"{dataset_id} (pinned {pinned[:12]}); import it under an id of your own")
+    extra = {"imported": {"file": Path(path).name, "file_sha256": file_sha256(Path(path)), "at": now_utc()}}
+    ds = Dataset(ds.arrays, {**ds.manifest, **extra, **({"files_not_exported": absent} if absent else {})})
     with store.lock(dataset_id):
         if store.exists(dataset_id):
             if store.manifest(dataset_id).get("sha256") == ds.manifest["sha256"]:
-                return dataset_id
+                return dataset_id  # the same data is there already
             raise RecipeError(f"{path}: '{dataset_id}' already exists in {store.root} with different data; "
                               f"versions are immutable (remove it first with `icrl-bench data rm {dataset_id}`)")
         scratch = store.scratch(dataset_id)

@@ -320,3 +320,31 @@ def test_manifests_and_json_outputs_are_strict_json(root):
         p = cli(*args, "--root", str(root))
         assert p.returncode == 0 and _strict(p.stdout), p.stderr
     assert verify_dataset("mujoco/hopper-blocked/expert-smoke-v1", root=root)["ok"]
+
+
+def test_catalogue_ids_are_pinned_and_a_forged_dataset_is_refused(root, tmp_path):
+    from icrl_bench.registry.catalog import PINNED, lock_entries
+
+    assert all(i in PINNED for i in lock_entries() if i.startswith("gridworld/") or "-smoke-" in i)
+    build_dataset("gridworld/setting1")  # the catalogue's own builds match their pins
+    ds = load_dataset(EXPERT, verify=True)
+    assert ds.manifest["sha256"] == PINNED[EXPERT]
+    # an MCAP with the real id and recipe fingerprint, one reward changed and every hash recomputed
+    fake = forged(ds, rewards=np.where(np.arange(len(ds)) == 0, 5.0, ds["rewards"]).astype(np.float32))
+    from icrl_bench.registry.mcap_format import write_mcap
+
+    write_mcap(tmp_path / "fake.mcap", fake)
+    with pytest.raises(DatasetError, match="is not the catalogue's gridworld/setting1/expert-v1"):
+        import_dataset(tmp_path / "fake.mcap", root=tmp_path / "other")
+    # the same forgery written into a store is not counted as built
+    Store(root).remove(EXPERT)
+    scratch = Store(root).scratch(EXPERT)
+    Store(root).commit(fake, scratch)
+    one_error_line(cli("build-data", "gridworld/setting1", "--root", str(root)), "is not the catalogue's",
+                   progress_allowed=True)
+    # an honest import records where it came from, and data list shows it
+    exported = export_dataset(WALKS, "mcap", tmp_path / "w.mcap", root=root)
+    import_dataset(exported, root=tmp_path / "other")
+    rows = json.loads(cli("data", "list", "--json", "--root", str(tmp_path / "other")).stdout)["datasets"]
+    assert rows[0]["origin"] == "imported" and rows[0]["imported"]["file"] == "w.mcap"
+    assert len(rows[0]["imported"]["file_sha256"]) == 64
