@@ -36,6 +36,14 @@ def _recipe(dataset_id: str, extra: list[Recipe] | None = None) -> Recipe:
     raise RecipeError(f"no recipe for '{dataset_id}' in the catalogue (see `icrl-bench data list --all`)")
 
 
+UNPINNED_ENV = "ICRL_BENCH_ACCEPT_UNPINNED"
+
+
+def accept_unpinned() -> bool:
+    """Whether builds that do not reproduce a pinned digest are kept (marked ``unpinned``), not refused."""
+    return os.environ.get(UNPINNED_ENV) == "1"
+
+
 def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = False,
                  progress: Progress | None = None, on_wait: Callable[[], None] | None = None, jobs: int = 1) -> str:
     """Build one recipe into the store unless the same recipe is already there. Returns its status."""
@@ -43,6 +51,8 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
     if store.path(recipe.id).is_dir() and not store.exists(recipe.id):
         store.manifest(recipe.id)  # raises: a damaged entry, with the fix, before any work
     pinned = pinned_digest(recipe.id)
+    if accept_unpinned() and pinned:
+        pinned = None  # this machine does not reproduce the pins: its builds are marked, not refused
     if store.exists(recipe.id) and pinned and store.manifest(recipe.id).get("sha256") != pinned:
         raise DatasetError(f"{store.path(recipe.id)}: its data (sha256 {store.manifest(recipe.id).get('sha256', '')[:12]}) "
                            f"is not the catalogue's {recipe.id} (pinned {pinned[:12]}); remove it (icrl-bench data "
@@ -69,7 +79,10 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
             if pinned and dataset.manifest["sha256"] != pinned:
                 raise DatasetError(f"{recipe.id}: this build's data (sha256 {dataset.manifest['sha256'][:12]}) differs "
                                    f"from the catalogue's pinned digest {pinned[:12]}; nothing registered. Other library "
-                                   f"versions give other data: install the tested ones (requirements/tested.txt)")
+                                   f"versions (or another CPU) give other data: install the tested ones "
+                                   f"(requirements/tested.txt), or set {UNPINNED_ENV}=1 to keep builds marked unpinned")
+            if pinned_digest(recipe.id) and dataset.manifest["sha256"] != pinned_digest(recipe.id):
+                dataset = Dataset(dataset.arrays, {**dataset.manifest, "unpinned": {"pinned_sha256": pinned_digest(recipe.id)}})
             store.commit(dataset, scratch, replace=force)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)

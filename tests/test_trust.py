@@ -348,3 +348,15 @@ def test_catalogue_ids_are_pinned_and_a_forged_dataset_is_refused(root, tmp_path
     rows = json.loads(cli("data", "list", "--json", "--root", str(tmp_path / "other")).stdout)["datasets"]
     assert rows[0]["origin"] == "imported" and rows[0]["imported"]["file"] == "w.mcap"
     assert len(rows[0]["imported"]["file_sha256"]) == 64
+
+
+def test_a_machine_that_does_not_reproduce_a_pin_can_keep_its_build_marked(root, monkeypatch):
+    from icrl_bench.registry import catalog
+
+    monkeypatch.setitem(catalog.PINNED, EXPERT, "0" * 64)  # as if this machine's floats differed
+    with pytest.raises(DatasetError, match="differs from the catalogue's pinned digest 000000000000; nothing registered"):
+        build_dataset(EXPERT, root=root)
+    assert not Store(root).exists(EXPERT)
+    monkeypatch.setenv("ICRL_BENCH_ACCEPT_UNPINNED", "1")
+    build_dataset(EXPERT, root=root)
+    assert Store(root).manifest(EXPERT)["unpinned"] == {"pinned_sha256": "0" * 64}
