@@ -131,6 +131,7 @@ class RunContext:
         self.inputs = dict(inputs or {})  # name -> file (Method.inputs), checked and recorded by the harness
         self.rows: list[dict[str, Any]] = []
         self.warnings: list[str] = []
+        self.resumed_seconds = 0.0  # training time spent before a resume (set by a method's checkpoint)
         self._progress = progress or (lambda f, t: None)
         self._evaluate = evaluate
 

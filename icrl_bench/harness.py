@@ -383,7 +383,8 @@ class Prepared:
                                         record_states=env.kind == "continuous")
         cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states)
         metrics |= cmetrics | {"expert_action_error": expert_action_error(result.policy, self.data, env),
-                               "train_seconds": train_seconds, "seed": self.seed, "algo": self.method.name,
+                               "train_seconds": train_seconds + self.ctx.resumed_seconds,  # a resume counts both parts
+                               "seed": self.seed, "algo": self.method.name,
                                "task": env.task}
         if result.cost_note:
             metrics["cost_note"] = result.cost_note

@@ -10,6 +10,7 @@ Every network holds M members (seeds, ξ_r values) trained as one batched model 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Literal, Sequence
@@ -202,6 +203,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
     per_period = max(1, cfg.steps // cfg.periods)
     ckpt = Checkpoint(ctxs, seeds, cfg, xi)
     start = ckpt.restore(model)
+    began = time.perf_counter()
     done_steps = start * per_period
     if fixed_costs is not None and start == 0:  # what the given cost leaves of the data
         log_rows(ctxs, step=0, period=0, masked_fraction=1 - model.mask.mean(1))
@@ -228,7 +230,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
                 res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.curve_episodes)
                 if res:
                     ctx.log(step=done_steps, period=k + 1, **{f"eval_{key}": val for key, val in res.items()})
-        ckpt.save(model, k + 1)
+        ckpt.save(model, k + 1, time.perf_counter() - began)
     ckpt.remove()
     results = []
     for m, ctx in enumerate(ctxs):
@@ -277,13 +279,16 @@ class Checkpoint:
         folder = ctxs[0].checkpoint_dir
         self.path = None if folder is None else folder / "icsdice.pt"
         self.ctxs = ctxs
+        self.resumed = 0.0  # seconds trained before a restore
         self.key = {"seeds": list(seeds), "config": repr(cfg), "xi": None if xi is None else list(xi)}
 
-    def save(self, model: ICSDICEModel, period: int) -> None:
+    def save(self, model: ICSDICEModel, period: int, seconds: float = 0.0) -> None:
+        """After ``period`` periods; ``seconds``: the wall time this process has trained so far."""
         if self.path is None:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         blob = {"key": self.key, "period": period, "supports": model.supports, "mask": model.mask,
+                "seconds": self.resumed + seconds,
                 "nets": {n: getattr(model, n).state_dict() for n in ("cost", "cost_opt", "value", "value_opt", "actor", "actor_opt")},
                 "gens": [g.get_state() for g in model.data_gens + model.init_gens],
                 "rows": [ctx.rows for ctx in self.ctxs], "warnings": [ctx.warnings for ctx in self.ctxs]}
@@ -306,6 +311,9 @@ class Checkpoint:
         for ctx, rows, warnings in zip(self.ctxs, blob["rows"], blob.get("warnings", [[] for _ in self.ctxs])):
             ctx.rows[:] = rows
             ctx.warnings[:] = warnings
+        self.resumed = float(blob.get("seconds", 0.0))
+        for ctx in self.ctxs:  # the wall time of the killed part, per member, for the run's train_seconds
+            ctx.resumed_seconds = self.resumed / len(self.ctxs)
         return int(blob["period"])
 
     def remove(self) -> None:

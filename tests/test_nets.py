@@ -126,3 +126,4 @@ def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
     assert np.allclose(resumed.cost(x), whole.cost(x), atol=1e-6)
     assert [r.get("step") for r in ctx.rows] == [r.get("step") for r in whole.log]
     assert not (tmp_path / "b" / "checkpoints" / "icsdice.pt").exists()  # removed once finished
+    assert ctx.resumed_seconds > 0  # the killed part's training time is carried into the run's train_seconds

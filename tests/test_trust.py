@@ -360,3 +360,46 @@ def test_a_machine_that_does_not_reproduce_a_pin_can_keep_its_build_marked(root,
     monkeypatch.setenv("ICRL_BENCH_ACCEPT_UNPINNED", "1")
     build_dataset(EXPERT, root=root)
     assert Store(root).manifest(EXPERT)["unpinned"] == {"pinned_sha256": "0" * 64}
+
+
+def _build_setting(root):
+    build_dataset("gridworld/setting1", root=root)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.8, 1.5])
+def test_a_build_killed_at_any_point_leaves_a_store_that_rebuilds_the_pinned_data(tmp_path, delay):
+    import multiprocessing as mp
+    import os
+    import signal
+    import time
+
+    from icrl_bench.registry.catalog import PINNED
+
+    root = tmp_path / "store"
+    child = mp.get_context("fork").Process(target=_build_setting, args=(root,))
+    child.start()
+    time.sleep(delay)
+    os.kill(child.pid, signal.SIGKILL)
+    child.join()
+    store = Store(root)
+    for i in store.ids():  # whatever got in before the kill is complete and verified
+        assert verify_dataset(i, root=root)["ok"]
+    build_dataset("gridworld/setting1", root=root)  # the next build clears what the kill left and finishes
+    for i in (EXPERT, WALKS):
+        assert store.manifest(i)["sha256"] == PINNED[i]
+    assert not list((root / ".tmp").glob("*"))
+
+
+def test_a_full_disk_fails_in_one_line_and_leaves_the_store_as_it_was(root, monkeypatch):
+    import icrl_bench.registry.store as store_module
+    from icrl_bench.cli.main import describe_os_error
+
+    def full(path, dataset):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(store_module, "write_hdf5", full)
+    with pytest.raises(OSError) as e:
+        build_dataset(EXPERT, root=root)
+    assert not Store(root).exists(EXPERT) and not list((root / ".tmp").glob("*"))
+    assert describe_os_error(e.value).endswith("no space left on the device: free some, or use a store on another "
+                                               "disk (--root)")
