@@ -229,3 +229,16 @@ def test_shorter_episodes_and_unknown_task():
     assert trunc and not term
     with pytest.raises(IcrlBenchError, match="unknown MuJoCo task"):
         get_task("cartpole")
+
+
+def test_mujoco_writes_no_log_file_and_no_deprecation_noise(tmp_path):
+    """gymnasium's HalfCheetah model triggers a `settotalmass` deprecation on every load; MuJoCo would
+    print it and append it to MUJOCO_LOG.TXT in the working directory."""
+    import subprocess
+    import sys
+
+    code = ("import icrl_bench.envs.mujoco as m; e = m.make_env('halfcheetah-obstacle'); e.reset(seed=0); "
+            "e.step(e.action_space.sample())")
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "settotalmass" not in p.stdout + p.stderr and not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -35,10 +35,12 @@ ant-transfer      icrl_bench/AntTransfer-v0              (Fig. 4)     obs[13] (t
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from icrl_bench.errors import IcrlBenchError
@@ -182,6 +184,13 @@ class ConstrainedMujocoEnv(gym.Wrapper):
         return obs, float(reward), terminated, truncated, info
 
 
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings as Python warnings, instead of a MUJOCO_LOG.TXT in the working directory; the
+    deprecation notice that gymnasium's HalfCheetah model triggers on every load (settotalmass) is dropped."""
+    if "settotalmass" not in message:
+        warnings.warn(f"MuJoCo: {message.strip()}", RuntimeWarning, stacklevel=2)
+
+
 def _register() -> None:
     for t in TASKS.values():
         if t.gym_id not in gym.registry:
@@ -197,4 +206,5 @@ def make_env(task: str, max_episode_steps: int | None = None, **kwargs: Any) -> 
     return gym.make(t.gym_id, **kwargs)
 
 
+mujoco.set_mju_user_warning(_mujoco_warning)
 _register()
