@@ -286,6 +286,9 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     _limit_threads(spec.threads)
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
+    if not spec.seeds or len(set(spec.seeds)) != len(spec.seeds) or \
+            not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in spec.seeds):
+        raise IcrlBenchError(f"--seeds {','.join(map(str, spec.seeds))}: expected distinct integers ≥ 0")
     recipes = resolve_recipes(spec)
     tasks = sorted({r.task for r in recipes})
     if len(tasks) > 1:
