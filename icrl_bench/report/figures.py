@@ -279,8 +279,10 @@ def support_per_period_figure(path: Path, runs: list[RunRecord]) -> Figure | Non
     if not data:
         return None
     tasks = sorted(data, key=task_order)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.2), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(max(6.0, 3.4 * len(tasks)), 3.4), squeeze=False,
+                             constrained_layout=True)
     for ax, task in zip(axes[0], tasks):
+        ax.xaxis.get_major_locator().set_params(integer=True)
         for k, (r, curves) in enumerate(data[task]):
             n = min(len(c["period"]) for c in curves)
             x = curves[0]["period"][:n]
@@ -291,7 +293,7 @@ def support_per_period_figure(path: Path, runs: list[RunRecord]) -> Figure | Non
         ax.set(title=display_task(task), xlabel="period (cost update)", ylabel="share in the support of d*_k",
                ylim=(-0.02, 1.02))
         ax.legend(loc="best")
-    fig.suptitle("Support of each period's superior distribution: unlabelled (solid) and expert (dashed) transitions")
+    fig.suptitle("Support of d*_k per period: unlabelled (solid), expert (dashed)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
