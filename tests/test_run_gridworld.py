@@ -138,7 +138,7 @@ def test_configs_are_checked_when_built():
     fails("icsdice", "continuous", {"precision": "fp16"}, "precision=fp16: 'icsdice' allows fp32 | bf16")
     fails("icsdice", "continuous", {"initial_states": "all"}, "allows data | expert")
     fails("bc", "continuous", {"precision": "bf32"}, "allows fp32 | bf16")
-    fails("icsdice", "continuous", {"xi_r": "nan"}, "xi_r=nan: 'icsdice' needs a number")
+    fails("icsdice", "continuous", {"xi_r": "nan"}, "xi_r=nan: 'icsdice' needs a finite number")
     fails("optidice-c", "continuous", {"exp_clip": "5"}, "no such option")  # ICSDICE's value stage only
     fails("optidice-c", "continuous", {"discounted": "true"}, "no such option")
     fails("icsdice-forward", "continuous", {"cost_l2": "1e-3"}, "does not use this option")
