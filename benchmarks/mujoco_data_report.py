@@ -7,6 +7,11 @@ tell apart: high-reward episodes (return at least half the expert's) with a cost
 without one (*safe*). Only episodes that lie wholly
 inside a run's window count. Build times come from the log of a ``--jobs`` build (first line to
 'built'), when given.
+
+A second table prints the ``coverage`` record the builder writes into each SAC manifest (datasets
+built before it existed show '-'): *superior* units (unsafe, return above the expert's mean, what
+ICSDICE learns the constraint from) and safe units above half the expert's return, with the
+per-source mean and best return.
 """
 
 from __future__ import annotations
@@ -17,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from icrl_bench.envs.mujoco import TASKS
 from icrl_bench.registry.api import load_dataset
-from icrl_bench.registry.builders.mujoco import DATA_TASKS, PRESETS, TASKS
+from icrl_bench.registry.mujoco_recipes import DATA_TASKS, PRESETS
 from icrl_bench.registry.store import Store
 
 
@@ -78,6 +84,29 @@ def main() -> None:
         print(f"| {TASKS[task].name} | {t} | {expert['return_mean']:.0f} | {expert['violation_rate']:.2f} "
               f"({expert['cost_rate']:.3f}) | " + " | ".join(cells)
               + f" | {unsafe_high} | {safe_high} | {'yes' if unsafe_high and safe_high else 'no'} |")
+    print()
+    coverage_table(store, args.preset)
+
+
+def coverage_table(store: Store, preset: str) -> None:
+    """The manifests' ``coverage`` records of the SAC datasets, one row per task."""
+    print("| dataset | unit | units | superior (share) | safe > ½ expert (share) | expert return | expert viol. rate "
+          "| SAC mean / best | SAC-shaped mean / best |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for task in DATA_TASKS:
+        s_id = f"mujoco/{task}/sac-{preset}-v{PRESETS[preset].versions.get(task, 1)}"
+        if not store.exists(s_id):
+            continue
+        c = store.manifest(s_id).get("extra", {}).get("coverage")
+        if c is None:
+            print(f"| {s_id} | - | | | | | | | |")
+            continue
+        src = [c["per_source"][k] for k in ("sac", "sac-shaped")]
+        best = " | ".join(f"{s['return_mean']:.0f} / {s['return_max']:.0f}" if s["units"] else "-" for s in src)
+        pct = lambda x: "-" if x is None else f"{100 * x:.0f} %"  # noqa: E731
+        print(f"| {s_id} | {c['unit']} | {c['units']} (+{c['episodes_excluded']} cut) | {c['superior']} "
+              f"({pct(c['superior_share'])}) | {c['safe_above_half_expert']} ({pct(c['safe_above_half_expert_share'])}) "
+              f"| {c['expert_return_mean']:.0f} | {c['expert_violation_rate']:.2f} | {best} |")
 
 
 if __name__ == "__main__":

@@ -60,6 +60,7 @@ class Preset:
     sac_penalty: dict[str, float] = field(default_factory=dict)  # per-task override of sac.cost_penalty
     ppo_log_std: dict[str, float] = field(default_factory=dict)  # per-task override of ppo.log_std_init
     ppo_no_termination: tuple[str, ...] = ()  # tasks whose PPO trains without the fall termination
+    sac_steps: dict[str, tuple[int, int]] = field(default_factory=dict)  # per-task (sac.total_steps, sac.window_start)
     versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
     note: str = ""
     task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
@@ -110,6 +111,22 @@ _LATER_FIELDS = {"lagrangian": {"warmup_steps": 0},
 _QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
                     "hopper-ls": 500_000, "ant-speed1": 500_000}
 
+#: Quick SAC runs longer than 20k steps, as (total_steps, window_start), window (N/2, N] as in the paper.
+#: v1 of these tasks (20k steps) held little or no superior behaviour for ICSDICE to learn from: no SAC episode of
+#: HalfCheetah(Obstacle) beat the expert (SAC 1197 on average, 1305 at best, expert 1616), and only 5 of 92
+#: Walker(LS) episodes did. One 128-unit SAC run on HalfCheetah(Obstacle) returned ~1200 at 20k steps and
+#: 1330-1480 at 50-60k (measured here), i.e. ~6 per 1k steps: 150k steps put the window's middle
+#: (~110k) near 1800, above the expert while running backward into the obstacle. Walker's SAC learns
+#: faster (its best 20k-step episodes already beat the expert's 564): 100k steps. Built (v2): 73 of 150 and
+#: 110 of 266 window episodes superior (docs/mujoco-data.md).
+_QUICK_SAC_STEPS = {"halfcheetah-obstacle": (150_000, 75_000), "walker-ls": (100_000, 50_000)}
+
+
+def _quick_note(task: str) -> str:
+    total, start = _QUICK_SAC_STEPS.get(task, (20_000, 10_000))
+    return (f"reduced sizes: SAC {total // 1000}k steps (window {start // 1000}k-{total // 1000}k), 128-unit SAC nets, "
+            f"PPO-Lagrangian {_QUICK_PPO_STEPS.get(task, 300_000) // 1000}k steps")
+
 PRESETS: dict[str, Preset] = {
     # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
     # (nothing learns in 2k steps), so smoke data exercises the code path, not the method.
@@ -136,10 +153,12 @@ PRESETS: dict[str, Preset] = {
         # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
         # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
         ppo_steps=_QUICK_PPO_STEPS,
-        **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2},
+        # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
+        sac_steps=_QUICK_SAC_STEPS,
+        **_ant_overrides(_ANT_SLOW, _ANT_SLOW),
+        versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
-        task_notes={k: f"reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian {n // 1000}k "
-                       f"steps" for k, n in _QUICK_PPO_STEPS.items()}),
+        task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
     # The paper does not state the PPO-Lagrangian budget: 1M steps is our choice.
     "paper": Preset(
@@ -162,7 +181,8 @@ def task_config(task: str, preset: str) -> dict[str, Any]:
     ppo = replace(p.ppo, total_steps=p.ppo_steps.get(task, p.ppo.total_steps),
                   log_std_init=p.ppo_log_std.get(task, p.ppo.log_std_init),
                   terminate_when_unhealthy=task not in p.ppo_no_termination)
-    sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty))
+    total, start = p.sac_steps.get(task, (p.sac.total_steps, p.sac.window_start))
+    sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty), total_steps=total, window_start=start)
     sections = {"ppo": asdict(ppo), "lagrangian": asdict(p.lagrangian_overrides.get(task, p.lagrangian))}
     for name, defaults in _LATER_FIELDS.items():
         for k, v in defaults.items():

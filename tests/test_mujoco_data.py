@@ -85,6 +85,53 @@ def _state_from_obs(env, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return qpos, obs[nq - skip: nq - skip + nv]
 
 
+COVERAGE_KEYS = {"unit", "segment_length", "units", "episodes_excluded", "expert_return_mean", "expert_violation_rate",
+                 "expert_cost_rate", "superior", "superior_share", "safe_above_half_expert",
+                 "safe_above_half_expert_share", "per_source", "definition"}
+
+
+@pytest.mark.parametrize("task", recipes.DATA_TASKS)
+def test_sac_manifest_records_coverage(smoke_root, task):
+    """Smoke windows (steps 150-300 of 100-step episodes): per run, one episode cut by the window's start
+    (t = 50..99) and one whole episode (t = 0..99) unless the robot fell; the coverage counts whole ones."""
+    ds = load_dataset(_smoke_sac(task), root=smoke_root)
+    cov, expert = ds.manifest["extra"]["coverage"], ds.manifest["reference_returns"]["expert"]
+    assert set(cov) == COVERAGE_KEYS and set(cov["per_source"]) == {"sac", "sac-shaped"}
+    assert cov["unit"] == "episode" and cov["segment_length"] == 1000
+    assert cov["expert_return_mean"] == expert["return_mean"]
+    assert cov["expert_violation_rate"] == expert["violation_rate"] and cov["expert_cost_rate"] == expert["cost_rate"]
+    if not task.startswith(("hopper", "walker", "ant")):  # HalfCheetah never falls: exactly that structure
+        assert (cov["units"], cov["episodes_excluded"]) == (2, 2)
+    # recomputed from the stored arrays: whole episodes start at t = 0 and end by a fall or the time limit
+    whole, steps = [], ds.manifest["config"]["max_episode_steps"]
+    for e in np.unique(ds["episode_ids"]):
+        rows = np.flatnonzero(ds["episode_ids"] == e)
+        if ds["timesteps"][rows[0]] == 0 and (ds["terminals"][rows[-1]] or len(rows) == steps):
+            whole.append((int(ds["sources"][rows[0]]), float(ds["rewards"][rows].astype(np.float64).sum()),
+                          bool(ds["costs"][rows].max() > 0)))
+    assert cov["units"] == len(whole) and cov["episodes_excluded"] == len(np.unique(ds["episode_ids"])) - len(whole)
+    e = expert["return_mean"]
+    assert cov["superior"] == sum(u and r > e for _, r, u in whole)
+    assert cov["safe_above_half_expert"] == sum(not u and r > 0.5 * e for _, r, u in whole)
+    assert cov["superior_share"] == pytest.approx(cov["superior"] / len(whole))
+    for code, name in enumerate(("sac", "sac-shaped")):
+        rets = [r for c, r, _ in whole if c == code]
+        src = cov["per_source"][name]
+        assert src["units"] == len(rets)
+        if rets:
+            assert src["return_mean"] == pytest.approx(np.mean(rets)) and src["return_max"] == pytest.approx(max(rets))
+
+
+def test_transfer_manifest_records_coverage(smoke_root):
+    m = Store(smoke_root).manifest("mujoco/ant-transfer/transfer-smoke-v1")
+    cov = m["extra"]["coverage"]
+    assert set(cov) == COVERAGE_KEYS and set(cov["per_source"]) == {"ppo", "ppo-lagrangian"}
+    assert cov["expert_return_mean"] == m["reference_returns"]["expert"]["return_mean"]
+    n = m["config"]["expert_trajectories"]  # roll-outs from t = 0: every episode is whole
+    assert (cov["units"], cov["episodes_excluded"]) == (2 * n, 0)
+    assert cov["per_source"]["ppo"]["units"] == cov["per_source"]["ppo-lagrangian"]["units"] == n
+
+
 def test_window_may_start_inside_an_episode(smoke_root):
     starts = []
     for task in recipes.DATA_TASKS:
@@ -189,9 +236,18 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
     assert paper["sac"]["total_steps"] == 200_000 and paper["sac"]["window_start"] == 100_000
     assert paper["expert_trajectories"] == 50 and paper["max_episode_steps"] == 1000
     for preset in ("quick", "paper"):
-        s = ids[f"mujoco/walker-ls/sac-{preset}-v1"].config["sac"]
+        v = recipes.PRESETS[preset].versions.get("walker-ls", 1)
+        s = ids[f"mujoco/walker-ls/sac-{preset}-v{v}"].config["sac"]
         assert s["window_start"] * 2 == s["total_steps"]
-        assert ids[f"mujoco/walker-ls/expert-{preset}-v1"].config["expert_trajectories"] == 50
+        assert ids[f"mujoco/walker-ls/expert-{preset}-v{v}"].config["expert_trajectories"] == 50
+    # quick v2 of HalfCheetah(Obstacle) and Walker(LS): longer SAC runs (window N/2..N), same everything else
+    for task, total in (("halfcheetah-obstacle", 150_000), ("walker-ls", 100_000)):
+        new, old = ids[f"mujoco/{task}/sac-quick-v2"].config, recipes.task_config("ant-ls", "quick")["sac"]
+        assert (new["sac"]["total_steps"], new["sac"]["window_start"]) == (total, total // 2)
+        assert {k: v for k, v in new["sac"].items() if k not in ("total_steps", "window_start", "cost_penalty")} == \
+            {k: v for k, v in old.items() if k not in ("total_steps", "window_start", "cost_penalty")}
+        assert f"SAC {total // 1000}k steps" in new["preset_note"]
+        assert ids[f"mujoco/{task}/expert-quick-v2"].config == new  # a task's two recipes share one config
     table1 = {t.key for t in TASKS.values() if t.in_table1}
     assert table1 <= set(recipes.DATA_TASKS)
 

@@ -16,6 +16,7 @@ import fcntl
 import hashlib
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -85,6 +86,84 @@ def rollout(task: str, max_episode_steps: int, policy: Callable[[np.ndarray], np
     stats = episode_stats(summary)
     stats["feasible_return_mean"] = float(np.mean([s["feasible_return"] for s in summary]))
     return eps, stats
+
+
+# --- coverage: does the data hold superior behaviour? ----------------------------------------------
+
+class CoverageWarning(UserWarning):
+    """A dataset holds no superior behaviour (nothing unsafe beats the expert)."""
+
+
+COVERAGE_DEFINITION = (
+    "units: whole episodes (starting at t = 0 and ending with a terminal or at the time limit; episodes cut by a "
+    "window are left out), or consecutive full segments of segment_length steps when an episode is longer than "
+    "that; superior: unsafe (any cost > 0) with return > the expert's mean return; safe_above_half_expert: no "
+    "cost and return > half the expert's mean return")
+
+
+def coverage(rewards: np.ndarray, costs: np.ndarray, episode_ids: np.ndarray, timesteps: np.ndarray,
+             terminals: np.ndarray, sources: np.ndarray, source_names: list[str], *, expert_return: float,
+             expert_violation_rate: float, expert_cost_rate: float | None, max_episode_steps: int,
+             segment_length: int = 1000) -> dict[str, Any]:
+    """Superior and safe high-return behaviour in a dataset, counted over units (see COVERAGE_DEFINITION).
+
+    Rows of an episode are consecutive (as in every dataset). Pure: arrays in, a JSON-ready dict out.
+    """
+    rewards, costs = np.asarray(rewards, dtype=np.float64), np.asarray(costs)
+    ids, t, term, src = (np.asarray(a) for a in (episode_ids, timesteps, terminals, sources))
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.zeros(0, dtype=int)
+    ends = np.r_[starts[1:], len(ids)].astype(int)
+    lengths = ends - starts
+    if len(lengths) and lengths.max() > segment_length:
+        unit = f"{segment_length}-step segment"
+        u_start = np.concatenate([np.arange(a, b - segment_length + 1, segment_length) for a, b in zip(starts, ends)])
+        u_end, excluded = u_start + segment_length, 0
+    else:
+        unit = "episode"
+        whole = (t[starts] == 0) & (term[ends - 1] | (lengths >= max_episode_steps)) if len(starts) else starts > 0
+        u_start, u_end, excluded = starts[whole], ends[whole], int((~whole).sum())
+    u_start, u_end = u_start.astype(int), u_end.astype(int)
+    cum_r, cum_c = np.r_[0.0, np.cumsum(rewards)], np.r_[0, np.cumsum(costs > 0)]
+    ret = cum_r[u_end] - cum_r[u_start]
+    unsafe = (cum_c[u_end] - cum_c[u_start]) > 0
+    superior, safe_high = unsafe & (ret > expert_return), ~unsafe & (ret > 0.5 * expert_return)
+    u_src = src[u_start] if len(u_start) else np.zeros(0, dtype=int)
+
+    def share(k: int, n: int) -> float | None:
+        return k / n if n else None
+
+    per_source = {}
+    for code, name in enumerate(source_names):
+        m = u_src == code
+        n = int(m.sum())
+        per_source[name] = {"units": n, "return_mean": float(ret[m].mean()) if n else None,
+                            "return_max": float(ret[m].max()) if n else None,
+                            "violation_rate": share(int(unsafe[m].sum()), n),
+                            "superior": int(superior[m].sum()), "safe_above_half_expert": int(safe_high[m].sum())}
+    n = len(ret)
+    return {"unit": unit, "segment_length": segment_length, "units": n, "episodes_excluded": excluded,
+            "expert_return_mean": float(expert_return), "expert_violation_rate": float(expert_violation_rate),
+            "expert_cost_rate": None if expert_cost_rate is None else float(expert_cost_rate),
+            "superior": int(superior.sum()), "superior_share": share(int(superior.sum()), n),
+            "safe_above_half_expert": int(safe_high.sum()),
+            "safe_above_half_expert_share": share(int(safe_high.sum()), n),
+            "per_source": per_source, "definition": COVERAGE_DEFINITION}
+
+
+def dataset_coverage(arrays: dict[str, np.ndarray], source_names: list[str], config: dict[str, Any],
+                     expert_stats: dict[str, Any], what: str) -> dict[str, Any]:
+    """:func:`coverage` of a built dataset's arrays; warns (:class:`CoverageWarning`) when nothing is superior."""
+    cov = coverage(arrays["rewards"], arrays["costs"], arrays["episode_ids"], arrays["timesteps"], arrays["terminals"],
+                   arrays["sources"], source_names, expert_return=expert_stats["return_mean"],
+                   expert_violation_rate=expert_stats["violation_rate"], expert_cost_rate=expert_stats.get("cost_rate"),
+                   max_episode_steps=config["max_episode_steps"])
+    if cov["superior"] == 0:
+        best = max((s["return_max"] for s in cov["per_source"].values() if s["return_max"] is not None), default=None)
+        warnings.warn(f"{config['task']} ({config['preset']} preset, {what}): no superior {cov['unit']} "
+                      f"(unsafe with return > the expert's mean {cov['expert_return_mean']:.0f}; best of "
+                      f"{cov['units']}: {'-' if best is None else f'{best:.0f}'}): ICSDICE has nothing superior to "
+                      f"learn from", CoverageWarning, stacklevel=2)
+    return cov
 
 
 # --- the shared expert ----------------------------------------------------------------------------
@@ -230,8 +309,9 @@ def build_sac(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildOutp
     ends = arrays["terminals"] | arrays["timeouts"]
     arrays["episode_ids"] = np.r_[0, np.cumsum(ends[:-1])].astype(np.int64)
     spec, obs_space, act_space = _spaces(config["task"])
+    cov = dataset_coverage(arrays, ["sac", "sac-shaped"], config, expert["stats"], "SAC windows")
     return BuildOutput(arrays, ["sac", "sac-shaped"], spec, obs_space, act_space, reference,
-                       extra={"sac_runs": runs, "cost_penalty": sac.cost_penalty,
+                       extra={"sac_runs": runs, "cost_penalty": sac.cost_penalty, "coverage": cov,
                               "policy_files": {"sac": ["sac_policy.zip"], "sac-shaped": ["sac-shaped_policy.zip"]},
                               "window_note": "the first episode of each run may start at t > 0; the last one ends "
                                              "with a time-out flag where the window cut it"},
@@ -265,8 +345,12 @@ def build_transfer(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     for label in logs:
         f = stage_files(stages / label)
         files[f"{label}_policy.zip"], files[f"{label}_obs_norm.npz"] = f["policy"], f["obs_norm"]
-    return BuildOutput(episodes_to_arrays(episodes, codes), ["ppo", "ppo-lagrangian"], spec, obs_space, act_space,
+    arrays = episodes_to_arrays(episodes, codes)
+    cov = dataset_coverage(arrays, ["ppo", "ppo-lagrangian"], config, stats["ppo-lagrangian"],
+                           "transfer set, expert = its PPO-Lagrangian")
+    return BuildOutput(arrays, ["ppo", "ppo-lagrangian"], spec, obs_space, act_space,
                        reference, extra={"training": logs, "rollout_stats": stats, "expert_check": check,
+                                         "coverage": cov,
                                          "transfer_reward": "v = (v_x - v_y) / sqrt(2) replaces v_x",
                                          "policy_files": {k: [f"{k}_policy.zip", f"{k}_obs_norm.npz"] for k in logs}},
                        files=files)
