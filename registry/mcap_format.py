@@ -100,7 +100,11 @@ def read_mcap(path: Path) -> Dataset:
         raise DatasetError(f"{path}: no messages with schema '{SCHEMA_NAME}' on topic '{TOPIC}'")
     arrays = {}
     for k, spec in specs.items():
-        a = np.array(cols[k], dtype=np.dtype(spec["dtype"]))
+        try:
+            a = np.array(cols[k], dtype=np.dtype(spec["dtype"]))
+        except (TypeError, ValueError) as e:  # a value of the wrong type, or rows of different lengths
+            raise DatasetError(f"{path}: field '{k}' of the messages does not make a {spec['dtype']} array "
+                               f"({type(e).__name__}: {str(e).splitlines()[0][:80]})") from None
         if list(a.shape) != spec["shape"]:
             raise DatasetError(f"{path}: array '{k}' has shape {list(a.shape)}, manifest says {spec['shape']}")
         arrays[k] = a

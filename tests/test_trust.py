@@ -403,3 +403,27 @@ def test_a_full_disk_fails_in_one_line_and_leaves_the_store_as_it_was(root, monk
     assert not Store(root).exists(EXPERT) and not list((root / ".tmp").glob("*"))
     assert describe_os_error(e.value).endswith("no space left on the device: free some, or use a store on another "
                                                "disk (--root)")
+
+
+def test_mcap_rows_of_the_wrong_type_or_length_are_one_line(root, tmp_path):
+    from mcap.writer import Writer
+
+    from icrl_bench.registry.mcap_format import METADATA_NAME, SCHEMA_NAME, TOPIC
+
+    build_dataset(EXPERT)
+    ds = load_dataset(EXPERT)
+    for what, bad in (("a string reward", {"rewards": "high"}), ("a ragged observation", {"observations": [1, 2]})):
+        path = tmp_path / "bad.mcap"
+        with open(path, "wb") as f:
+            w = Writer(f)
+            w.start()
+            sid = w.register_schema(SCHEMA_NAME, "jsonschema", b"{}")
+            cid = w.register_channel(TOPIC, "json", sid)
+            w.add_metadata(METADATA_NAME, {"json": json.dumps({**ds.manifest, "id": "test/probe/x-v1"})})
+            for i in range(len(ds)):
+                row = {k: ds.arrays[k][i].item() for k in ds.arrays}
+                w.add_message(cid, log_time=i, publish_time=i, data=json.dumps(row | (bad if i == 7 else {})).encode())
+            w.finish()
+        with pytest.raises(DatasetError, match="of the messages does not make a"):
+            import_dataset(path, root=tmp_path / "other")
+        assert not (tmp_path / "other" / "datasets").exists(), what
