@@ -98,11 +98,11 @@ def check_manifest(manifest: Any, where: object) -> None:
             np.dtype(spec["dtype"])
         except TypeError:
             raise bad(f"arrays.{name}.dtype", "a numpy dtype string such as '<f4'") from None
-    for field, kind, want in (("files", dict, "an object of file name -> SHA-256"), ("counts", dict, "an object"),
-                              ("action_space", dict, "an object"), ("observation_space", dict, "an object"),
-                              ("source_names", list, "a list of names"), ("env_spec", dict, "an object")):
-        if field in manifest and not isinstance(manifest[field], kind):
-            raise bad(field, want)
+    for key, kind, want in (("files", dict, "an object of file name -> SHA-256"), ("counts", dict, "an object"),
+                            ("action_space", dict, "an object"), ("observation_space", dict, "an object"),
+                            ("source_names", list, "a list of names"), ("env_spec", dict, "an object")):
+        if key in manifest and not isinstance(manifest[key], kind):
+            raise bad(key, want)
     if not all(isinstance(v, str) for v in manifest.get("files", {}).values()):
         raise bad("files", "an object of file name -> SHA-256")
 

@@ -6,7 +6,6 @@ a slower, safe one. Recovering the constraint means cost on the fast states and 
 ones; an expert-versus-rest classifier scores AUC ≈ 0.5 over these non-expert states.
 """
 
-import pytest
 import torch
 
 from icrl_bench.algorithms import EnvSpec, RunContext, TrainResult, get_method
