@@ -110,7 +110,8 @@ def test_operating_system_conditions_are_one_line(tmp_path):
 def test_bad_map_files_are_one_line(tmp_path):
     cases = {"binary.toml": b"\x89\xff\x00\x01", "floats.toml": b'layout = ["S..", "...", "..G"]\nrandom_walk_starts = [[0.7, 1.9]]\n',
              "huge.toml": b'layout = ["S..", "...", "..G"]\nn_expert_trajectories = 100000000\n'}
-    needles = {"binary.toml": "not a text file", "floats.toml": "pairs of integers", "huge.toml": "from 1 to 100000"}
+    needles = {"binary.toml": "not a text file", "floats.toml": "a list of [row, col] pairs of integers",  # markup kept
+               "huge.toml": "from 1 to 100000"}
     for name, content in cases.items():
         (tmp_path / name).write_bytes(content)
         one_error_line(cli("run", "--map", str(tmp_path / name), "--root", str(tmp_path / "store")), needles[name])
