@@ -15,10 +15,24 @@ from rich.table import Table
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import dumps
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports.")
 data_app = typer.Typer(no_args_is_help=True, help="Inspect, verify, export, import and remove stored datasets.")
 app.add_typer(data_app, name="data")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from icrl_bench import __version__
+
+        print(f"icrl-bench {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _top(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                      help="Print the version and exit.")) -> None:
+    """Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports."""
 console = Console()
 err = Console(stderr=True)
 

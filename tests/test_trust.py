@@ -428,3 +428,11 @@ def test_mcap_rows_of_the_wrong_type_or_length_are_one_line(root, tmp_path):
         with pytest.raises(DatasetError, match="of the messages does not make a"):
             import_dataset(path, root=tmp_path / "other")
         assert not (tmp_path / "other" / "datasets").exists(), what
+
+
+def test_the_command_prints_its_version_and_offers_completion():
+    from icrl_bench import __version__
+
+    p = cli("--version")
+    assert p.returncode == 0 and p.stdout.strip() == f"icrl-bench {__version__}"
+    assert "--install-completion" in cli("--help").stdout
