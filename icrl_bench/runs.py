@@ -225,8 +225,9 @@ def transfer_runs(runs: Iterable[RunRecord]) -> list[RunRecord]:
 
 # --- what a run learned -----------------------------------------------------------------------------
 
-def learned_cost(run: Path) -> Callable[[np.ndarray], np.ndarray]:
-    """The cost network a seed directory saved (``cost.pt``), as ĉ(s') of raw observations."""
+def learned_cost(run: Path) -> Callable[[Any], Any]:
+    """The cost network a seed directory saved (``cost.pt``): raw observations (N, d), numpy or torch,
+    to ĉ(s') as a torch tensor (N,) in [0, 1] (:func:`icrl_bench.nets.load_cost`)."""
     from icrl_bench.nets import COST_FILE, load_cost
 
     return load_cost(Path(run) / COST_FILE)

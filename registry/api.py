@@ -50,12 +50,11 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
     store = Store(root)
     if store.path(recipe.id).is_dir() and not store.exists(recipe.id):
         store.manifest(recipe.id)  # raises: a damaged entry, with the fix, before any work
-    pinned = pinned_digest(recipe.id)
-    if accept_unpinned() and pinned:
-        pinned = None  # this machine does not reproduce the pins: its builds are marked, not refused
-    if store.exists(recipe.id) and pinned and store.manifest(recipe.id).get("sha256") != pinned:
+    pin = pinned_digest(recipe.id)
+    enforce = pin is not None and not accept_unpinned()  # else a build off the pin is kept, marked 'unpinned'
+    if store.exists(recipe.id) and enforce and store.manifest(recipe.id).get("sha256") != pin:
         raise DatasetError(f"{store.path(recipe.id)}: its data (sha256 {store.manifest(recipe.id).get('sha256', '')[:12]}) "
-                           f"is not the catalogue's {recipe.id} (pinned {pinned[:12]}); remove it (icrl-bench data "
+                           f"is not the catalogue's {recipe.id} (pinned {pin[:12]}); remove it (icrl-bench data "
                            f"rm {recipe.id}) and build it again")
     if not force and store.exists(recipe.id) and store.manifest(recipe.id).get("recipe_fingerprint") == recipe.fingerprint():
         return "exists"  # no lock needed to read: a dataset appears only by an atomic rename (read-only stores work)
@@ -76,13 +75,14 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
             for name, src in out.files.items():
                 shutil.copyfile(src, scratch / name)
             dataset = Dataset(out.arrays, _manifest(recipe, out))
-            if pinned and dataset.manifest["sha256"] != pinned:
-                raise DatasetError(f"{recipe.id}: this build's data (sha256 {dataset.manifest['sha256'][:12]}) differs "
-                                   f"from the catalogue's pinned digest {pinned[:12]}; nothing registered. Other library "
-                                   f"versions (or another CPU) give other data: install the tested ones "
-                                   f"(requirements/tested.txt), or set {UNPINNED_ENV}=1 to keep builds marked unpinned")
-            if pinned_digest(recipe.id) and dataset.manifest["sha256"] != pinned_digest(recipe.id):
-                dataset = Dataset(dataset.arrays, {**dataset.manifest, "unpinned": {"pinned_sha256": pinned_digest(recipe.id)}})
+            if pin is not None and dataset.manifest["sha256"] != pin:
+                if enforce:
+                    raise DatasetError(f"{recipe.id}: this build's data (sha256 {dataset.manifest['sha256'][:12]}) "
+                                       f"differs from the catalogue's pinned digest {pin[:12]}; nothing registered. "
+                                       f"Other library versions (or another CPU) give other data: install the tested "
+                                       f"ones (requirements/tested.txt), or set {UNPINNED_ENV}=1 to keep builds "
+                                       f"marked unpinned")
+                dataset = Dataset(dataset.arrays, {**dataset.manifest, "unpinned": {"pinned_sha256": pin}})
             store.commit(dataset, scratch, replace=force)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
