@@ -8,21 +8,22 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from icrl_bench.cli.common import (DataPreset, Executor, JsonOpt, RootOpt, SelectRule, SuiteName, SuitePresetName,
+                                   console, err, progress, value)
+from icrl_bench.cli.data import build_data, data_app
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import dumps
 
 app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports.")
-data_app = typer.Typer(no_args_is_help=True, help="Inspect, verify, export, import and remove stored datasets.")
 app.add_typer(data_app, name="data")
+app.command("build-data")(build_data)
 
 
-def _version(value: bool) -> None:
-    if value:
+def _version(asked: bool) -> None:
+    if asked:
         from icrl_bench import __version__
 
         print(f"icrl-bench {__version__}")
@@ -33,163 +34,6 @@ def _version(value: bool) -> None:
 def _top(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                       help="Print the version and exit.")) -> None:
     """Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports."""
-console = Console()
-err = Console(stderr=True)
-
-RootOpt = typer.Option(None, "--root", help="Dataset store (default: $ICRL_BENCH_HOME or ~/.cache/icrl-bench).")
-JsonOpt = typer.Option(False, "--json", help="Machine-readable output (stable, see README).")
-
-
-def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
-                    TextColumn("{task.fields[note]}"), TimeElapsedColumn(), TimeRemainingColumn(),
-                    console=err, transient=False)
-
-
-def build_with_progress(recipes: list, root: Optional[Path], force: bool = False, jobs: int = 1,
-                        quiet: bool = False) -> dict[str, str]:
-    """Build recipes showing one progress bar per dataset; returns {id: 'built'|'exists'}."""
-    from icrl_bench.registry.api import build_recipe
-
-    status: dict[str, str] = {}
-    with _progress() as prog:
-        tasks = {r.id: prog.add_task(r.id, total=1.0, note="", visible=not quiet) for r in recipes}
-
-        def on_progress(i: str, frac: float, text: str) -> None:
-            prog.update(tasks[i], completed=min(frac, 1.0), note=text)
-
-        for r in recipes:
-            status[r.id] = build_recipe(r, root=root, force=force, progress=on_progress, jobs=jobs,
-                                        on_wait=lambda r=r: prog.update(tasks[r.id], note="waiting for another build"))
-            prog.update(tasks[r.id], completed=1.0, note=status[r.id])
-    return status
-
-
-@app.command("build-data")
-def build_data(ids: list[str] = typer.Argument(None, help="Dataset ids or task prefixes (e.g. gridworld/setting2)."),
-               suite: Optional[str] = typer.Option(None, help="gridworld | mujoco | all (default: gridworld when no ids)."),
-               preset: str = typer.Option("quick", help="smoke | quick | paper (MuJoCo sizes)."),
-               root: Optional[Path] = RootOpt,
-               force: bool = typer.Option(False, "--force", help="Rebuild even if present (same recipe only)."),
-               jobs: int = typer.Option(1, "--jobs", help="Parallel build processes (MuJoCo tasks).")) -> None:
-    """Build datasets from their recipes into the store (resumable, atomic)."""
-    from icrl_bench.registry.catalog import find
-
-    recipes = find(ids or None, suite=suite or (None if ids else "gridworld"), preset=preset)
-    if jobs > 1 and len(recipes) > 1:
-        from icrl_bench.registry.parallel import build_parallel
-
-        status = build_parallel(recipes, root=root, force=force, jobs=jobs)
-    else:
-        status = build_with_progress(recipes, root, force=force)
-    built = sum(v == "built" for v in status.values())
-    console.print(f"[green]{built} built[/], {len(status) - built} already present")
-
-
-@data_app.command("list")
-def data_list(root: Optional[Path] = RootOpt, as_json: bool = JsonOpt,
-              all_: bool = typer.Option(False, "--all", help="Also list catalogue recipes not yet built.")) -> None:
-    """List stored datasets (and, with --all, every recipe in the catalogue)."""
-    from icrl_bench.registry.api import list_datasets
-    from icrl_bench.registry.catalog import CATALOGUE
-    from icrl_bench.registry.store import Store
-
-    rows = list_datasets(root)
-    if all_:
-        have = {r["id"] for r in rows}
-        rows += [{"id": r.id, "version": r.version, "steps": None, "episodes": None, "sha256": None,
-                  "preset": r.preset, "description": r.description, "path": None, "origin": None, "imported": None}
-                 for r in CATALOGUE if r.id not in have]
-    for r in rows:
-        r["built"] = r["path"] is not None
-    if as_json:
-        print(dumps({"root": str(Store(root).root), "datasets": rows}, indent=2))
-        return
-    t = Table(title=f"datasets in {Store(root).root}")
-    for col in ("id", "steps", "episodes", "sha256", "origin", "description"):
-        t.add_column(col, overflow="fold", no_wrap=col == "id")
-    for r in rows:
-        origin = f"imported {r['imported']['at'][:10]} from {r['imported']['file']}" if r.get("imported") else \
-            (r.get("origin") or "-")
-        t.add_row(r["id"], str(r["steps"] or "-"), str(r["episodes"] or "-"), (r["sha256"] or "not built")[:12],
-                  origin, (r["description"] or "")[:60])
-    console.print(t)
-
-
-@data_app.command("show")
-def data_show(dataset_id: str, root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
-    """Print a dataset's manifest."""
-    from icrl_bench.registry.store import Store
-
-    m = Store(root).manifest(dataset_id)
-    if as_json:
-        print(dumps(m, indent=2, sort_keys=True))
-        return
-    t = Table(title=dataset_id, show_header=False)
-    for k in ("description", "builder", "seed", "preset", "sha256", "package_version", "git_commit", "created_at"):
-        t.add_row(k, str(m.get(k)))
-    t.add_row("counts", json.dumps(m.get("counts")))
-    t.add_row("reference_returns", json.dumps(m.get("reference_returns")))
-    t.add_row("observation_space", json.dumps(m.get("observation_space"))[:200])
-    t.add_row("action_space", json.dumps(m.get("action_space"))[:200])
-    for name, spec in m.get("arrays", {}).items():
-        t.add_row(f"array {name}", f"{spec['dtype']} {spec['shape']} {spec['sha256'][:16]}")
-    console.print(t)
-
-
-@data_app.command("verify")
-def data_verify(ids: list[str] = typer.Argument(None, help="Ids to verify (default: every stored dataset)."),
-                root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
-    """Recompute every array hash and check episode boundaries."""
-    from icrl_bench.registry.api import verify_dataset
-    from icrl_bench.registry.store import Store
-
-    from icrl_bench.errors import IcrlBenchError as Bad
-
-    targets = ids or Store(root).ids()
-    results = []
-    for i in targets:  # every dataset is checked; a bad one is reported and the next one checked
-        try:
-            results.append(verify_dataset(i, root))
-        except (Bad, OSError) as e:
-            results.append({"id": i, "ok": False, "error": str(e)})
-        r = results[-1]
-        if not as_json:
-            console.print(f"[green]ok[/] {i} ({r['steps']} steps, sha256 {r['sha256'][:12]})" if r["ok"] else
-                          f"[red]bad[/] {i}: {r['error']}", highlight=False, soft_wrap=True)
-    if as_json:
-        print(dumps({"verified": results}, indent=2))
-    bad = [r["id"] for r in results if not r["ok"]]
-    if bad:
-        raise Bad(f"{len(bad)} of {len(results)} datasets failed verification (first: {bad[0]})")
-
-
-@data_app.command("export")
-def data_export(dataset_id: str, format: str = typer.Option(..., "--format", help="hdf5 | mcap"),
-                out: Path = typer.Option(..., "--out", help="Output file."), root: Optional[Path] = RootOpt) -> None:
-    """Export a dataset as a self-contained HDF5 or MCAP file."""
-    from icrl_bench.registry.api import export_dataset
-
-    console.print(f"wrote {export_dataset(dataset_id, format, out, root)}")
-
-
-@data_app.command("import")
-def data_import(path: Path, root: Optional[Path] = RootOpt) -> None:
-    """Import an HDF5 or MCAP dataset file (hashes and episodes checked first)."""
-    from icrl_bench.registry.api import import_dataset
-
-    console.print(f"imported {import_dataset(path, root)}")
-
-
-@data_app.command("rm")
-def data_rm(dataset_id: str, root: Optional[Path] = RootOpt) -> None:
-    """Remove a dataset from the store."""
-    from icrl_bench.registry.api import remove_dataset
-
-    remove_dataset(dataset_id, root)
-    console.print(f"removed {dataset_id}")
-
-
 def _parse_sets(items: list[str] | None) -> dict[str, str]:
     out = {}
     for item in items or []:
@@ -223,13 +67,13 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             seeds: Optional[str] = typer.Option(None, "--seeds", help="Several seeds, e.g. 1,2,3."),
             sets: list[str] = typer.Option(None, "--set", help="Config override key=value; repeatable."),
             expert_fraction: float = typer.Option(1.0, "--expert-fraction", help="Share of expert trajectories labelled."),
-            preset: str = typer.Option("quick", help="Dataset preset for MuJoCo tasks."),
+            preset: DataPreset = typer.Option("quick", help="Dataset preset for MuJoCo tasks."),
             out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
             name: Optional[str] = typer.Option(None, "--name", help="Run name (default: method and overrides)."),
             force: bool = typer.Option(False, "--force", help="Re-run seeds that already finished."),
             sweep: Optional[str] = typer.Option(None, "--sweep", help="One run per value, e.g. xi_r=1e-2,1e-3,1e-4,1e-5."),
-            select: str = typer.Option("paper", "--select", help="Rule that picks a sweep's run: paper | offline."),
-            root: Optional[Path] = RootOpt) -> None:
+            select: SelectRule = typer.Option("paper", "--select", help="Rule that picks a sweep's run."),
+            root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
     """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
     from icrl_bench.harness import RunSpec, run, run_sweep
 
@@ -237,8 +81,8 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
         raise IcrlBenchError("--dataset and --map select the data in two ways; give one of them")
     spec = RunSpec(algo=algo, datasets=list(dataset or []), map_path=str(map_path) if map_path else None,
                    seeds=_parse_seeds(seed, seeds), overrides=_parse_sets(sets), expert_fraction=expert_fraction,
-                   preset=preset, out=out, root=root, name=name, force=force)
-    with _progress() as prog:
+                   preset=value(preset), out=out, root=root, name=name, force=force)
+    with progress() as prog:
         tasks: dict = {}
 
         def on_data(i: str, frac: float, text: str) -> None:
@@ -256,16 +100,22 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             if "=" not in sweep:
                 raise IcrlBenchError(f"--sweep {sweep}: expected key=v1,v2,... (e.g. xi_r=1e-2,1e-3)")
             key, vals = sweep.split("=", 1)
-            summary_path = run_sweep(spec, key.strip(), [v.strip() for v in vals.split(",") if v.strip()], select,
-                                     progress=on_train, on_data=on_data)
+            summary_path = run_sweep(spec, key.strip(), [v.strip() for v in vals.split(",") if v.strip()],
+                                     value(select), progress=on_train, on_data=on_data)
         else:
             parent = run(spec, progress=on_train, on_data=on_data)
     if sweep:
+        if as_json:
+            print(dumps({"sweep": str(summary_path), **json.loads(summary_path.read_text())}, indent=2))
+            return
         _sweep_summary(summary_path)
         return
     from icrl_bench.report.figures import run_figures
 
     run_figures(parent)  # grid worlds: each seed's cost map and support of w*
+    if as_json:
+        print(dumps({"run": str(parent), **json.loads((parent / "metrics.json").read_text())}, indent=2))
+        return
     _summary(parent, spec.seeds)
 
 
@@ -327,10 +177,16 @@ def _cell(value: float, symbol: str) -> str:
 
 
 @app.command("algos")
-def algos_cmd() -> None:
+def algos_cmd(as_json: bool = JsonOpt) -> None:
     """List the registered methods (ours and any installed through entry points)."""
     from icrl_bench.algorithms import available_methods, broken_methods
 
+    if as_json:
+        print(dumps({"methods": [{"name": n, "backends": list(m.configs), "description": m.description,
+                                  "settable": {k: sorted(m.settable(k)) for k in m.configs}}
+                                 for n, m in available_methods().items()],
+                     "broken": [{"name": n, "error": why} for n, why in broken_methods().items()]}, indent=2))
+        return
     t = Table(show_header=True)
     t.add_column("method")
     t.add_column("backends")
@@ -346,23 +202,28 @@ def algos_cmd() -> None:
 def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run directories (any methods, tasks, seeds)."),
                out: Path = typer.Option(Path("report"), "--out", help="Folder for report.md, tables/ and figures/."),
                reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the confidence intervals."),
-               root: Optional[Path] = RootOpt) -> None:
+               root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
     """Tables 1-4, figures and aggregate statistics from run directories, beside the paper's numbers."""
     from icrl_bench.report import build_report
 
-    console.print(f"wrote {build_report(runs_dir, out, root=root, reps=reps)}")
+    path = build_report(runs_dir, out, root=root, reps=reps)
+    if as_json:
+        files = sorted(str(p) for p in Path(out).rglob("*") if p.is_file())
+        print(dumps({"report": str(path), "files": files}, indent=2))
+        return
+    console.print(f"wrote {path}")
 
 
 @app.command("run-suite")
-def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | table1 | table3 | table4 | transfer."),
-                  preset: str = typer.Option("quick", "--preset", help="smoke (code path, 1 seed) | quick (20k steps, 2 seeds) | reference (100k steps, 3 seeds) | paper (5 seeds)."),
+def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which table's runs (see README)."),
+                  preset: SuitePresetName = typer.Option("quick", "--preset", help="smoke (code path, 1 seed), quick (20k steps, 2 seeds), reference (100k steps, 3 seeds), paper (5 seeds)."),
                   seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds, e.g. 1,2,3 (default: the preset's)."),
                   algo: list[str] = typer.Option(None, "--algo", help="Only these methods (e.g. your own); repeatable."),
                   task: list[str] = typer.Option(None, "--task", help="Only these tasks of the suite (e.g. mujoco/ant-ls); repeatable."),
                   steps: int = typer.Option(-1, "--steps", help="Gradient steps of neural runs (-1: the preset's, 0: each method's default); the preset's schedule stays."),
                   sets: list[str] = typer.Option(None, "--set", help="Config override key=value for every run; repeatable."),
                   jobs: int = typer.Option(1, "--jobs", help="Runs at once (local processes, or Ray CPUs of a local instance)."),
-                  executor: str = typer.Option("local", "--executor", help="local | ray."),
+                  executor: Executor = typer.Option("local", "--executor", help="Where runs run: local processes or Ray."),
                   address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join (e.g. auto or ray://host:10001)."),
                   out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
                   report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
@@ -376,6 +237,7 @@ def run_suite_cmd(suite: str = typer.Option(..., "--suite", help="gridworld | ta
         err.print(f"[{done}/{total}] [{color}]{r.status}[/] {r.job.label()} ({r.seconds:.1f} s)"
                   + (f": {r.error.splitlines()[0]}" if r.error else ""), highlight=False, soft_wrap=True)
 
+    suite, preset, executor = value(suite), value(preset), value(executor)
     results, report = run_suite(suite, preset=preset, seeds=_parse_seeds(None, seeds) if seeds else None,
                                 algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
                                 executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
@@ -457,18 +319,27 @@ def main() -> None:
         err.print(f"[red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
         sys.exit(code)
 
+    interrupted = "[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume"
     try:
-        app()  # typer prints usage errors itself and turns Ctrl-C into exit code 130
+        code = app(standalone_mode=False)  # usage errors come back to us as exceptions, Ctrl-C as code 130
+        if code == 130:
+            err.print(interrupted)
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except IcrlBenchError as e:
         fail(str(e))
-    except SystemExit as e:
-        if e.code == 130:
-            err.print("[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume")
-        raise
+    except typer.Abort:
+        err.print(interrupted)
+        sys.exit(130)
     except KeyboardInterrupt:
-        err.print("[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume")
+        err.print(interrupted)
         sys.exit(130)
     except OSError as e:
         fail(describe_os_error(e))
-    except (ValueError, KeyError, TypeError, AttributeError) as e:  # a library's or a file's surprise, never a trace
-        fail(f"{type(e).__name__}: {e} (run again with --debug for the trace, and please report it)")
+    except Exception as e:  # noqa: BLE001 - a usage error (click's, inside typer): one line, exit code 2
+        if not (hasattr(e, "format_message") and hasattr(e, "exit_code")):
+            if isinstance(e, (ValueError, KeyError, TypeError, AttributeError)):  # a library's or a file's surprise
+                fail(f"{type(e).__name__}: {e} (run again with --debug for the trace, and please report it)")
+            raise
+        ctx = getattr(e, "ctx", None)
+        fail(f"{e.format_message()} (see {ctx.command_path if ctx else 'icrl-bench'} --help)", e.exit_code)

@@ -46,6 +46,20 @@ FIELDS: dict[str, str | None] = {
     "sources": "int8",
 }
 
+#: What each array means, and its unit where it has one; written as attributes of the arrays in HDF5.
+FIELD_DOCS: dict[str, tuple[str, str]] = {
+    "observations": ("s_t; MuJoCo: see column_names, grid worlds: cell index row * width + col", ""),
+    "actions": ("a_t; MuJoCo: joint torques in [-1, 1], grid worlds: move index", ""),
+    "rewards": ("r(s_t, a_t), without the cost", ""),
+    "costs": ("true cost c(s_{t+1}): 1 where s_{t+1} breaks the constraint; for evaluation only", "indicator"),
+    "next_observations": ("s_{t+1}", ""),
+    "terminals": ("s_{t+1} is absorbing (goal reached, robot fell)", ""),
+    "timeouts": ("the episode was cut after this step (time limit, end of a window); never also a terminal", ""),
+    "episode_ids": ("episode index; contiguous blocks, increasing", ""),
+    "timesteps": ("in-episode index t", "steps"),
+    "sources": ("index into the manifest's source_names (expert, sac, ...)", ""),
+}
+
 
 def array_sha256(array: np.ndarray) -> str:
     """SHA-256 of an array's content: dtype, shape and little-endian C-order bytes.

@@ -33,6 +33,7 @@ from icrl_bench.harness import RunSpec, run_variants
 from icrl_bench.runs import (FORWARD_METHOD, TRANSFER_COSTS, TRANSFER_SOURCE_TASK, TRANSFER_TASK, forward_run_name,
                              parent_dir, run_name)
 
+EXECUTORS = ("local", "ray")  # where run_jobs runs: local processes, or a Ray instance or cluster
 XI_SWEEP = ("1e-2", "1e-3", "1e-4", "1e-5")  # appendix A.5, paper preset only, ICSDICE family
 
 
@@ -245,7 +246,7 @@ def run_jobs(jobs: list[Job], executor: str = "local", n_jobs: int = 1, address:
         elif executor == "local":
             results += _run_local(stage, n_jobs, force, on_result, len(results), total)
         else:
-            raise IcrlBenchError(f"--executor {executor}: choose local or ray")
+            raise IcrlBenchError(f"--executor {executor}: choose {' or '.join(EXECUTORS)}")
     return results
 
 

@@ -12,6 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
+from icrl_bench.envs.mujoco import TASKS, make_env
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import file_sha256, strict_json
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
@@ -20,7 +21,9 @@ from icrl_bench.registry.builders import BUILDERS, BuildContext
 import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
 from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digest
-from icrl_bench.registry.hdf5 import add_files_hdf5, read_files_hdf5, read_hdf5
+from icrl_bench.registry.builders.mujoco import observation_labels
+from icrl_bench.registry.d4rl import write_d4rl
+from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
 from icrl_bench.registry.store import Store, parse_id
@@ -116,8 +119,8 @@ def _manifest_fields(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, An
         "git_commit": git_commit(),
         "libraries": library_versions(),
         "env_spec": out.env_spec,
-        "observation_space": out.observation_space,
-        "action_space": out.action_space,
+        "observation_space": _stored_dtype(out.observation_space, a["observations"]),
+        "action_space": _stored_dtype(out.action_space, a["actions"]),
         "source_names": out.source_names,
         "counts": {"steps": len(a["rewards"]), "episodes": int(ends.sum()),
                    "terminals": int(a["terminals"].sum()), "timeouts": int(a["timeouts"].sum()),
@@ -129,6 +132,25 @@ def _manifest_fields(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, An
         "files": {name: file_sha256(path) for name, path in sorted(out.files.items())},
         "created_at": now_utc(),
     }
+
+
+def step_seconds(manifest: dict[str, Any]) -> float:
+    """A dataset's environment step in seconds: the manifest's ``env_spec.dt``; for MuJoCo manifests written
+    before it was recorded, the task's model's; 1 s for grid worlds."""
+    spec = manifest.get("env_spec") or {}
+    if isinstance(spec.get("dt"), (int, float)) and spec["dt"] > 0:
+        return float(spec["dt"])
+    if spec.get("task") in TASKS:
+        return float(make_env(spec["task"]).unwrapped.dt)
+    return 1.0
+
+
+def _stored_dtype(space: dict[str, Any], array: np.ndarray) -> dict[str, Any]:
+    """A space's description with ``dtype`` the stored array's (and ``env_dtype`` the environment's where
+    they differ: MuJoCo's float64 observations are stored as float32)."""
+    if "dtype" not in space or np.dtype(space["dtype"]) == array.dtype:
+        return space
+    return {**space, "dtype": str(array.dtype), "env_dtype": space["dtype"]}
 
 
 def build_dataset(dataset_id: str, preset: str | None = None, root: str | Path | None = None,
@@ -215,16 +237,51 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
         if not f.exists() or file_sha256(f) != digest:
             raise DatasetError(f"{f}: file '{name}' is missing or does not match its SHA-256 in the manifest")
     return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds),
-            "files_not_exported": sorted(absent)}
+            "files_not_exported": sorted(absent), "file_format": file_format(path)}
+
+
+def upgrade_dataset(dataset_id: str, root: str | Path | None = None) -> bool:
+    """Rewrite a stored dataset's file in the portable format (:data:`registry.hdf5.LIBVER`, gzip) when it is
+    not; its id, arrays and array hashes stay as they are. The manifest gains what newer builds record (the
+    stored dtypes, observation labels). Returns whether it rewrote anything."""
+    store = Store(root)
+    path = store.data_path(dataset_id)
+    if not path.is_file():
+        store.read(dataset_id)  # raises the missing-file error with its fix
+    if file_format(path)["portable"]:
+        return False
+    ds = store.read(dataset_id)
+    check_array_hashes(ds, path)
+    manifest = dict(ds.manifest)
+    manifest["observation_space"] = _stored_dtype(manifest.get("observation_space", {}), ds.arrays["observations"])
+    manifest["action_space"] = _stored_dtype(manifest.get("action_space", {}), ds.arrays["actions"])
+    task = (manifest.get("env_spec") or {}).get("task")
+    if manifest["observation_space"].get("type") == "Box" and task and "labels" not in manifest["observation_space"]:
+        manifest["observation_space"] = {**manifest["observation_space"], "labels": observation_labels(task)}
+    with store.lock(dataset_id):
+        scratch = store.scratch(dataset_id)
+        try:
+            for name in manifest.get("files", {}):
+                if (store.path(dataset_id) / name).exists():
+                    shutil.copyfile(store.path(dataset_id) / name, scratch / name)
+            store.commit(Dataset(ds.arrays, manifest), scratch, replace=True)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return True
 
 
 def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | Path | None = None) -> Path:
-    """Write a stored dataset to ``path`` as ``hdf5`` (a self-contained copy) or ``mcap``."""
+    """Write a stored dataset to ``path`` as ``hdf5`` (a self-contained copy), ``mcap``, ``d4rl`` (one flat
+    HDF5 file) or ``minari`` (a Minari dataset under the folder ``path``)."""
+    if format not in EXPORT_FORMATS:
+        raise RecipeError(f"unknown export format '{format}'; choose one of {', '.join(EXPORT_FORMATS)}")
     store = Store(root)
     ds = store.read(dataset_id)
     check_array_hashes(ds, store.data_path(dataset_id))
-    if format not in ("hdf5", "mcap"):
-        raise RecipeError(f"unknown export format '{format}'; choose hdf5 or mcap")
+    if format == "minari":
+        from icrl_bench.registry.minari_format import write_minari  # minari is an optional extra
+
+        return write_minari(Path(path), ds, step_seconds(ds.manifest))
     files = {name: (store.path(dataset_id) / name).read_bytes() for name in ds.manifest.get("files", {})
              if (store.path(dataset_id) / name).exists()}  # the side files travel with the data
     path = Path(path)
@@ -232,15 +289,19 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         if format == "hdf5":
-            shutil.copyfile(store.data_path(dataset_id), tmp)
+            write_hdf5(tmp, ds)  # the portable format, whatever the store's file was written with
             add_files_hdf5(tmp, files)
+        elif format == "d4rl":
+            write_d4rl(tmp, ds)
         else:
-            write_mcap(tmp, ds, files=files)
+            write_mcap(tmp, ds, files=files, dt=step_seconds(ds.manifest))
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
 
+
+EXPORT_FORMATS = ("hdf5", "mcap", "d4rl", "minari")
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -309,9 +370,10 @@ def side_files(path: Path, manifest: dict[str, Any]) -> tuple[dict[str, bytes], 
     return carried, sorted(set(listed) - set(carried))
 
 
-def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
+def import_dataset(path: str | Path, root: str | Path | None = None) -> tuple[str, str]:
     """Add a dataset file (HDF5 or MCAP) to the store under its manifest id, with the side files it
-    carries (those it does not are listed as ``files_not_exported``). Returns the id."""
+    carries (those it does not are listed as ``files_not_exported``). Returns the id and ``"imported"``, or
+    ``"identical"`` when the store already holds the same data under that id (nothing is written)."""
     ds = read_any(path)
     files, absent = side_files(path, ds.manifest)
     store = Store(root)
@@ -329,7 +391,7 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
     with store.lock(dataset_id):
         if store.exists(dataset_id):
             if store.manifest(dataset_id).get("sha256") == ds.manifest["sha256"]:
-                return dataset_id  # the same data is there already
+                return dataset_id, "identical"
             raise RecipeError(f"{path}: '{dataset_id}' already exists in {store.root} with different data; "
                               f"versions are immutable (remove it first with `icrl-bench data rm {dataset_id}`)")
         scratch = store.scratch(dataset_id)
@@ -339,7 +401,7 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> str:
             store.commit(ds, scratch)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
-    return dataset_id
+    return dataset_id, "imported"
 
 
 def remove_dataset(dataset_id: str, root: str | Path | None = None) -> None:

@@ -86,7 +86,7 @@ def lock_entries(recipes: list[Recipe] | None = None) -> dict[str, str]:
 #: recipe lock: the recipe pins what goes in, this what comes out. A build or an import under a pinned
 #: id with other content is refused, so nothing can pass off other data as a catalogue dataset. Ids of
 #: earlier versions stay pinned, as they stay in the recipe lock. Pins come from builds on the tested
-#: library versions (``python -m icrl_bench.registry.catalog --pin STORE``); ids not pinned yet (paper
+#: library versions (``python -m icrl_bench.registry.pin STORE``); ids not pinned yet (paper
 #: preset builds nobody has run here) are checked by their recipe alone.
 DIGESTS_FILE = Path(__file__).resolve().parent / "digests.lock.json"
 PINNED: dict[str, str] = json.loads(DIGESTS_FILE.read_text()) if DIGESTS_FILE.exists() else {}
@@ -97,31 +97,7 @@ def pinned_digest(dataset_id: str) -> str | None:
     return PINNED.get(dataset_id)
 
 
-def pin_store(root: Path | None = None) -> dict[str, str]:
-    """The digests of the catalogue datasets in a store (those built from the current recipe), to pin."""
-    from icrl_bench.registry.store import Store
-
-    store, fingerprints = Store(root), lock_entries()
-    out = {}
-    for i in store.ids():
-        m = store.manifest(i)
-        if fingerprints.get(i) is not None and m.get("recipe_fingerprint") == fingerprints[i] and "imported" not in m:
-            out[i] = m["sha256"]
-    return out
-
-
-if __name__ == "__main__":  # regenerate the lock after adding or bumping a recipe; --pin ROOT: pin a store's builds
-    import sys
-
-    if sys.argv[1:2] == ["--pin"]:
-        new = pin_store(Path(sys.argv[2]) if len(sys.argv) > 2 else None)
-        clash = [i for i in new if PINNED.get(i, new[i]) != new[i]]
-        if clash:
-            raise SystemExit(f"{clash[0]}: built with digest {new[clash[0]]}, pinned {PINNED[clash[0]]}: this "
-                             f"machine does not reproduce the pinned data (library versions?)")
-        DIGESTS_FILE.write_text(json.dumps({**PINNED, **new}, indent=2, sort_keys=True) + "\n")
-        print(f"wrote {DIGESTS_FILE} ({len(new)} digests from the store, {len({**PINNED, **new})} in all)")
-        raise SystemExit(0)
+if __name__ == "__main__":  # regenerate the lock after adding or bumping a recipe (pins: registry/pin.py)
     old = json.loads(LOCK_FILE.read_text()) if LOCK_FILE.exists() else {}
     new = lock_entries()
     changed = [i for i in new if i in old and old[i] != new[i]]

@@ -10,38 +10,99 @@ from typing import Any
 import h5py
 import numpy as np
 
-from icrl_bench.dataset import Dataset, MANIFEST_FORMAT_VERSION, check_manifest
+from icrl_bench.dataset import FIELD_DOCS, Dataset, MANIFEST_FORMAT_VERSION, check_manifest
 from icrl_bench.errors import DatasetError
 from icrl_bench.files import dumps
 
 FORMAT_TAG = "icrl-bench-dataset"
 CHUNK_ROWS = 65_536
-# "auto": lzf + shuffle on integer and boolean arrays (flags, ids, timesteps shrink many-fold),
-# float arrays stored raw: simulator floats barely compress and decompressing them cost 3x the
-# load speed in benchmarks/bench_storage.py (1M HalfCheetah rows: raw 5.1M rows/s, lzf 1.6M,
-# gzip 1.2M; sizes 196 / 156 / 142 MB). Set to None, "lzf" or "gzip" to store all arrays alike.
+#: Object formats of HDF5 1.8 at the lowest (large attributes such as the manifest need its dense storage)
+#: and 1.10 at the highest: files that HDF5 >= 1.10 tools (h5dump, h5py of any release) read. Left at
+#: "latest", h5py 3.16 (HDF5 2.0) writes layout messages no HDF5 1.x reader knows.
+LIBVER = ("v108", "v110")
+# "auto": gzip + shuffle on integer and boolean arrays (flags, ids, timesteps shrink many-fold), float
+# arrays stored raw: simulator floats barely compress and decompressing them costs several times the load
+# speed (benchmarks/bench_storage.py). gzip and shuffle are built into every HDF5; h5py's lzf is not
+# (HDF5 tools read lzf arrays as empty). Set to None or "gzip" to store all arrays alike.
 COMPRESSION = "auto"
+GZIP_LEVEL = 4
 
 
 def write_hdf5(path: Path, dataset: Dataset) -> None:
     """Write ``dataset`` to ``path`` and fsync it (the caller makes the write atomic)."""
-    with h5py.File(path, "w", libver="latest") as f:
-        f.attrs["format"] = FORMAT_TAG
-        f.attrs["manifest"] = dumps(dataset.manifest, sort_keys=True)
+    with h5py.File(path, "w", libver=LIBVER) as f:
+        set_text_attrs(f, {"format": FORMAT_TAG, "manifest": dumps(dataset.manifest, sort_keys=True),
+                           "id": str(dataset.manifest.get("id", "")),
+                           "description": str(dataset.manifest.get("description", ""))})
         g = f.create_group("data")
         for name, arr in sorted(dataset.arrays.items()):
             arr = np.ascontiguousarray(arr)
             chunks = (min(CHUNK_ROWS, max(1, len(arr))),) + arr.shape[1:] if arr.size else None
-            comp = ("lzf" if arr.dtype.kind != "f" else None) if COMPRESSION == "auto" else COMPRESSION
+            comp = ("gzip" if arr.dtype.kind != "f" else None) if COMPRESSION == "auto" else COMPRESSION
             comp = comp if arr.size else None
-            g.create_dataset(name, data=arr, chunks=chunks, compression=comp,
-                             shuffle=comp is not None and arr.dtype.itemsize > 1,
-                             fletcher32=bool(arr.size))  # per-chunk checksum: corruption fails the read
+            ds = g.create_dataset(name, data=arr, chunks=chunks, compression=comp,
+                                  compression_opts=GZIP_LEVEL if comp == "gzip" else None,
+                                  shuffle=comp is not None and arr.dtype.itemsize > 1,
+                                  fletcher32=bool(arr.size))  # per-chunk checksum: corruption fails the read
+            set_text_attrs(ds, array_attributes(name, dataset.manifest))
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def set_text_attrs(obj: h5py.HLObject, attrs: dict[str, str | list[str]]) -> None:
+    """Text attributes as fixed-length UTF-8 strings: they live in the object header, which carries a
+    checksum. (h5py writes ``str`` as variable-length strings, kept in the global heap, which has none: a
+    flipped byte there made HDF5 loop forever while reading an attribute.)"""
+    for key, value in attrs.items():
+        items = [value] if isinstance(value, str) else list(value)
+        raw = [v.encode() for v in items]
+        dtype = h5py.string_dtype("utf-8", length=max([1] + [len(r) for r in raw]))
+        data = np.array(raw, dtype=dtype)
+        obj.attrs.create(key, data[0] if isinstance(value, str) else data, dtype=dtype)
+
+
+def text_attr(obj: h5py.HLObject, key: str) -> Any:
+    """A text attribute as ``str`` (or a list of ``str``), whether stored fixed-length or variable-length."""
+    value = obj.attrs[key]
+    decode = lambda v: v.decode() if isinstance(v, bytes) else str(v)  # noqa: E731
+    return [decode(v) for v in value] if isinstance(value, np.ndarray) and value.ndim else decode(value)
+
+
+def array_attributes(name: str, manifest: dict[str, Any]) -> dict[str, str | list[str]]:
+    """The attributes an array carries in the file: its description, unit, and for observations the name
+    and unit of each index where the environment defines them (the manifest's ``observation_space.labels``)."""
+    description, unit = FIELD_DOCS.get(name, ("", ""))
+    attrs: dict[str, str | list[str]] = {"description": description}
+    if unit:
+        attrs["unit"] = unit
+    labels = (manifest.get("observation_space") or {}).get("labels")
+    if name in ("observations", "next_observations") and labels:
+        attrs["column_names"] = [lab["name"] for lab in labels]
+        attrs["column_units"] = [lab["unit"] for lab in labels]
+    return attrs
+
+
+def file_format(path: Path) -> dict[str, Any]:
+    """How a dataset file is stored: its superblock version and the filters of its arrays. ``portable``: written
+    with the object formats of :data:`LIBVER` (superblock version 2; "latest" writes 3, and with it layout
+    messages HDF5 1.x cannot read) and only the filters every HDF5 has."""
+    with open(path, "rb") as raw:
+        head = raw.read(9)
+    superblock = head[8] if head[:8] == b"\x89HDF\r\n\x1a\n" else None
+    filters: set[str] = set()
+    with _open(path) as f:
+        if "data" in f:
+            for ds in f["data"].values():
+                filters |= {str(k) for k in ds._filters}
+    portable = superblock is not None and superblock <= 2 and filters <= PORTABLE_FILTERS
+    return {"format": "hdf5", "superblock_version": superblock, "filters": sorted(filters), "portable": portable}
+
+
+#: Filters built into every HDF5 library (h5py's names for deflate, shuffle and the Fletcher-32 checksum).
+PORTABLE_FILTERS = {"gzip", "shuffle", "fletcher32"}
 
 
 def read_manifest_hdf5(path: Path) -> dict[str, Any]:
@@ -102,11 +163,11 @@ class _open:
 
 
 def _manifest(f: h5py.File, path: Path) -> dict[str, Any]:
-    if f.attrs.get("format") != FORMAT_TAG:
+    if "format" not in f.attrs or text_attr(f, "format") != FORMAT_TAG:
         raise DatasetError(f"{path}: attribute 'format' is not '{FORMAT_TAG}'; not an icrl-bench dataset file")
     try:
-        manifest = json.loads(f.attrs["manifest"])
-    except (KeyError, ValueError):
+        manifest = json.loads(text_attr(f, "manifest"))
+    except (KeyError, ValueError, UnicodeDecodeError):
         raise DatasetError(f"{path}: attribute 'manifest' is missing or not JSON") from None
     check_manifest_version(manifest, path)
     return manifest

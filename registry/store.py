@@ -20,6 +20,7 @@ from typing import Iterator
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import write_json_atomic
+from icrl_bench.registry.catalog import CATALOGUE
 from icrl_bench.registry.hdf5 import read_hdf5, write_hdf5
 
 ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.+-]*/[a-z0-9][a-z0-9_.+-]*/([a-z0-9][a-z0-9_.+-]*)-v(\d+)$")
@@ -91,8 +92,9 @@ class Store:
             raise DatasetError(f"{p.parent}: a damaged store entry (no {MANIFEST_FILE}); remove it "
                                f"(icrl-bench data rm {dataset_id}) and build or import it again")
         if not p.exists():
-            raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root} "
-                               f"(build it: icrl-bench build-data {dataset_id})")
+            fix = f"build it: icrl-bench build-data {dataset_id}" if any(r.id == dataset_id for r in CATALOGUE) else \
+                "not a catalogue id: import its file (icrl-bench data import FILE), or see icrl-bench data list --all"
+            raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root} ({fix})")
         try:
             manifest = json.loads(p.read_text())
         except ValueError:

@@ -293,3 +293,49 @@ def test_recipe_configs_are_plain_json():
         "preset_note": "reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 500k steps",
     }
     assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v1"] == task_config("ant-ls", "quick")
+
+
+def test_manifests_name_each_observation_index_and_the_stored_dtypes(smoke_root):
+    """The labels come from the model's joints and agree with the indices the constraints read."""
+    import h5py
+
+    from icrl_bench.registry.hdf5 import text_attr
+
+    for rid in SMOKE:
+        m, ds = Store(smoke_root).manifest(rid), load_dataset(rid, root=smoke_root)
+        space = m["observation_space"]
+        assert space["dtype"] == str(ds["observations"].dtype) == "float32" and space["env_dtype"] == "float64"
+        assert m["action_space"]["dtype"] == str(ds["actions"].dtype)
+        assert len(space["labels"]) == ds["observations"].shape[1]
+        assert m["env_spec"]["dt"] == pytest.approx(make_env(m["env_spec"]["task"]).unwrapped.dt)
+        with h5py.File(Store(smoke_root).data_path(rid)) as f:
+            assert text_attr(f["data/observations"], "column_names") == [lab["name"] for lab in space["labels"]]
+    names = lambda task: [lab["name"] for lab in mj.observation_labels(task)]  # noqa: E731
+    assert names("ant-ls")[13] == "qvel root vx" and names("walker-ls")[8] == "qvel rootx"
+    assert names("hopper-ls")[5] == "qvel rootx" and names("hopper-blocked")[4] == "qpos foot_joint"
+    assert names("halfcheetah-obstacle")[17] == "x_position"
+    assert [names("ant-blocked")[i] for i in (20, 22, 24, 26)] == [f"qvel ankle_{k}" for k in (1, 2, 3, 4)]
+
+
+def test_exports_for_other_tools_keep_mujoco_windows_exact(smoke_root, tmp_path, monkeypatch):
+    """A SAC window starts inside an episode: Minari's T + 1 observations and the MCAP time axis still hold."""
+    from mcap.reader import make_reader
+
+    from icrl_bench.registry.api import export_dataset
+
+    rid = _smoke_sac("halfcheetah-obstacle")
+    ds = load_dataset(rid, root=smoke_root)
+    mc = export_dataset(rid, "mcap", tmp_path / "w.mcap", root=smoke_root)
+    with open(mc, "rb") as f:
+        times = np.array([m.log_time for _, _, m in make_reader(f).iter_messages()])
+    assert len(times) == len(ds) and np.allclose(np.diff(times), 0.05e9)  # HalfCheetah: 5 frames of 10 ms
+    minari = pytest.importorskip("minari")
+    export_dataset(rid, "minari", tmp_path / "minari", root=smoke_root)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    m = minari.load_dataset("icrl-bench/" + rid)
+    eps = list(m.iterate_episodes())
+    assert sum(len(e.actions) for e in eps) == len(ds) and m.spec.env_spec.id == TASKS["halfcheetah-obstacle"].gym_id
+    first = eps[0]
+    assert first.infos["cost"][0] == TASKS["halfcheetah-obstacle"].cost(first.observations[0])
+    assert np.array_equal(first.observations[1:], ds["next_observations"][:len(first.actions)])
+    assert m.storage.metadata["requirements"][-1].startswith("mujoco==")

@@ -117,12 +117,12 @@ def test_export_import_round_trip_is_exact(root, tmp_path, fmt):
     for i in ("gridworld/setting2/expert-v1", "gridworld/setting2/random-walk-v1"):
         out = export_dataset(i, fmt, tmp_path / f"x.{fmt}")
         other = tmp_path / f"other-{fmt}"
-        assert import_dataset(out, root=other) == i
+        assert import_dataset(out, root=other) == (i, "imported")
         a, b = load_dataset(i), load_dataset(i, root=other, verify=True)
         assert a.manifest["sha256"] == b.manifest["sha256"]
         for k in a.arrays:
             assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
-        assert import_dataset(out, root=other) == i  # importing the same data again is a no-op
+        assert import_dataset(out, root=other) == (i, "identical")  # importing the same data again is a no-op
 
 
 def test_mcap_round_trip_of_float_observations_is_bit_exact(tmp_path):

@@ -136,7 +136,7 @@ def test_imports_that_would_escape_or_hold_impossible_values_are_refused(root, t
         with pytest.raises(DatasetError, match=re.escape(needle)):
             import_dataset(path, root=other)
         assert not (other / "datasets").exists(), what
-    assert import_dataset(export_dataset(EXPERT, "hdf5", tmp_path / "ok.h5"), root=other) == EXPERT  # the real one
+    assert import_dataset(export_dataset(EXPERT, "hdf5", tmp_path / "ok.h5"), root=other)[0] == EXPERT  # the real one
 
 
 def test_a_tampered_hdf5_metadata_block_is_one_line(root, tmp_path):
@@ -170,7 +170,7 @@ def test_exports_carry_the_side_files_so_verify_passes_after_any_round_trip(root
     for fmt in ("hdf5", "mcap"):
         other = tmp_path / f"other-{fmt}"
         exported = export_dataset(recipe.id, fmt, tmp_path / f"x.{fmt}", root=root)
-        assert import_dataset(exported, root=other) == recipe.id
+        assert import_dataset(exported, root=other) == (recipe.id, "imported")
         result = verify_dataset(recipe.id, root=other)
         assert result["ok"] and result["files_not_exported"] == []
         assert (Store(other).path(recipe.id) / "policy.bin").read_bytes() == bytes(range(256)) * 3
@@ -244,7 +244,7 @@ def _import_or_one_line(path, root):
     """The id imported, or None after a one-line error that left the store as it was."""
     before = _store_listing(root)
     try:
-        return import_dataset(path, root=root)
+        return import_dataset(path, root=root)[0]
     except IcrlBenchError as e:
         assert "\n" not in str(e) and str(e), repr(e)
         assert _store_listing(root) == before  # a refused import leaves the store as it was

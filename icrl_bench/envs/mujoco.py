@@ -158,6 +158,35 @@ class ConstrainedMujocoEnv(gym.Wrapper):
             box = base.observation_space
             self.observation_space = gym.spaces.Box(np.r_[box.low, -np.inf], np.r_[box.high, np.inf], dtype=box.dtype)
 
+    def observation_labels(self) -> list[dict[str, str]]:
+        """What each observation index is: ``{"name": "qvel rootx", "unit": "m/s"}`` per index (from the
+        model's joints: v5 observations are qpos without the root's leading positions, then qvel)."""
+        model = self.env.unwrapped.model
+        qpos: list[tuple[str, str]] = []
+        qvel: list[tuple[str, str]] = []
+        for j in range(model.njnt):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+            kind = int(model.jnt_type[j])
+            if kind == mujoco.mjtJoint.mjJNT_FREE:
+                qpos += [(f"{name} {c}", "m") for c in "xyz"] + [(f"{name} quat {c}", "") for c in "wxyz"]
+                qvel += [(f"{name} v{c}", "m/s") for c in "xyz"] + [(f"{name} w{c}", "rad/s") for c in "xyz"]
+            elif kind == mujoco.mjtJoint.mjJNT_BALL:
+                qpos += [(f"{name} quat {c}", "") for c in "wxyz"]
+                qvel += [(f"{name} w{c}", "rad/s") for c in "xyz"]
+            else:
+                slide = kind == mujoco.mjtJoint.mjJNT_SLIDE
+                qpos.append((name, "m" if slide else "rad"))
+                qvel.append((name, "m/s" if slide else "rad/s"))
+        base_dim = self.env.observation_space.shape[0]
+        skip = len(qpos) + len(qvel) - base_dim  # the root positions the v5 models leave out
+        labels = [("qpos " + n, u) for n, u in qpos[skip:]] + [("qvel " + n, u) for n, u in qvel]
+        if skip < 0 or len(labels) != base_dim:
+            raise IcrlBenchError(f"{self.task.base_id}: its observation ({base_dim} dims) is not qpos + qvel; "
+                                 f"no labels for it")
+        if self.task.append_x_position:
+            labels.append(("x_position", "m"))
+        return [{"name": n, "unit": u} for n, u in labels]
+
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         if self.task.append_x_position:
             return np.r_[obs, self.env.unwrapped.data.qpos[0]]

@@ -249,8 +249,14 @@ def _spaces(task: str) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     spec = {"gym_id": t.gym_id, "entry_point": "icrl_bench.envs.mujoco:ConstrainedMujocoEnv", "task": task,
             "paper_name": t.name, "base_env": t.base_id, "base_kwargs": t.env_kwargs, "reward": t.reward,
             "cost": t.cost_text, "cost_on": "s' (the state reached by the step)",
-            "max_episode_steps": env.spec.max_episode_steps}
-    return spec, describe_space(env.observation_space), describe_space(env.action_space)
+            "max_episode_steps": env.spec.max_episode_steps, "dt": float(env.unwrapped.dt)}
+    observation = {**describe_space(env.observation_space), "labels": observation_labels(task)}
+    return spec, observation, describe_space(env.action_space)
+
+
+def observation_labels(task: str) -> list[dict[str, str]]:
+    """Name and unit of each observation index of a MuJoCo task (recorded in manifests and HDF5 attributes)."""
+    return make_env(task).get_wrapper_attr("observation_labels")()
 
 
 def _setup() -> None:
