@@ -19,8 +19,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from icrl_bench.envs.mujoco import TASKS, TRANSFER_TARGET, get_task
-from icrl_bench.registry.builders.ppo_lagrangian import LagrangianConfig, PpoConfig
-from icrl_bench.registry.builders.sac import SacConfig
+from icrl_bench.registry.builders.configs import LagrangianConfig, PpoConfig, SacConfig
 from icrl_bench.registry.recipe import Recipe
 
 #: Tasks with a SAC and an expert dataset, in build order (Table 1 first, then the extra Hopper(LS)).

@@ -255,7 +255,8 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
 def test_unknown_preset_is_one_line(tmp_path):
     run = subprocess.run([sys.executable, "-m", "icrl_bench", "build-data", "--suite", "mujoco", "--preset", "huge",
                           "--root", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert run.returncode == 1 and "unknown preset 'huge'" in run.stderr and "Traceback" not in run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1 and "'huge' is not one of 'smoke', 'quick', 'paper'" in lines[0]
 
 
 def _plain_json(value) -> bool:

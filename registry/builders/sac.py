@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
@@ -21,26 +21,10 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 from icrl_bench.envs.mujoco import make_env
+from icrl_bench.registry.builders.configs import SacConfig
 from icrl_bench.registry.builders.ppo_lagrangian import format_step_count
 
 ROW_KEYS = ("observations", "actions", "rewards", "costs", "next_observations", "terminals", "timeouts", "timesteps")
-
-
-@dataclass(frozen=True)
-class SacConfig:
-    """One SAC run (SB3 defaults unless noted)."""
-
-    total_steps: int  # paper: 200k, stopped there
-    window_start: int  # keep the transitions of steps (window_start, total_steps]; paper: 100k
-    learning_starts: int = 100  # SB3 default
-    net_arch: list[int] = field(default_factory=lambda: [256, 256])  # paper Table 5 / SB3 default
-    batch_size: int = 256
-    learning_rate: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.005
-    train_freq: int = 1
-    gradient_steps: int = 1
-    cost_penalty: float = 5.0  # shaped run: r - penalty * c (our choice: above the per-step reward scale)
 
 
 class CostShapedReward(gym.Wrapper):
