@@ -8,8 +8,8 @@ is the simulation's: ``log_time`` is the build's start (the manifest's ``created
 at the speed the robot lived it; ``sequence`` is the row index too. The manifest is the metadata
 record ``icrl_bench.manifest`` (key ``json``); the files saved next to the data (the policies that
 generated it) are MCAP attachments under their names. Chunks are zstd-compressed with CRCs on.
-Floats are written as float64 shortest-repr decimals (exact for float32), so a round trip
-reproduces every array hash.
+float32 values are written as their shortest float32 decimals, checked at export to read back to the
+same bits (float64 decimals otherwise), so a round trip reproduces every array hash.
 
 Whole columns are encoded and decoded at once by orjson (a row-by-row ``json`` loop managed 15k
 transitions/s; benchmarks/bench_storage.py prints today's figures).
@@ -61,12 +61,19 @@ def log_times(manifest: dict[str, Any], n: int, dt: float) -> np.ndarray:
 
 
 def _row_texts(array: np.ndarray) -> list[bytes]:
-    """Each row of ``array`` as JSON text (float64 shortest repr: exact for float32)."""
-    a = array.astype(np.float64) if array.dtype.kind == "f" else array
-    text = orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)
-    if a.ndim == 1:
-        return text[1:-1].split(b",") if len(a) else []
-    return [b"[" + t + b"]" for t in text[2:-2].split(b"],[")] if a.size else [b"[]"] * len(a)
+    """Each row of ``array`` as JSON text. float32 values are written as their shortest float32 decimals
+    (half the text of float64's, and faster to parse) when every one reads back to the same bits through a
+    float64 parse, as every reader's will; else as float64 decimals, which always do."""
+    text = orjson.dumps(array, option=orjson.OPT_SERIALIZE_NUMPY)
+    if array.dtype == np.float32 and array.size:
+        back = np.asarray(orjson.loads(text), dtype=np.float64).astype(np.float32)
+        if not np.array_equal(back.view(np.uint32), array.view(np.uint32)):
+            text = orjson.dumps(array.astype(np.float64), option=orjson.OPT_SERIALIZE_NUMPY)
+    elif array.dtype.kind == "f":
+        text = orjson.dumps(array.astype(np.float64), option=orjson.OPT_SERIALIZE_NUMPY)
+    if array.ndim == 1:
+        return text[1:-1].split(b",") if len(array) else []
+    return [b"[" + t + b"]" for t in text[2:-2].split(b"],[")] if array.size else [b"[]"] * len(array)
 
 
 def write_mcap(path: Path, dataset: Dataset, progress: Any = None, files: dict[str, bytes] | None = None,

@@ -9,6 +9,8 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from icrl_bench.registry import hdf5 as h5mod
@@ -194,3 +196,19 @@ def test_minari_opens_the_export_with_t_plus_one_observations_and_costs_in_infos
     assert sidecar["sha256"] == ds.manifest["sha256"] and sidecar["arrays"] == ds.manifest["arrays"]
     again = cli("data", "export", WALKS, "--format", "minari", "--out", str(tmp_path / "minari"), "--root", str(root))
     assert again.returncode == 1 and "exists" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+
+
+@given(bits=st.lists(st.integers(0, 2**32 - 1), min_size=1, max_size=64))
+@settings(max_examples=200, deadline=None)
+def test_mcap_float_text_reads_back_to_the_same_bits(bits):
+    """Any finite float32 (subnormals, extremes) survives the MCAP text through a float64 parse."""
+    import orjson
+
+    from icrl_bench.registry.mcap_format import _row_texts
+
+    x = np.array(bits, dtype=np.uint32).view(np.float32)
+    x = x[np.isfinite(x)]
+    for arr in (x, x.reshape(-1, 1)):
+        back = [orjson.loads(t) for t in _row_texts(arr)]
+        got = np.array(back, dtype=np.float64).astype(np.float32).reshape(arr.shape)
+        assert np.array_equal(got.view(np.uint32), arr.view(np.uint32))
