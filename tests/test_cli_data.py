@@ -73,6 +73,9 @@ def test_json_on_algos_and_run_is_strict_json(tmp_path):
     out = _strict(cli("run", "--out", str(tmp_path / "runs"), "--json", root=root).stdout)  # ICSDICE, grid setting 1
     assert out["algo"] == "icsdice" and out["seeds"] == [1] and 0 <= out["metrics"]["violation_rate"]["mean"] <= 1
     assert (tmp_path / "runs").exists() and out["run"].startswith(str(tmp_path / "runs"))
+    report = _strict(cli("report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"), "--reps", "50", "--json",
+                         root=root).stdout)
+    assert report["report"].endswith("report.md") and any(f.endswith(".csv") for f in report["files"])
 
 
 def test_a_log_sees_progress_lines_and_whole_ids(tmp_path):
