@@ -34,6 +34,14 @@ plt.rcParams.update({"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, 
 
 # --- one grid-world run ---------------------------------------------------------------------------
 
+def suptitle(fig, text: str, fontsize: float = 11) -> None:
+    """A figure title wrapped to the figure's width (a one-task figure is narrower than its title)."""
+    import textwrap
+
+    chars = max(20, int(fig.get_figwidth() * 72 / (0.55 * fontsize)))
+    fig.suptitle(textwrap.fill(text, chars), fontsize=fontsize)
+
+
 def draw_grid(ax, grid: GridMap, values: np.ndarray | None, title: str, cmap: str = "Reds",
               vmin: float = 0.0, vmax: float = 1.0, hatch_truth: bool = False):
     """One map: cell colours from ``values`` (H·W), start blue, goal red, T black, truth hatched."""
@@ -72,7 +80,7 @@ def cost_map_figure(path: Path, grid: GridMap, learned: np.ndarray | None, title
         im = draw_grid(axes[2], grid, v, "value V(s)", cmap="viridis", vmin=float(v.min()), vmax=float(v.max()),
                        hatch_truth=True)
         fig.colorbar(im, ax=axes[2], shrink=0.8)
-    fig.suptitle(title, fontsize=11)
+    suptitle(fig, title, fontsize=11)
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -88,7 +96,7 @@ def support_figure(path: Path, grid: GridMap, support: np.ndarray, cost: np.ndar
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(title, fontsize=11)
+    suptitle(fig, title, fontsize=11)
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -175,7 +183,7 @@ def roc_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
         ax.legend(loc="lower right")
     for ax in axes.ravel()[n:]:
         ax.axis("off")
-    fig.suptitle("ROC curves of the learned cost ĉ(s) against the true cost (mean ± std over seeds)")
+    suptitle(fig, "ROC curves of the learned cost ĉ(s) against the true cost (mean ± std over seeds)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -249,7 +257,7 @@ def learning_curve_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
         axes[1, j].set(ylabel="violation rate", xlabel=f"training {xlabel}", ylim=(-0.02, 1.02))
         axes[1, j].axhline(SAFE_VIOLATION, ls="--", color="0.5", lw=1)
         axes[0, j].legend(loc="best")
-    fig.suptitle("Learning curves: evaluation during training (mean ± std over seeds; dashed: 5 % violation)")
+    suptitle(fig, "Learning curves: evaluation during training (mean ± std over seeds; dashed: 5 % violation)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -293,7 +301,7 @@ def support_per_period_figure(path: Path, runs: list[RunRecord]) -> Figure | Non
         ax.set(title=display_task(task), xlabel="period (cost update)", ylabel="share in the support of d*_k",
                ylim=(-0.02, 1.02))
         ax.legend(loc="best")
-    fig.suptitle("Support of d*_k per period: unlabelled (solid), expert (dashed)")
+    suptitle(fig, "Support of d*_k per period: unlabelled (solid), expert (dashed)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -320,7 +328,7 @@ def cost_dimension_figure(path: Path, task_key: str, panels: list[tuple[str, np.
             ax.axvline(lim, ls="--", color="black", lw=1)
         ax.set(xlabel=constraint.label, ylabel="learned cost (normalised)", title=name, ylim=(-0.1, 1.1))
         ax.legend(loc="best", markerscale=3)
-    fig.suptitle(f"{TASKS[task_key].name}: learned cost against the constrained feature (dashed: the true limit)")
+    suptitle(fig, f"{TASKS[task_key].name}: learned cost against the constrained feature (dashed: the true limit)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -389,7 +397,7 @@ def grid_map_figures(folder: Path, runs: list[RunRecord]) -> list[Path]:
         ax.set_yticks([])
     if im is not None:
         fig.colorbar(im, ax=axes[1:, :].ravel().tolist(), shrink=0.6, label="learned cost ĉ(s)")
-    fig.suptitle("Grid worlds: true constraint (top) and the cost each method learned (hatched: true constraint)")
+    suptitle(fig, "Grid worlds: true constraint (top) and the cost each method learned (hatched: true constraint)")
     out = [folder / "gridworld_costs.png"]
     fig.savefig(out[0], dpi=150)
     plt.close(fig)
@@ -437,7 +445,7 @@ def transfer_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
     for ax in (a, c, b):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
-    fig.suptitle("Transfer of the cost learned under v_x < 1 to the −45° task (paper Figure 4; mean over seeds)")
+    suptitle(fig, "Transfer of the cost learned under v_x < 1 to the −45° task (paper Figure 4; mean over seeds)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
@@ -458,7 +466,7 @@ def aggregate_figure(path: Path, table: Any) -> Figure | None:
         ax.set(yticks=range(len(rows)), yticklabels=names, xlabel=label)
         ax.grid(axis="x", alpha=0.3)
     axes[1].axvline(SAFE_VIOLATION, ls="--", color="0.5", lw=1)
-    fig.suptitle(f"Aggregate over tasks, {rows[0]['expert_fraction']:.0%} expert (bars: 95 % stratified-bootstrap CI)")
+    suptitle(fig, f"Aggregate over tasks, {rows[0]['expert_fraction']:.0%} expert (bars: 95 % stratified-bootstrap CI)")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return fig
