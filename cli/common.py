@@ -44,10 +44,11 @@ JsonOpt = typer.Option(False, "--json", help="Machine-readable output (stable, s
 
 class PlainProgress:
     """Progress as plain lines on stderr, for output that is not a terminal (a log file, CI): a line when a
-    task passes another tenth, when its note changes, and at least every ``every`` seconds."""
+    task passes another tenth (at most one every ``gap`` seconds), when it ends with a new note ("built"), and at most every ``every`` seconds
+    otherwise (a training loop's note changes every few steps; a log needs a line a while, not each)."""
 
-    def __init__(self, every: float = 30.0):
-        self.every = every
+    def __init__(self, every: float = 30.0, gap: float = 2.0):
+        self.every, self.gap = every, gap  # a line at least every ``every`` s, tenths at most every ``gap`` s
         self.tasks: dict[int, dict[str, Any]] = {}
         self.t0 = time.monotonic()
 
@@ -70,7 +71,9 @@ class PlainProgress:
         t["note"] = t["note"] if note is None else note
         tenth = int(10 * min(t["completed"] / (t["total"] or 1.0), 1.0))
         now = time.monotonic()
-        if t["visible"] and (changed or tenth > t["tenth"] or now - t["shown_at"] >= self.every):
+        finished = changed and t["completed"] >= (t["total"] or 1.0)
+        passed = tenth > t["tenth"] and (now - t["shown_at"] >= self.gap or t["tenth"] < 0)
+        if t["visible"] and (finished or passed or now - t["shown_at"] >= self.every):
             t["tenth"], t["shown_at"] = tenth, now
             elapsed = int(now - self.t0)
             err.print(f"{t['description']}: {100 * t['completed'] / (t['total'] or 1.0):5.1f}% {t['note']} "

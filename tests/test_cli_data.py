@@ -100,3 +100,21 @@ def test_import_says_when_the_data_is_already_there_and_hints_fit_the_id(tmp_pat
 
     rid = find(["mujoco/ant-ls"], preset="quick")[0].id
     assert f"(build it: icrl-bench build-data {rid})" in cli("data", "show", rid, root=root, check=False).stderr
+
+
+def test_plain_progress_prints_a_line_a_while_not_every_update(capsys, monkeypatch):
+    """A training loop updates its note every few steps: a log gets tenths (at most one every 2 s), a line
+    every 30 s, and the final note; not one line per update."""
+    from icrl_bench.cli import common
+
+    clock = [0.0]
+    monkeypatch.setattr(common.time, "monotonic", lambda: clock[0])
+    prog = common.PlainProgress()
+    task = prog.add_task("icsdice seed 1", total=1.0, note="")
+    for i in range(1, 1001):  # 1000 updates, 0.1 s apart: 100 s in all
+        clock[0] = i * 0.1
+        prog.update(task, completed=i / 1000, note=f"step {i}")
+    prog.update(task, completed=1.0, note="done")
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert 8 <= len(lines) <= 16, lines
+    assert lines[-1].startswith("icsdice seed 1: 100.0% done")
