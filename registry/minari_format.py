@@ -115,7 +115,8 @@ def write_minari(out: Path, ds: Dataset, dt: float) -> Path:
             warnings.filterwarnings("ignore", category=UserWarning, module="minari")  # eval_env / env_spec notes
             dataset = minari.create_dataset_from_buffers(
                 name, episode_buffers(ds), env=env, algorithm_name=str(m.get("builder")), author="icrl-bench",
-                code_permalink="https://github.com/icrl-bench/icrl-bench", description=str(m.get("description")),
+                code_permalink=f"icrl-bench {m.get('package_version')} (git {m.get('git_commit')})",
+                description=str(m.get("description")),
                 ref_min_score=_score(ref, "random"), ref_max_score=_score(ref, "expert"),
                 requirements=_requirements(m),
                 **spaces)
