@@ -38,6 +38,15 @@ def dumps(data: Any, **kwargs: Any) -> str:
     return json.dumps(strict_json(data), allow_nan=False, **kwargs)
 
 
+def fsync_path(path: Path) -> None:
+    """Flush a written file, or a directory's entries after a rename, to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def write_json_atomic(path: Path, data: object) -> None:
     """Write strict JSON to ``path`` through a temporary file, fsync and a rename (never half a file)."""
     path = Path(path)

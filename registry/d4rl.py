@@ -18,7 +18,6 @@ gymnasium 0.28 and cannot be installed beside this project)::
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,7 @@ import numpy as np
 
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import DatasetError
-from icrl_bench.files import dumps
+from icrl_bench.files import dumps, fsync_path
 from icrl_bench.registry.hdf5 import LIBVER, array_attributes, set_text_attrs
 from icrl_bench.registry.store import Store
 
@@ -47,11 +46,7 @@ def write_d4rl(path: Path, dataset: Dataset) -> None:
             ds = f.create_dataset(name, data=np.ascontiguousarray(arr), compression=comp,
                                   shuffle=comp is not None and arr.dtype.itemsize > 1)
             set_text_attrs(ds, array_attributes(name, dataset.manifest))
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    fsync_path(path)
 
 
 class SafeOfflineData:

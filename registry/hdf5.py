@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +11,7 @@ import numpy as np
 
 from icrl_bench.dataset import FIELD_DOCS, Dataset, MANIFEST_FORMAT_VERSION, check_manifest
 from icrl_bench.errors import DatasetError
-from icrl_bench.files import dumps
+from icrl_bench.files import dumps, fsync_path
 
 FORMAT_TAG = "icrl-bench-dataset"
 CHUNK_ROWS = 65_536
@@ -45,11 +44,7 @@ def write_hdf5(path: Path, dataset: Dataset) -> None:
                                   shuffle=comp is not None and arr.dtype.itemsize > 1,
                                   fletcher32=bool(arr.size))  # per-chunk checksum: corruption fails the read
             set_text_attrs(ds, array_attributes(name, dataset.manifest))
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    fsync_path(path)
 
 
 def set_text_attrs(obj: h5py.HLObject, attrs: dict[str, str | list[str]]) -> None:

@@ -19,7 +19,7 @@ from typing import Iterator
 
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import DatasetError, RecipeError
-from icrl_bench.files import write_json_atomic
+from icrl_bench.files import fsync_path, write_json_atomic
 from icrl_bench.registry.catalog import CATALOGUE
 from icrl_bench.registry.hdf5 import read_hdf5, write_hdf5
 
@@ -46,14 +46,6 @@ def default_root() -> Path:
         return Path(os.environ["ICRL_BENCH_HOME"]).expanduser()
     cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(cache) / "icrl-bench"
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class Store:
@@ -156,7 +148,7 @@ class Store:
         dataset_id = dataset.manifest["id"]
         write_hdf5(scratch / DATA_FILE, dataset)
         write_json_atomic(scratch / MANIFEST_FILE, dataset.manifest)
-        _fsync_dir(scratch)
+        fsync_path(scratch)
         final = self.path(dataset_id)
         final.parent.mkdir(parents=True, exist_ok=True)
         trash = None
@@ -169,7 +161,7 @@ class Store:
             trash = scratch.parent / f"{scratch.name}.old"
             os.rename(final, trash)
         os.rename(scratch, final)
-        _fsync_dir(final.parent)
+        fsync_path(final.parent)
         if trash is not None:
             shutil.rmtree(trash, ignore_errors=True)
         return final
