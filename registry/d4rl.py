@@ -28,7 +28,7 @@ import numpy as np
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import DatasetError
 from icrl_bench.files import dumps, fsync_path
-from icrl_bench.registry.hdf5 import LIBVER, array_attributes, set_text_attrs
+from icrl_bench.registry.hdf5 import LIBVER, set_text_attrs, write_arrays
 from icrl_bench.registry.store import Store
 
 #: The keys every D4RL-style loader asserts (DSRL's get_dataset checks exactly these).
@@ -36,16 +36,12 @@ D4RL_KEYS = ("observations", "next_observations", "actions", "rewards", "costs",
 
 
 def write_d4rl(path: Path, dataset: Dataset) -> None:
-    """One flat HDF5 file: every array at the root, uncompressed floats, gzip integers (fsynced)."""
+    """One flat HDF5 file: every array at the root, in the store's portable format (fsynced)."""
     with h5py.File(path, "w", libver=LIBVER) as f:
         set_text_attrs(f, {"icrl_bench_id": str(dataset.manifest.get("id", "")),
                            "icrl_bench_sha256": str(dataset.manifest.get("sha256", "")),
                            "icrl_bench_manifest": dumps(dataset.manifest, sort_keys=True)})
-        for name, arr in sorted(dataset.arrays.items()):
-            comp = "gzip" if arr.dtype.kind != "f" and arr.size else None
-            ds = f.create_dataset(name, data=np.ascontiguousarray(arr), compression=comp,
-                                  shuffle=comp is not None and arr.dtype.itemsize > 1)
-            set_text_attrs(ds, array_attributes(name, dataset.manifest))
+        write_arrays(f, dataset)  # at the root, stored as in the store's own files
     fsync_path(path)
 
 

@@ -33,18 +33,23 @@ def write_hdf5(path: Path, dataset: Dataset) -> None:
         set_text_attrs(f, {"format": FORMAT_TAG, "manifest": dumps(dataset.manifest, sort_keys=True),
                            "id": str(dataset.manifest.get("id", "")),
                            "description": str(dataset.manifest.get("description", ""))})
-        g = f.create_group("data")
-        for name, arr in sorted(dataset.arrays.items()):
-            arr = np.ascontiguousarray(arr)
-            chunks = (min(CHUNK_ROWS, max(1, len(arr))),) + arr.shape[1:] if arr.size else None
-            comp = ("gzip" if arr.dtype.kind != "f" else None) if COMPRESSION == "auto" else COMPRESSION
-            comp = comp if arr.size else None
-            ds = g.create_dataset(name, data=arr, chunks=chunks, compression=comp,
+        write_arrays(f.create_group("data"), dataset)
+    fsync_path(path)
+
+
+def write_arrays(group: h5py.Group, dataset: Dataset) -> None:
+    """Every array of ``dataset`` into ``group``: 64k-row chunks with Fletcher-32 checksums, compressed as
+    :data:`COMPRESSION` says, with its attributes (the store's ``/data`` and the D4RL export's root)."""
+    for name, arr in sorted(dataset.arrays.items()):
+        arr = np.ascontiguousarray(arr)
+        chunks = (min(CHUNK_ROWS, max(1, len(arr))),) + arr.shape[1:] if arr.size else None
+        comp = ("gzip" if arr.dtype.kind != "f" else None) if COMPRESSION == "auto" else COMPRESSION
+        comp = comp if arr.size else None
+        ds = group.create_dataset(name, data=arr, chunks=chunks, compression=comp,
                                   compression_opts=GZIP_LEVEL if comp == "gzip" else None,
                                   shuffle=comp is not None and arr.dtype.itemsize > 1,
                                   fletcher32=bool(arr.size))  # per-chunk checksum: corruption fails the read
-            set_text_attrs(ds, array_attributes(name, dataset.manifest))
-    fsync_path(path)
+        set_text_attrs(ds, array_attributes(name, dataset.manifest))
 
 
 def set_text_attrs(obj: h5py.HLObject, attrs: dict[str, str | list[str]]) -> None:

@@ -118,3 +118,10 @@ def test_plain_progress_prints_a_line_a_while_not_every_update(capsys, monkeypat
     lines = capsys.readouterr().err.strip().splitlines()
     assert 8 <= len(lines) <= 16, lines
     assert lines[-1].startswith("icsdice seed 1: 100.0% done")
+
+
+def test_the_commands_export_formats_are_the_registrys():
+    from icrl_bench.cli.common import EXPORT_FORMATS as CLI
+    from icrl_bench.registry.api import EXPORT_FORMATS
+
+    assert CLI == EXPORT_FORMATS
