@@ -11,8 +11,8 @@ from typing import Sequence
 import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
-from icrl_bench.nets import (MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy, action_scale, generators,
-                             optimizer, precision, require_expert, train_loop, transitions)
+from icrl_bench.nets import (Device, MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy, action_scale,
+                             generators, optimizer, precision, require_expert, resolve_device, train_loop, transitions)
 
 
 @dataclass
@@ -24,6 +24,7 @@ class BCConfig:
     batch: int = 256  # paper Table 5 (batch size 256)
     steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
     curve_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
     log_every: int = 1000  # our choice
 
@@ -32,16 +33,17 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, see
                   ctxs: Sequence[RunContext]) -> list[TrainResult]:
     """BC for M members at once (datas differ only in their expert labels)."""
     require_expert(datas, "bc", "to clone")
-    obs, _, act, _, _ = transitions(datas[0])
+    dev = resolve_device(cfg.device)
+    obs, _, act, _, _ = transitions(datas[0], dev)
     M = len(seeds)
-    sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1))
+    sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1, device=dev))
     actor = TanhGaussianPolicy(M, obs.shape[1], act.shape[1], cfg.actor_hidden, generators(seeds, salt=2),
-                               action_scale(env))
+                               action_scale(env)).to(dev)
     opt = optimizer(actor.parameters(), cfg.lr)
 
     def step() -> dict[str, torch.Tensor]:
         idx = sampler.expert(cfg.batch)
-        with precision(cfg.precision):
+        with precision(cfg.precision, dev):
             loss = -actor.log_prob(obs[idx], act[idx]).mean(-1)
         opt.zero_grad(set_to_none=True)
         loss.sum().backward()

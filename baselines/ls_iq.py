@@ -33,9 +33,9 @@ import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import (MLP, Precision, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy, action_scale,
-                             chunked, generators, member_randn, optimizer, precision, require_expert, train_loop,
-                             transitions)
+from icrl_bench.nets import (MLP, Device, Precision, MemberFunction, MemberPolicy, MixtureSampler, TanhGaussianPolicy,
+                             action_scale, chunked, generators, member_randn, optimizer, precision, require_expert,
+                             resolve_device, train_loop, transitions)
 
 
 @dataclass
@@ -58,6 +58,7 @@ class LSIQConfig:
     batch_expert: int = 128  # our choice (as above)
     steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
     curve_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
     log_every: int = 1000  # our choice
 
@@ -85,13 +86,14 @@ class LSIQModel:
         if not 0.0 < cfg.c < 1.0:
             raise IcrlBenchError(f"--set c={cfg.c}: must be in (0, 1)")
         data, self.cfg, self.M = datas[0], cfg, len(seeds)
-        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
+        self.device = dev = resolve_device(cfg.device)
+        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data, dev)
         obs_dim, act_dim = self.obs.shape[1], self.act.shape[1]
-        self.sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1))
-        init_gens, self.noise_gens = generators(seeds, salt=2), generators(seeds, salt=3)
-        self.critic = MLP(self.M, obs_dim + act_dim, cfg.critic_hidden, 1, init_gens)
+        self.sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1, device=dev))
+        init_gens, self.noise_gens = generators(seeds, salt=2), generators(seeds, salt=3, device=dev)
+        self.critic = MLP(self.M, obs_dim + act_dim, cfg.critic_hidden, 1, init_gens).to(dev)
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens, action_scale(env))
+        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens, action_scale(env)).to(dev)
         self.critic_opt = optimizer(self.critic.parameters(), cfg.critic_lr)
         self.actor_opt = optimizer(self.actor.parameters(), cfg.actor_lr)
 
@@ -102,9 +104,9 @@ class LSIQModel:
         rows = torch.cat([self.sampler.offline(c.batch_offline), e], dim=1)  # D^O ∪ D^E states
         B = rows.shape[1]
         s, s2 = self.obs[rows], self.nobs[rows]
-        r = self.rew[rows] if c.with_rewards else torch.zeros(self.M, B)
-        r_e = self.rew[e] if c.with_rewards else torch.zeros(self.M, c.batch_expert)
-        with precision(c.precision):
+        r = self.rew[rows] if c.with_rewards else torch.zeros(self.M, B, device=self.device)
+        r_e = self.rew[e] if c.with_rewards else torch.zeros(self.M, c.batch_expert, device=self.device)
+        with precision(c.precision, self.device):
             a, logp = self.actor.sample(torch.cat([s, s2], dim=1), member_randn(self.noise_gens, 2 * B, self.act.shape[1]))
             a_s, a_s2 = a.split(B, dim=1)
             logp_s, logp_s2 = logp.split(B, dim=1)
@@ -134,7 +136,7 @@ class LSIQModel:
     def cost(self, member: int) -> LowValue:
         """The state cost of one member, normalised over the offline next-states."""
         f = LowValue(self.critic, self.actor, member, 0.0, 1.0)
-        v = chunked(len(self.nobs), lambda sl: torch.from_numpy(f.value(self.nobs[sl].numpy())), dim=0)
+        v = chunked(len(self.nobs), lambda sl: torch.from_numpy(f.value(self.nobs[sl].cpu().numpy())), dim=0)
         f.lo, f.hi = float(v.min()), float(v.max())
         return f
 

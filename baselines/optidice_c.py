@@ -69,7 +69,7 @@ class OptiDICEModel(ICSDICEModel):
     def new_forward_nets(self) -> None:
         """Fresh ν, actor and λ = 0 (λ in the value optimiser, without weight decay)."""
         super().new_forward_nets()
-        self.lam = torch.nn.Parameter(torch.zeros(self.M, 1))
+        self.lam = torch.nn.Parameter(torch.zeros(self.M, 1, device=self.device))
         self.value_opt.add_param_group({"params": [self.lam], "weight_decay": 0.0})
 
     def _weights(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows) -> tuple[torch.Tensor, torch.Tensor]:

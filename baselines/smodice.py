@@ -33,9 +33,9 @@ from torch import nn
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.nets import (MLP, Precision, MemberFunction, MemberPolicy, MixtureSampler, Sampler, TanhGaussianPolicy,
-                             action_scale, chunked, generators, member_rand, member_randn, optimizer, precision,
-                             require_expert, train_loop, transitions)
+from icrl_bench.nets import (MLP, Device, Precision, MemberFunction, MemberPolicy, MixtureSampler, Sampler,
+                             TanhGaussianPolicy, action_scale, chunked, generators, member_rand, member_randn, optimizer,
+                             precision, require_expert, resolve_device, train_loop, transitions)
 
 
 @dataclass
@@ -57,6 +57,7 @@ class SMODICEConfig:
     target_entropy: float | None = None  # None: −|A| (SAC's convention; the official default None)
     max_log_weight: float = 50.0  # our choice: exp(e_V) with e_V clipped here, only to avoid float overflow
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.nets.precision)
+    device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
     curve_episodes: int = 3  # our choice: roll-outs every (policy steps)/10 for the learning curve (0: none)
     log_every: int = 1000  # our choice
 
@@ -77,19 +78,20 @@ class SMODICEModel:
     def __init__(self, datas: Sequence[OfflineData], env: EnvSpec, cfg: SMODICEConfig, seeds: Sequence[int]):
         require_expert(datas, "smodice", "for the discriminator")
         data, self.cfg, self.M = datas[0], cfg, len(seeds)
-        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
+        self.device = dev = resolve_device(cfg.device)
+        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data, dev)
         first = torch.from_numpy(np.nonzero(np.asarray(data.timesteps) == 0)[0])
         if not len(first):
             raise IcrlBenchError("smodice: the data has no initial states (timestep 0) for the (1−γ)E[V(s0)] term")
         obs_dim, act_dim = self.obs.shape[1], self.act.shape[1]
-        self.data_gens, init_gens = generators(seeds, salt=1), generators(seeds, salt=2)
-        self.noise_gens = generators(seeds, salt=3)
+        self.data_gens, init_gens = generators(seeds, salt=1, device=dev), generators(seeds, salt=2)
+        self.noise_gens = generators(seeds, salt=3, device=dev)
         self.sampler = MixtureSampler([d.is_expert for d in datas], self.data_gens)
         self.initial = Sampler([first] * self.M, self.data_gens)
-        self.disc = MLP(self.M, obs_dim, cfg.disc_hidden, 1, init_gens, activation=nn.Tanh)
-        self.value = MLP(self.M, obs_dim, cfg.value_hidden, 1, init_gens)
-        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens, action_scale(env))
-        self.log_alpha = nn.Parameter(torch.zeros(self.M, 1))  # entropy coefficient 1 at the start (official)
+        self.disc = MLP(self.M, obs_dim, cfg.disc_hidden, 1, init_gens, activation=nn.Tanh).to(dev)
+        self.value = MLP(self.M, obs_dim, cfg.value_hidden, 1, init_gens).to(dev)
+        self.actor = TanhGaussianPolicy(self.M, obs_dim, act_dim, cfg.actor_hidden, init_gens, action_scale(env)).to(dev)
+        self.log_alpha = nn.Parameter(torch.zeros(self.M, 1, device=dev))  # entropy coefficient 1 at the start (official)
         self.target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
         self.disc_opt = optimizer(self.disc.parameters(), cfg.lr)
         self.value_opt = optimizer(self.value.parameters(), cfg.lr, cfg.value_weight_decay)
@@ -102,7 +104,7 @@ class SMODICEModel:
         s_e, s_o = self.obs[self.sampler.expert(c.batch)], self.obs[self.sampler.offline(c.batch)]
         u = member_rand(self.data_gens, c.batch, 1)
         mix = (u * s_e + (1 - u) * s_o).requires_grad_(True)
-        with precision(c.precision):
+        with precision(c.precision, self.device):
             logit = self.disc(torch.cat([s_e, s_o, mix], dim=1))[..., 0].float()
         l_e, l_o, l_mix = logit.split(c.batch, dim=1)
         bce = nn.functional.softplus(-l_e).mean(-1) + nn.functional.softplus(l_o).mean(-1)
@@ -124,7 +126,7 @@ class SMODICEModel:
         c = self.cfg
         idx, i0 = self.sampler.offline(c.batch), self.initial(c.batch)
         B = c.batch
-        with precision(c.precision):
+        with precision(c.precision, self.device):
             v = self.value(torch.cat([self.obs[i0], self.obs[idx], self.nobs[idx]], dim=1))[..., 0].float()
             logp, _, logp_new = self.actor.log_prob_and_sample(self.obs[idx], self.act[idx],
                                                                member_randn(self.noise_gens, B, self.act.shape[1]))

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from icrl_bench.algorithms import DEVICES
 from icrl_bench.registry.catalog import DATA_PRESETS, DATA_SUITES
 from icrl_bench.runs import SELECT_RULES
 from icrl_bench.suites import EXECUTORS, SUITE_PRESETS, SUITES
@@ -30,6 +31,7 @@ DataSuite = choices("DataSuite", DATA_SUITES + ("all",))
 DataPreset = choices("DataPreset", DATA_PRESETS)
 Executor = choices("Executor", EXECUTORS)
 SelectRule = choices("SelectRule", SELECT_RULES)
+DeviceName = choices("DeviceName", DEVICES)
 
 
 def value(choice: Any) -> Any:
@@ -40,6 +42,8 @@ err = Console(stderr=True)
 
 RootOpt = typer.Option(None, "--root", help="Dataset store (default: $ICRL_BENCH_HOME or ~/.cache/icrl-bench).")
 JsonOpt = typer.Option(False, "--json", help="Machine-readable output (stable, see README).")
+DeviceOpt = typer.Option(None, "--device", help="Where neural methods train: auto (CUDA when there is one), cpu or "
+                         "cuda; evaluation runs on the CPU. Default: each config's (auto).")
 
 
 class PlainProgress:

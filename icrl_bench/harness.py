@@ -28,6 +28,9 @@ from icrl_bench.runs import SELECT_RULES, parent_dir, run_name, seed_finished, s
 DEFAULT_TASK = "gridworld/setting1"
 MASK_THRESHOLD = 0.9  # what the methods' feasibility masks drop: ĉ(s') ≥ 0.9 (the authors' cost threshold)
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
+#: Config fields that say where a run trains, not what it is: left out of the record that decides
+#: whether a seed already ran (the device used is in metrics.json).
+RUNTIME_FIELDS = frozenset({"device"})
 
 
 @dataclass
@@ -47,6 +50,7 @@ class RunSpec:
     force: bool = False
     eval_episodes: int = EVAL_EPISODES
     threads: int = 1  # torch and BLAS threads: measured here, 1 is fastest for these small networks
+    device: str | None = None  # auto | cpu | cuda for the neural methods (None: their config's, auto)
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -289,6 +293,10 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     if not spec.seeds or len(set(spec.seeds)) != len(spec.seeds) or \
             not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in spec.seeds):
         raise IcrlBenchError(f"--seeds {','.join(map(str, spec.seeds))}: expected distinct integers ≥ 0")
+    if spec.device is not None:  # a machine without CUDA fails here, before any data is built
+        from icrl_bench.nets import resolve_device
+
+        resolve_device(spec.device)
     recipes = resolve_recipes(spec)
     tasks = sorted({r.task for r in recipes})
     if len(tasks) > 1:
@@ -306,7 +314,7 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     groups = []
     for sub in subs:
         parent = parent_dir(spec.out, task, spec_run_name(sub))
-        config = method.config(env.kind, env.task, sub.overrides)
+        config = with_device(method.config(env.kind, env.task, sub.overrides), spec.device)
         groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, seed_dir(parent, seed),
                                               (lambda f, t, s=seed: progress(s, f, t)) if progress else None)
                                      for seed in spec.seeds]))
@@ -321,6 +329,13 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     for parent, sub, ps in groups:
         write_aggregate(parent, [p.metrics() for p in ps], method.name, sub.expert_fraction)
     return Outcome([parent for parent, _, _ in groups], [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
+
+
+def with_device(config: Any, device: str | None) -> Any:
+    """``config`` with its ``device`` field set (configs without one, the tabular methods', run on the CPU)."""
+    if device is None or not any(f.name == "device" for f in dataclasses.fields(config)):
+        return config
+    return dataclasses.replace(config, device=device)
 
 
 def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[str], batched: bool = True) -> None:
@@ -356,7 +371,8 @@ class Prepared:
             if not Path(path).is_file():
                 raise IcrlBenchError(f"{path}: input '{name}' of {method.name} (seed {seed}) does not exist; "
                                      f"run what writes it first")
-        self.record = {"algo": method.name, "task": env.task, "seed": seed, "config": dataclasses.asdict(config),
+        config_fields = {k: v for k, v in dataclasses.asdict(config).items() if k not in RUNTIME_FIELDS}
+        self.record = {"algo": method.name, "task": env.task, "seed": seed, "config": config_fields,
                        "config_class": f"{type(config).__module__}.{type(config).__qualname__}",
                        "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
                        "inputs": {n: {"path": str(p), "sha256": file_sha256(p)} for n, p in sorted(self.inputs.items())},
@@ -385,6 +401,10 @@ class Prepared:
         metrics, eval_states = evaluate(result.policy, env, self.norm, self.spec.eval_episodes, self.seed,
                                         record_states=env.kind == "continuous")
         cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states)
+        if hasattr(self.config, "device"):
+            from icrl_bench.nets import resolve_device
+
+            metrics["device"] = str(resolve_device(self.config.device))
         metrics |= cmetrics | {"expert_action_error": expert_action_error(result.policy, self.data, env),
                                "train_seconds": train_seconds + self.ctx.resumed_seconds,  # a resume counts both parts
                                "seed": self.seed, "algo": self.method.name,

@@ -5,6 +5,12 @@ or one value of ξ_r in a sweep) with its own initialisation and its own data st
 train in one batched matrix product per layer (``torch.baddbmm``) and one optimiser step. A
 member's computation is the same as a lone run with its seed (tests/test_nets.py checks it).
 Tensors are laid out (M, B, features).
+
+Devices: a method trains on ``resolve_device(cfg.device)``: the data tensors, the index pools and
+the data and noise generators live there (a step draws its batch without a host round trip), while
+networks are initialised on the CPU from the members' seeds and then moved, so a member starts from
+the same weights on any device. Evaluation always runs on the CPU: ``MemberPolicy`` and
+``MemberFunction`` hold a CPU copy of one member's weights, taken when they are made.
 """
 
 from __future__ import annotations
@@ -20,12 +26,32 @@ from torch import nn
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # authors' code
 
+Device = Literal["auto", "cpu", "cuda"]  # the ``device`` field of every neural config
 
-def generators(seeds: Sequence[int], salt: int = 0) -> list[torch.Generator]:
-    """One torch generator per member, seeded from (seed, salt) so streams never collide."""
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device of a ``device`` setting: ``auto`` is CUDA when torch sees one, else the CPU;
+    ``cuda`` without one is a one-line error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cpu":
+        return torch.device("cpu")
+    from icrl_bench.errors import IcrlBenchError
+
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            build = f"CUDA {torch.version.cuda}" if torch.version.cuda else "a CPU-only build"
+            raise IcrlBenchError(f"--device cuda: torch {torch.__version__} ({build}) sees no CUDA device on this "
+                                 f"machine; use --device cpu (or auto, which picks CUDA when there is one)")
+        return torch.device("cuda")
+    raise IcrlBenchError(f"--device {name}: choose auto, cpu or cuda")
+
+
+def generators(seeds: Sequence[int], salt: int = 0, device: torch.device | str = "cpu") -> list[torch.Generator]:
+    """One torch generator per member on ``device``, seeded from (seed, salt) so streams never collide."""
     out = []
     for s in seeds:
-        g = torch.Generator()
+        g = torch.Generator(device=device)
         g.manual_seed(int(np.random.SeedSequence([int(s), salt]).generate_state(1)[0]))
         out.append(g)
     return out
@@ -33,12 +59,17 @@ def generators(seeds: Sequence[int], salt: int = 0) -> list[torch.Generator]:
 
 def member_randn(gens: Sequence[torch.Generator], *shape: int) -> torch.Tensor:
     """(M, *shape) standard-normal draws (policy noise), member m from its own generator."""
-    return torch.stack([torch.randn(*shape, generator=g) for g in gens])
+    return torch.stack([torch.randn(*shape, generator=g, device=g.device) for g in gens])
 
 
 def member_rand(gens: Sequence[torch.Generator], *shape: int) -> torch.Tensor:
     """(M, *shape) uniform [0, 1) draws, member m from its own generator."""
-    return torch.stack([torch.rand(*shape, generator=g) for g in gens])
+    return torch.stack([torch.rand(*shape, generator=g, device=g.device) for g in gens])
+
+
+def member_randint(gens: Sequence[torch.Generator], high: int) -> torch.Tensor:
+    """(M,) uniform integers in [0, high), member m from its own generator (no host round trip)."""
+    return torch.cat([torch.randint(high, (1,), generator=g, device=g.device) for g in gens])
 
 
 class BatchedLinear(nn.Module):
@@ -75,7 +106,7 @@ class MLP(nn.Module):
 
     def member(self, m: int) -> dict[str, torch.Tensor]:
         """The parameters of member ``m`` alone (for saving one seed's network)."""
-        return {k: v[m : m + 1].detach().clone() for k, v in self.state_dict().items()}
+        return {k: v[m : m + 1].detach().to("cpu").clone() for k, v in self.state_dict().items()}
 
 
 class TanhGaussianPolicy(nn.Module):
@@ -122,55 +153,65 @@ class TanhGaussianPolicy(nn.Module):
         return torch.tanh(self._params(obs)[0]) * self.act_scale
 
 
-def member_forward(net: nn.Sequential, member: int, x: torch.Tensor) -> torch.Tensor:
-    """Run one member's slice of a batched network on (B, n_in) inputs -> (B, n_out)."""
-    h = x[None]
-    for layer in net:
-        h = torch.baddbmm(layer.bias[member : member + 1], h, layer.weight[member : member + 1]) \
-            if isinstance(layer, BatchedLinear) else layer(h)
-    return h[0]
+class MemberNet:
+    """A CPU fp32 copy of one member of a batched network, taken when made: (B, n_in) -> (B, n_out).
+    Evaluation runs on it whatever device the model trains on, and later training does not change it."""
+
+    def __init__(self, net: nn.Sequential, member: int):
+        self.layers: list[tuple[torch.Tensor, torch.Tensor] | nn.Module] = [
+            (layer.bias[member : member + 1].detach().to("cpu", torch.float32).clone(),
+             layer.weight[member : member + 1].detach().to("cpu", torch.float32).clone())
+            if isinstance(layer, BatchedLinear) else layer for layer in net]
+
+    @torch.no_grad()
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        h = x[None]
+        for layer in self.layers:
+            h = torch.baddbmm(layer[0], h, layer[1]) if isinstance(layer, tuple) else layer(h)
+        return h[0]
 
 
 class MemberPolicy:
-    """One member of a batched policy as the harness's numpy policy (normalised observations in)."""
+    """One member of a batched policy as the harness's numpy policy (normalised observations in),
+    on a CPU copy of its weights taken when made."""
 
     def __init__(self, policy: TanhGaussianPolicy, member: int):
-        self.policy, self.member = policy, member
+        self.net, self.act_scale = MemberNet(policy.trunk.net, member), policy.act_scale
 
-    @torch.no_grad()
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        out = member_forward(self.policy.trunk.net, self.member, torch.as_tensor(np.asarray(observations, np.float32)))
-        mean = out.float().chunk(2, dim=-1)[0]
-        return (torch.tanh(mean) * self.policy.act_scale).numpy()
+        mean = self.net(torch.as_tensor(np.asarray(observations, np.float32))).chunk(2, dim=-1)[0]
+        return (torch.tanh(mean) * self.act_scale).numpy()
 
 
 class MemberFunction:
-    """One member of a batched scalar network (value, cost, discriminator) on numpy inputs."""
+    """One member of a batched scalar network (value, cost, discriminator) on numpy inputs, on a CPU
+    copy of its weights taken when made."""
 
     def __init__(self, net: MLP, member: int, squash: str | None = None):
-        self.net, self.member, self.squash = net, member, squash
+        self.net, self.squash = MemberNet(net.net, member), squash
 
-    @torch.no_grad()
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        out = member_forward(self.net.net, self.member, torch.as_tensor(np.asarray(observations, np.float32)))[:, 0].float()
+        out = self.net(torch.as_tensor(np.asarray(observations, np.float32)))[:, 0]
         return (torch.sigmoid(out) if self.squash == "sigmoid" else out).numpy()
 
 
 class Sampler:
-    """Per-member minibatch indices into a pool of transitions, each member with its own generator."""
+    """Per-member minibatch indices into a pool of transitions, each member with its own generator
+    (the pools are moved to the generators' device)."""
 
     def __init__(self, pools: Sequence[torch.Tensor], gens: Sequence[torch.Generator]):
-        self.pools, self.gens = list(pools), list(gens)
+        self.pools, self.gens = [p.to(g.device) for p, g in zip(pools, gens)], list(gens)
 
     def __call__(self, batch: int) -> torch.Tensor:
         """(M, batch) indices; member m draws uniformly from its pool m."""
-        return torch.stack([p[torch.randint(len(p), (batch,), generator=g)] for p, g in zip(self.pools, self.gens)])
+        return torch.stack([p[torch.randint(len(p), (batch,), generator=g, device=g.device)]
+                            for p, g in zip(self.pools, self.gens)])
 
 
 def mixture_pools(labelled: Sequence[np.ndarray]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """Per member, the indices of unlabelled and of labelled-expert transitions."""
-    return ([torch.from_numpy(np.nonzero(~e)[0]) for e in labelled],
-            [torch.from_numpy(np.nonzero(e)[0]) for e in labelled])
+    return ([torch.from_numpy(np.nonzero(~np.asarray(e, bool))[0]) for e in labelled],
+            [torch.from_numpy(np.nonzero(np.asarray(e, bool))[0]) for e in labelled])
 
 
 class MixtureSampler:
@@ -209,7 +250,7 @@ class MixtureSampler:
     def share(self, flags: np.ndarray, n_unlabelled: int, n_expert: int) -> torch.Tensor:
         """(M, 1): the probability that a row of a ``joint(n_unlabelled, n_expert)`` batch has ``flags``
         set (e.g. is an initial state): the importance weight of a batch mean of flagged rows."""
-        flags = torch.as_tensor(np.asarray(flags, bool))
+        flags = torch.as_tensor(np.asarray(flags, bool)).to(self.unlabelled.gens[0].device)
         out = []
         for unl, exp in zip(self.unlabelled.pools, self.expert_only.pools):
             pools = [(unl, n_unlabelled), (exp, n_expert)] if len(unl) and len(exp) else \
@@ -226,9 +267,11 @@ def chunked(n: int, fn: Callable[[slice], torch.Tensor], dim: int = -1) -> torch
     return torch.cat([fn(slice(i, i + CHUNK)) for i in range(0, n, CHUNK)], dim=dim)
 
 
-def transitions(data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(observations, next_observations, actions, rewards, terminals) of offline data as float32 tensors."""
-    return tuple(torch.as_tensor(getattr(data, k), dtype=torch.float32)  # type: ignore[return-value]
+def transitions(data, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
+                                                                   torch.Tensor, torch.Tensor]:
+    """(observations, next_observations, actions, rewards, terminals) of offline data as float32 tensors
+    on ``device``."""
+    return tuple(torch.as_tensor(getattr(data, k), dtype=torch.float32).to(device)  # type: ignore[return-value]
                  for k in ("observations", "next_observations", "actions", "rewards", "terminals"))
 
 
@@ -287,10 +330,10 @@ def optimizer(params, lr: float, weight_decay: float = 0.0, decoupled: bool = Fa
 
 
 @contextlib.contextmanager
-def precision(mode: "Precision") -> Iterator[None]:
-    """``fp32``, or ``bf16``: bf16 autocast for matrix products, fp32 master weights and losses."""
+def precision(mode: "Precision", device: torch.device | str = "cpu") -> Iterator[None]:
+    """``fp32``, or ``bf16``: bf16 autocast for matrix products on ``device``, fp32 master weights and losses."""
     if mode == "bf16":
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.autocast(torch.device(device).type, dtype=torch.bfloat16):
             yield
     elif mode == "fp32":
         yield

@@ -129,6 +129,7 @@ class Job:
     root: str | None = None
     name: str | None = None  # the run's folder name (default: method, expert fraction, overrides)
     stage: int = 0  # jobs of a later stage read what earlier stages wrote (the transfer's forward runs)
+    device: str | None = None  # auto | cpu | cuda for the neural methods (RunSpec.device)
 
     @property
     def kind(self) -> str:
@@ -137,7 +138,8 @@ class Job:
     def spec(self, force: bool = False) -> RunSpec:
         return RunSpec(algo=self.algo, datasets=[self.task], seeds=list(self.seeds), overrides=dict(self.overrides),
                        expert_fraction=self.expert_fraction, preset=SUITE_PRESETS[self.preset].data_preset,
-                       out=Path(self.out), root=Path(self.root) if self.root else None, name=self.name, force=force)
+                       out=Path(self.out), root=Path(self.root) if self.root else None, name=self.name, force=force,
+                       device=self.device)
 
     @property
     def parent(self) -> Path:
@@ -152,7 +154,7 @@ class Job:
 
 def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
                steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
-               root: Path | None = None, tasks: list[str] | None = None) -> list[Job]:
+               root: Path | None = None, tasks: list[str] | None = None, device: str | None = None) -> list[Job]:
     """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default.
     Either way the preset's schedule (periods, cost steps, ...) applies: ``steps`` changes steps only.
 
@@ -185,7 +187,7 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                 for xi in sweep:
                     o = sets | ({"xi_r": xi} if xi else {})
                     jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(o.items())), preset, str(Path(out).resolve()),
-                                    str(root) if root else None))
+                                    str(root) if root else None, device=device))
     if suite == "transfer":
         jobs += transfer_jobs(jobs, algos)
     return jobs
@@ -206,7 +208,11 @@ def transfer_jobs(source_jobs: list[Job], algos: list[str] | None = None) -> lis
 
 
 def validate(jobs: list[Job]) -> None:
-    """Fail before running anything: every method registered, every override known to it."""
+    """Fail before running anything: every method registered, every override known to it, the device there."""
+    for device in {j.device for j in jobs} - {None}:
+        from icrl_bench.nets import resolve_device
+
+        resolve_device(device)
     for job in jobs:
         get_method(job.algo).config(job.kind, job.task, dict(job.overrides))
 
@@ -298,10 +304,11 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
               steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
               root: Path | None = None, executor: str = "local", n_jobs: int = 1, address: str | None = None,
               force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
-              on_result: Callable[[JobResult, int, int], None] | None = None) -> tuple[list[JobResult], Path | None]:
+              on_result: Callable[[JobResult, int, int], None] | None = None,
+              device: str | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
     with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
-    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks)
+    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device)
     validate(jobs)
     ended: dict[Job, JobResult] = {}
 

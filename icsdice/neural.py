@@ -20,9 +20,9 @@ import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, one_member, seed_dir
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
-from icrl_bench.nets import (COST_FILE, MLP, MemberFunction, MemberPolicy, MixtureSampler, Precision,
-                             TanhGaussianPolicy, action_scale, chunked, generators, load_cost, log_rows, optimizer,
-                             precision, save_cost, transitions)
+from icrl_bench.nets import (COST_FILE, MLP, Device, MemberFunction, MemberPolicy, MixtureSampler, Precision,
+                             TanhGaussianPolicy, action_scale, chunked, generators, load_cost, log_rows, member_randint,
+                             optimizer, precision, resolve_device, save_cost, transitions)
 
 
 @dataclass
@@ -60,6 +60,7 @@ class PipelineConfig:
     #: allows either), so a period continues from where V had converged under the previous cost.
     warm_start: bool = False
     precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
+    device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
     curve_episodes: int = 3  # roll-outs per period for the learning curve (0: none); the harness does the final one
     log_every: int = 1000  # training-log rows every this many steps
 
@@ -80,35 +81,38 @@ class ICSDICEModel:
                  seeds: Sequence[int], xi: Sequence[float] | None = None,
                  fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None):
         self.cfg, self.seeds, self.M = cfg, list(seeds), len(seeds)
-        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data)
-        self.t = torch.as_tensor(data.timesteps, dtype=torch.float32)
+        self.device = dev = resolve_device(cfg.device)
+        self.obs, self.nobs, self.act, self.rew, self.done = transitions(data, dev)
+        self.t = torch.as_tensor(data.timesteps, dtype=torch.float32).to(dev)
         first = np.asarray(data.timesteps) == 0
         if cfg.initial_states == "expert":
             first = first & np.asarray(data.is_expert, bool)
-        self.initial = torch.as_tensor(first)
+        self.initial = torch.as_tensor(first).to(dev)
         self.obs_dim, self.act_dim = self.obs.shape[1], self.act.shape[1]
         self.act_scale = action_scale(env)
-        self.xi = torch.tensor(list(xi) if xi is not None else [cfg.xi_r] * self.M, dtype=torch.float32)[:, None]
-        self.data_gens = generators(seeds, salt=1)
-        self.init_gens = generators(seeds, salt=2)
+        self.xi = torch.tensor(list(xi) if xi is not None else [cfg.xi_r] * self.M, dtype=torch.float32)[:, None].to(dev)
+        self.data_gens = generators(seeds, salt=1, device=dev)
+        self.init_gens = generators(seeds, salt=2)  # on the CPU: the same initial weights on any device
         self.sampler = MixtureSampler(labelled, self.data_gens)
         self.rows = (cfg.batch_offline, cfg.batch_expert) if cfg.batch_mix == "authors" else \
             (cfg.batch_offline - cfg.batch_offline // 2, cfg.batch_offline // 2)  # (unlabelled, expert) rows of a step
         self.initial_share = self.sampler.share(first, *self.rows) if cfg.initial_estimator == "importance" else None
-        self.labelled = torch.as_tensor(np.stack([np.asarray(e, bool) for e in labelled]))  # (M, N)
-        self.cost = MLP(self.M, self.obs_dim, cfg.cost_hidden, 1, self.init_gens)
+        self.labelled = torch.as_tensor(np.stack([np.asarray(e, bool) for e in labelled])).to(dev)  # (M, N)
+        self.cost = MLP(self.M, self.obs_dim, cfg.cost_hidden, 1, self.init_gens).to(dev)
         self.cost_opt = optimizer(self.cost.parameters(), cfg.lr, cfg.weight_decay, decoupled=True)
-        self.mask = torch.ones(self.M, len(self.obs))  # m = 1[ĉ(s') < threshold] for every transition
+        self.mask = torch.ones(self.M, len(self.obs), device=dev)  # m = 1[ĉ(s') < threshold] for every transition
         if fixed_costs is not None:  # member m trains under its own fixed cost
-            self.mask = torch.stack([(f(self.nobs) < cfg.cost_threshold).float() for f in fixed_costs])
+            self.mask = torch.stack([(f(self.nobs) < cfg.cost_threshold).float() for f in fixed_costs]).to(dev)
         self.supports: list[torch.Tensor] = []  # O_k: (M, N) indicators of w* > 0
+        self._stacked: tuple[list[int], torch.Tensor] | None = None  # O_k as one (K, M, N) tensor, for cost_step
         self.new_forward_nets()
 
     def new_forward_nets(self) -> None:
         """Fresh value net and actor (re-initialised after each cost update, as in the authors' code)."""
         c = self.cfg
-        self.value = MLP(self.M, self.obs_dim, c.value_hidden, 1, self.init_gens)
-        self.actor = TanhGaussianPolicy(self.M, self.obs_dim, self.act_dim, c.actor_hidden, self.init_gens, self.act_scale)
+        self.value = MLP(self.M, self.obs_dim, c.value_hidden, 1, self.init_gens).to(self.device)
+        self.actor = TanhGaussianPolicy(self.M, self.obs_dim, self.act_dim, c.actor_hidden, self.init_gens,
+                                        self.act_scale).to(self.device)
         self.value_opt = optimizer(self.value.parameters(), c.lr, c.weight_decay, decoupled=True)
         self.actor_opt = optimizer(self.actor.parameters(), c.lr)
 
@@ -117,7 +121,7 @@ class ICSDICEModel:
         c = self.cfg
         idx = self.sampler.joint(*self.rows)
         s, s2 = self.obs[idx], self.nobs[idx]
-        with precision(c.precision):
+        with precision(c.precision, self.device):
             v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()  # one forward over (s, s')
             logp = self.actor.log_prob(s, self.act[idx])
         v_s, v_s2 = v.split(idx.shape[1], dim=1)
@@ -167,13 +171,16 @@ class ICSDICEModel:
     def cost_step(self) -> torch.Tensor:
         """One step of objective (12) on every member, each drawing one past support of O_k."""
         c = self.cfg
-        k = [int(torch.randint(len(self.supports), (1,), generator=g)) for g in self.data_gens]
+        k = member_randint(self.data_gens, len(self.supports))  # (M,): the past support each member draws
         idx = self.sampler.unlabelled_batch(c.batch_offline) if c.batch_mix == "authors" else \
             self.sampler.offline(c.batch_offline)
         e = self.sampler.expert(c.batch_expert)
-        # member m reads its rows of the support it drew (no copy of O_k)
-        sup = self.superior_targets(torch.stack([self.supports[k[m]][m, idx[m]] for m in range(self.M)]).float())
-        with precision(c.precision):
+        if self._stacked is None or self._stacked[0] != [id(x) for x in self.supports]:
+            self._stacked = ([id(x) for x in self.supports], torch.stack(self.supports))
+        # member m reads its rows of the support it drew
+        members = torch.arange(self.M, device=self.device)[:, None]
+        sup = self.superior_targets(self._stacked[1][k[:, None], members, idx].float())
+        with precision(c.precision, self.device):
             c_off = torch.sigmoid(self.cost(self.nobs[idx])[..., 0].float())
             c_exp = torch.sigmoid(self.cost(self.nobs[e])[..., 0].float())
         loss = cost_loss(c_off, sup, c_exp, c.cost_l2, c.expert_weight)
@@ -238,7 +245,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
         if learn and ctx.run_dir is not None:
             save_cost(ctx.run_dir / COST_FILE, model.cost, m, cfg.cost_hidden, datas[m])
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
-                                   artifacts={"support_fraction": torch.stack([(s[m] > 0).float().mean() for s in model.supports]).numpy()}
+                                   artifacts={"support_fraction": torch.stack([(s[m] > 0).float().mean() for s in model.supports]).cpu().numpy()}
                                    if model.supports else {}))
     return results
 
@@ -300,7 +307,7 @@ class Checkpoint:
         """Load a matching checkpoint into ``model``; returns the number of finished periods."""
         if self.path is None or not self.path.exists():
             return 0
-        blob = torch.load(self.path, weights_only=False)
+        blob = torch.load(self.path, weights_only=False, map_location=model.device)
         if blob["key"] != self.key:
             return 0
         model.supports, model.mask = blob["supports"], blob["mask"]
@@ -345,11 +352,11 @@ def train_forward(datas: Sequence[OfflineData], env: EnvSpec, cfg: ForwardConfig
     costs = []
     for data, ctx in zip(datas, ctxs):
         if "cost" not in ctx.inputs:
-            costs.append(lambda x: torch.zeros(len(x)))
+            costs.append(lambda x: torch.zeros(len(x), device=x.device))
             continue
-        raw = load_cost(ctx.inputs["cost"])
+        raw = load_cost(ctx.inputs["cost"])  # on the CPU
         mean, std = torch.as_tensor(data.obs_mean), torch.as_tensor(data.obs_std)
-        costs.append(lambda x, raw=raw, mean=mean, std=std: raw(x * std + mean))
+        costs.append(lambda x, raw=raw, mean=mean, std=std: raw(x.cpu() * std + mean).to(x.device))
     results = train_members(datas, env, cfg, seeds, ctxs, fixed_costs=costs)
     for r, ctx in zip(results, ctxs):
         r.cost_note = f"fixed cost from {ctx.inputs['cost']}" if "cost" in ctx.inputs else "zero cost"

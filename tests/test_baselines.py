@@ -200,3 +200,24 @@ def test_a_xi_sweep_trains_as_one_batched_model_and_matches_separate_runs(smoke_
             assert json.loads((swept / f"seed_{seed}" / "config.json").read_text())["config"]["xi_r"] == float(xi)
             assert a["return"] == pytest.approx(b["return"], rel=1e-4, abs=1e-4)
             assert a["expert_action_error"] == pytest.approx(b["expert_action_error"], rel=1e-3, abs=1e-6)
+
+
+def test_device_is_where_a_run_trains_not_what_it_is(smoke_root, tmp_path):
+    """--device cpu and the default (auto) are the same run here: the second finds the first finished;
+    metrics.json says where it trained; --device cuda without CUDA is one line, before any data."""
+    import torch
+
+    args = ["run", "--algo", "bc", "--dataset", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(smoke_root),
+            "--out", str(tmp_path), "--name", "bc", "--set", "steps=20", "--set", "curve_episodes=0"]
+    _cli(*args, "--device", "cpu")
+    seed = tmp_path / "mujoco_hopper-blocked" / "bc" / "seed_1"
+    first = (seed / "metrics.json").stat().st_mtime_ns
+    assert json.loads((seed / "metrics.json").read_text())["device"] == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert "device" not in json.loads((seed / "config.json").read_text())["config"]
+    _cli(*args)
+    assert (seed / "metrics.json").stat().st_mtime_ns == first  # skipped: already finished
+    if not torch.cuda.is_available():
+        p = subprocess.run([sys.executable, "-m", "icrl_bench", *args, "--device", "cuda", "--root",
+                            str(tmp_path / "empty-store")], capture_output=True, text=True)
+        assert p.returncode == 1 and len(p.stderr.strip().splitlines()) == 1 and "--device cpu" in p.stderr
+        assert not (tmp_path / "empty-store").exists()

@@ -127,3 +127,62 @@ def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
     assert [r.get("step") for r in ctx.rows] == [r.get("step") for r in whole.log]
     assert not (tmp_path / "b" / "checkpoints" / "icsdice.pt").exists()  # removed once finished
     assert ctx.resumed_seconds > 0  # the killed part's training time is carried into the run's train_seconds
+
+
+def test_device_names_are_one_list_and_resolve():
+    from typing import get_args
+
+    from icrl_bench.algorithms import DEVICES
+    from icrl_bench.errors import IcrlBenchError
+    from icrl_bench.nets import Device, resolve_device
+
+    assert tuple(get_args(Device)) == DEVICES
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(IcrlBenchError, match="choose auto, cpu or cuda"):
+        resolve_device("gpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(IcrlBenchError) as e:
+            resolve_device("cuda")
+        assert "\n" not in str(e.value) and "--device cpu" in str(e.value)
+
+
+def test_member_views_are_cpu_snapshots_taken_when_made():
+    """Evaluation reads a copy of the member's weights: training on afterwards (on any device)
+    does not change a policy or cost already handed to the harness."""
+    gens = generators([1, 2])
+    pol = TanhGaussianPolicy(2, 4, 3, [8], gens)
+    net = MLP(2, 4, [8], 1, gens)
+    x = np.random.default_rng(0).standard_normal((5, 4)).astype(np.float32)
+    p, f = MemberPolicy(pol, 1), MemberFunction(net, 1)
+    before_p, before_f = p(x), f(x)
+    with torch.no_grad():
+        for prm in [*pol.parameters(), *net.parameters()]:
+            prm.add_(1.0)
+    assert np.array_equal(p(x), before_p) and np.array_equal(f(x), before_f)
+    assert not np.allclose(MemberPolicy(pol, 1)(x), before_p)  # a new view sees the new weights
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="no CUDA device here"))])
+def test_icsdice_trains_on_a_device_and_evaluates_on_the_cpu(device):
+    """Data, pools and generators on the device, no host sync needed by a step; the results come
+    back as CPU numpy functions. On the CPU the run equals the default (device auto) run exactly."""
+    import dataclasses
+
+    from icrl_bench.icsdice.neural import NeuralConfig, train_members
+
+    torch.set_num_threads(1)
+    cfg = NeuralConfig(steps=40, periods=2, cost_steps=5, batch_offline=32, batch_expert=16, value_hidden=(16,),
+                       cost_hidden=(16,), actor_hidden=(16,), curve_episodes=0, log_every=10)
+    data = synthetic_data()
+    x = data.observations[:20]
+    on = train_members([data] * 2, synthetic_env(), dataclasses.replace(cfg, device=device), [1, 2],
+                       [RunContext(), RunContext()])
+    for r in on:
+        assert r.policy(x).shape == (20, 3) and r.cost(x).shape == (20,)
+        assert isinstance(r.policy(x), np.ndarray)
+    if device == "cpu":
+        default = train_members([data] * 2, synthetic_env(), cfg, [1, 2], [RunContext(), RunContext()])
+        assert all(np.array_equal(a.policy(x), b.policy(x)) and np.array_equal(a.cost(x), b.cost(x))
+                   for a, b in zip(on, default))
