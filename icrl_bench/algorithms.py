@@ -326,6 +326,17 @@ def broken_methods() -> dict[str, str]:
 
 
 def get_method(name: str) -> Method:
+    """The method registered as ``name``: its own entry point alone when it has one (a run imports one
+    method's code, not every plug-in's), else a search of all of them."""
+    if _load_entry_points.cache_info().currsize == 0:
+        eps = [ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
+        if len(eps) == 1:
+            try:
+                obj = eps[0].load()
+            except Exception:  # noqa: BLE001 - reported, with the others', by the full load below
+                obj = None
+            if isinstance(obj, Method) and obj.name == name:
+                return obj
     methods, broken = _load_entry_points()
     if name in broken:
         raise IcrlBenchError(broken[name])

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
-from icrl_bench.icsdice.objectives import policy_weights, superior_weights, td_error, value_loss
+from icrl_bench.icsdice.objectives import policy_weights, superior_weights, td_error
 
 
 @dataclass
@@ -75,23 +75,51 @@ def value_hessian(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarray, d
     return h
 
 
+def value_and_gradient(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarray, done: np.ndarray, t: np.ndarray,
+                       mask: np.ndarray, initial: np.ndarray, cfg: TabularConfig) -> tuple[float, np.ndarray]:
+    """Objective (16) in V and its exact gradient, in numpy: the solver calls it hundreds of times
+    per solve, ~10x faster than autograd of :func:`value_loss` on these sizes (tests/ checks both
+    against :func:`value_loss` and its autograd)."""
+    xi, gamma = cfg.xi_r, cfg.gamma
+    g = gamma ** t if cfg.discounted else np.ones_like(t)
+    boot = gamma * (np.ones_like(done) if cfg.discounted else 1.0 - done)
+    delta = r + boot * v[s2] - v[s]
+    z = max((mask.sum() + (mask * done).sum()) if cfg.discounted else mask.sum(), 1.0)
+    low = 0.0 if cfg.truncated_conjugate else -1.0
+
+    def conj(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # f*(y) and f*'(y)
+        inside = y >= -2.0
+        return np.where(inside, y + 0.25 * y * y, low), np.where(inside, 1.0 + 0.5 * y, 0.0)
+
+    first = initial.astype(float)
+    n0 = max(first.sum(), 1.0)
+    f_main, d_main = conj(delta / xi)
+    value = (1.0 - gamma) * float((first * v[s]).sum()) / n0 + xi * float((mask * g * f_main).sum()) / z
+    grad = np.zeros_like(v)
+    np.add.at(grad, s, (1.0 - gamma) * first / n0 - mask * g * d_main / z)
+    np.add.at(grad, s2, mask * g * d_main * boot / z)
+    if cfg.discounted:
+        c = mask * done * g * gamma / (1.0 - gamma)
+        f_abs, d_abs = conj((gamma - 1.0) * v[s2] / xi)
+        value += xi * float((c * f_abs).sum()) / z
+        np.add.at(grad, s2, c * d_abs * (gamma - 1.0) / z)
+    return value, grad
+
+
 def solve_value(s: torch.Tensor, s2: torch.Tensor, r: torch.Tensor, done: torch.Tensor, t: torch.Tensor,
                 mask: torch.Tensor, initial: torch.Tensor, n_states: int,
                 cfg: TabularConfig) -> tuple[np.ndarray, float, int]:
     """argmin_V of objective (16), solved to convergence; returns (V, objective, iterations).
 
     Damped Newton with a backtracking line search: the objective is convex and piecewise
-    quadratic, so a few dozen steps reach the optimum to machine precision (gradients from
-    autograd of the shared :func:`value_loss`, Hessian from :func:`value_hessian`).
+    quadratic, so a few dozen steps reach the optimum to machine precision (value and gradient
+    from :func:`value_and_gradient`, Hessian from :func:`value_hessian`).
     """
     arrays = [x.numpy() for x in (s, s2, r, done, t, mask)]
+    first = initial.numpy()
 
     def fun(v_np: np.ndarray) -> tuple[float, np.ndarray]:
-        v = torch.from_numpy(v_np).requires_grad_(True)
-        loss = value_loss(v[s], v[s2], r, done, t, mask, cfg.xi_r, cfg.gamma, cfg.discounted, cfg.truncated_conjugate,
-                          initial=initial)
-        loss.backward()
-        return float(loss.detach()), v.grad.numpy().copy()
+        return value_and_gradient(v_np, *arrays, first, cfg)
 
     v = np.zeros(n_states)
     f, g = fun(v)

@@ -190,3 +190,24 @@ def test_explicit_hessian_matches_autograd_of_the_shared_objective(discounted):
     auto = hessian(lambda vv: value_loss(vv[S(s)], vv[S(s2)], _t(r), _t(done), _t(t), _t(mask), cfg.xi_r, cfg.gamma,
                                          discounted))(_t(v)).numpy()
     assert np.allclose(value_hessian(v, s, s2, r, done, t, mask, cfg), auto, atol=1e-10)
+
+
+@pytest.mark.parametrize("discounted,truncated", [(True, False), (False, False), (True, True)])
+def test_numpy_value_and_gradient_match_the_shared_objective_and_its_autograd(discounted, truncated):
+    from icrl_bench.icsdice.tabular import value_and_gradient
+
+    rng = np.random.default_rng(2)
+    s, a, s2, r, done, t = _random_chain_data(rng, n=60)
+    mask = (rng.random(60) > 0.2).astype(float)
+    initial = (t == 0) & (rng.random(60) > 0.3)
+    cfg = TabularConfig(xi_r=0.3, discounted=discounted, truncated_conjugate=truncated)
+    for scale in (0.1, 3.0):  # small V: y above -2 everywhere; large V: both pieces of f*
+        v = rng.standard_normal(5) * scale
+        vt = _t(v).requires_grad_(True)
+        S = torch.from_numpy
+        loss = value_loss(vt[S(s)], vt[S(s2)], _t(r), _t(done), _t(t), _t(mask), cfg.xi_r, cfg.gamma, discounted,
+                          truncated, initial=S(initial))
+        loss.backward()
+        got, grad = value_and_gradient(v, s, s2, r, done, t, mask, initial, cfg)
+        assert got == pytest.approx(float(loss), rel=1e-12, abs=1e-14)
+        assert np.allclose(grad, vt.grad.numpy(), rtol=1e-10, atol=1e-13)

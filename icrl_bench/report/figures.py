@@ -43,8 +43,9 @@ def suptitle(fig, text: str, fontsize: float = 11) -> None:
 
 
 def draw_grid(ax, grid: GridMap, values: np.ndarray | None, title: str, cmap: str = "Reds",
-              vmin: float = 0.0, vmax: float = 1.0, hatch_truth: bool = False):
-    """One map: cell colours from ``values`` (H·W), start blue, goal red, T black, truth hatched."""
+              vmin: float = 0.0, vmax: float = 1.0, hatch_truth: bool = False, ticks: bool = True):
+    """One map: cell colours from ``values`` (H·W), start blue, goal red, T black, truth hatched;
+    ``ticks``: row and column numbers on the axes."""
     h, w = grid.height, grid.width
     img = np.zeros((h, w)) if values is None else np.asarray(values, dtype=float).reshape(h, w)
     im = ax.imshow(img, cmap=cmap, vmin=vmin, vmax=vmax)
@@ -55,13 +56,16 @@ def draw_grid(ax, grid: GridMap, values: np.ndarray | None, title: str, cmap: st
     if hatch_truth:
         for r, c in grid.cells("#"):
             ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, hatch="//", edgecolor="0.3", linewidth=0))
-    ax.set_xticks(range(w))
-    ax.set_yticks(range(h))
-    ax.tick_params(labelsize=7)
-    ax.set_xticks(np.arange(-0.5, w, 1), minor=True)
-    ax.set_yticks(np.arange(-0.5, h, 1), minor=True)
-    ax.grid(which="minor", color="0.8", linewidth=0.5)
-    ax.tick_params(which="minor", length=0)
+    # cell borders as lines, not as a grid of minor ticks (ticks are the slow part of a many-panel figure)
+    ax.hlines(np.arange(-0.5, h, 1), -0.5, w - 0.5, color="0.8", linewidth=0.5)
+    ax.vlines(np.arange(-0.5, w, 1), -0.5, h - 0.5, color="0.8", linewidth=0.5)
+    if ticks:
+        ax.set_xticks(range(w))
+        ax.set_yticks(range(h))
+        ax.tick_params(labelsize=7, length=0)
+    else:
+        ax.set_xticks([])
+        ax.set_yticks([])
     ax.set_title(title, fontsize=10)
     return im
 
@@ -91,11 +95,8 @@ def support_figure(path: Path, grid: GridMap, support: np.ndarray, cost: np.ndar
     k = len(support)
     fig, axes = plt.subplots(2, k, figsize=(1.9 * k, 4.0), constrained_layout=True, squeeze=False)
     for i in range(k):
-        draw_grid(axes[0, i], grid, support[i].astype(float), f"w* > 0, k={i + 1}", cmap="Blues")
-        draw_grid(axes[1, i], grid, cost[i], f"ĉ, k={i + 1}", hatch_truth=True)
-    for ax in axes.ravel():
-        ax.set_xticks([])
-        ax.set_yticks([])
+        draw_grid(axes[0, i], grid, support[i].astype(float), f"w* > 0, k={i + 1}", cmap="Blues", ticks=False)
+        draw_grid(axes[1, i], grid, cost[i], f"ĉ, k={i + 1}", hatch_truth=True, ticks=False)
     suptitle(fig, title, fontsize=11)
     fig.savefig(path, dpi=150)
     plt.close(fig)
