@@ -23,7 +23,8 @@ from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import file_sha256, write_csv, write_json_atomic
 from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
-from icrl_bench.runs import SELECT_RULES, parent_dir, run_name, seed_finished, select, write_aggregate
+from icrl_bench.runs import (SELECT_RULES, parent_dir, run_name, seed_finished, select, sweep_summary_path,
+                             write_aggregate)
 
 DEFAULT_TASK = "gridworld/setting1"
 MASK_THRESHOLD = 0.9  # what the methods' feasibility masks drop: ĉ(s') ≥ 0.9 (the authors' cost threshold)
@@ -219,13 +220,21 @@ def expert_action_error(policy, data: OfflineData, env: EnvSpec) -> float | None
 
 
 def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwargs: Any) -> Path:
+    """:func:`sweep`, returning its summary file."""
+    return sweep(spec, key, values, rule, **kwargs)[0]
+
+
+def sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwargs: Any) -> tuple[Path, "Outcome"]:
     """One run per value of ``key`` (each over all seeds), then both selection rules, ``rule``'s choice
-    as ``chosen``; returns the sweep's summary file ``<task>/<algo>_sweep_<key>.json``."""
+    as ``chosen``; returns the sweep's summary file (:func:`icrl_bench.runs.sweep_summary_path`: e.g.
+    ``<task>/icsdice_sweep_xi_r.json``) and what ran. Values the method varies per member train as one
+    batched model (:func:`run_variants`)."""
     if key in spec.overrides:
         raise IcrlBenchError(f"--sweep {key} and --set {key} both given; keep one")
     if rule not in SELECT_RULES:
         raise IcrlBenchError(f"--select {rule}: choose {' or '.join(SELECT_RULES)}")
-    parents = run_variants(spec, [{key: v} for v in values], **kwargs).parents
+    outcome = run_variants(spec, [{key: v} for v in values], **kwargs)
+    parents = outcome.parents
     candidates = {parent.name: json.loads((parent / "metrics.json").read_text()) | {"value": v}
                   for parent, v in zip(parents, values)}
     parent = parents[-1]
@@ -234,9 +243,9 @@ def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", *
                "rules": {"paper": "violation < 0.05, then highest return; else lowest violation (uses the environment)",
                          "offline": "lowest expert-action error on the labelled expert data (no roll-outs)"}}
     summary["chosen"] = summary["selected"][rule]
-    out = parent.parent / f"{spec.algo}_sweep_{key}.json"
+    out = sweep_summary_path(spec.out, parent.parent.name, spec_run_name(spec), key)
     write_json_atomic(out, summary)
-    return out
+    return out, outcome
 
 
 # --- the run ------------------------------------------------------------------------------------

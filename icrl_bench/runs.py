@@ -73,6 +73,18 @@ def parent_dir(out: Path, task: str, name: str) -> Path:
     return Path(out) / task.replace("/", "_") / name
 
 
+def sweep_summary_path(out: Path, task: str, run: str, key: str) -> Path:
+    """``OUT/<task>/<run>_sweep_<key>.json``: the summary of a sweep over ``key`` of the run named
+    ``run`` (its name without the swept key), written by :func:`icrl_bench.harness.run_sweep`."""
+    return parent_dir(out, task, f"{run}_sweep_{key}.json")
+
+
+def sweep_choice(summary: Path) -> tuple[Path, str]:
+    """The run a sweep's rule chose (its parent directory) and the swept value it ran with."""
+    data = json.loads(Path(summary).read_text())
+    return Path(summary).parent / data["chosen"], data["candidates"][data["chosen"]]["value"]
+
+
 def seed_finished(run_dir: Path, record: dict[str, Any]) -> bool:
     """True when ``run_dir`` holds a finished seed whose config.json matches ``record``."""
     done, cfg = Path(run_dir) / "metrics.json", Path(run_dir) / "config.json"

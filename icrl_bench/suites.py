@@ -29,12 +29,13 @@ from icrl_bench.algorithms import get_method
 from icrl_bench.envs.mujoco import TASKS
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
-from icrl_bench.harness import RunSpec, run_variants
+from icrl_bench.harness import RunSpec, run_variants, sweep
 from icrl_bench.runs import (FORWARD_METHOD, TRANSFER_COSTS, TRANSFER_SOURCE_TASK, TRANSFER_TASK, forward_run_name,
-                             parent_dir, run_name)
+                             parent_dir, run_name, sweep_choice, sweep_summary_path)
 
 EXECUTORS = ("local", "ray")  # where run_jobs runs: local processes, or a Ray instance or cluster
 XI_SWEEP = ("1e-2", "1e-3", "1e-4", "1e-5")  # appendix A.5, paper preset only, ICSDICE family
+SWEEP_KEY = "xi_r"
 
 
 def _mujoco_tasks() -> list[str]:
@@ -130,6 +131,11 @@ class Job:
     name: str | None = None  # the run's folder name (default: method, expert fraction, overrides)
     stage: int = 0  # jobs of a later stage read what earlier stages wrote (the transfer's forward runs)
     device: str | None = None  # auto | cpu | cuda for the neural methods (RunSpec.device)
+    #: ξ_r values swept as one batched model (harness.sweep), the paper's rule choosing (appendix A.5)
+    sweep: tuple[str, ...] = ()
+    #: A forward job's cost source that is a sweep: its summary file; the chosen run's cost (and ξ_r)
+    #: is what the job trains under, resolved when it runs (after the sweep has chosen)
+    cost_sweep: str | None = None
 
     @property
     def kind(self) -> str:
@@ -143,13 +149,19 @@ class Job:
 
     @property
     def parent(self) -> Path:
+        """The run directory (for a sweep: that of the run without the swept key, whose name its summary takes)."""
         return parent_dir(Path(self.out), self.task, run_name(self.algo, self.expert_fraction, dict(self.overrides),
                                                                self.name))
+
+    @property
+    def summary(self) -> Path:
+        """A sweep job's summary file (which run its rule chose)."""
+        return sweep_summary_path(Path(self.out), self.task, self.parent.name, SWEEP_KEY)
 
     def label(self) -> str:
         sets = " ".join(f"{k}={v}" for k, v in self.overrides)
         return f"{self.algo} on {self.task} ef={self.expert_fraction:g} seeds={','.join(map(str, self.seeds))}" \
-               + (f" [{sets}]" if sets else "")
+               + (f" [{sets}]" if sets else "") + (f" [{SWEEP_KEY} sweep {','.join(self.sweep)}]" if self.sweep else "")
 
 
 def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
@@ -181,13 +193,10 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                         sets.setdefault("steps", str(budget))
                     for k, v in _schedule(algo, "continuous", p.schedule).items():
                         sets.setdefault(k, v)
-                sweep = [None]
-                if p.xi_sweep and algo.startswith("icsdice") and "xi_r" not in sets and not task.startswith("gridworld"):
-                    sweep = list(XI_SWEEP)
-                for xi in sweep:
-                    o = sets | ({"xi_r": xi} if xi else {})
-                    jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(o.items())), preset, str(Path(out).resolve()),
-                                    str(root) if root else None, device=device))
+                swept = p.xi_sweep and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
+                    not task.startswith("gridworld")
+                jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(sets.items())), preset, str(Path(out).resolve()),
+                                str(root) if root else None, device=device, sweep=XI_SWEEP if swept else ()))
     if suite == "transfer":
         jobs += transfer_jobs(jobs, algos)
     return jobs
@@ -201,9 +210,12 @@ def transfer_jobs(source_jobs: list[Job], algos: list[str] | None = None) -> lis
         if algos and cost != "zero" and cost not in algos:
             continue
         src = next((j for j in source_jobs if j.algo == cost), source_jobs[0])
-        sets = {k: v for k, v in src.overrides if k in forward} | {"cost_run": "" if cost == "zero" else str(src.parent)}
+        swept = cost != "zero" and bool(src.sweep)
+        sets = {k: v for k, v in src.overrides if k in forward} | \
+            {"cost_run": "" if cost == "zero" or swept else str(src.parent)}  # a sweep's choice: resolved when run
         out.append(dataclasses.replace(src, algo=FORWARD_METHOD, task=TRANSFER_TASK, overrides=tuple(sorted(sets.items())),
-                                       name=forward_run_name(cost), stage=1))
+                                       name=forward_run_name(cost), stage=1, sweep=(),
+                                       cost_sweep=str(src.summary) if swept else None))
     return out
 
 
@@ -214,7 +226,8 @@ def validate(jobs: list[Job]) -> None:
 
         resolve_device(device)
     for job in jobs:
-        get_method(job.algo).config(job.kind, job.task, dict(job.overrides))
+        for value in job.sweep or (None,):
+            get_method(job.algo).config(job.kind, job.task, dict(job.overrides) | ({SWEEP_KEY: value} if value else {}))
 
 
 # --- running ------------------------------------------------------------------------------------
@@ -232,9 +245,18 @@ def execute(job: Job, force: bool = False) -> JobResult:
     """Run one job in this process through the harness (also what a pool worker or a Ray task runs)."""
     t0 = time.perf_counter()
     try:
-        outcome = run_variants(job.spec(force), [{}])
+        spec = job.spec(force)
+        if job.cost_sweep:  # the forward stage under the cost (and ξ_r) of the run the source's sweep chose
+            chosen, xi = sweep_choice(Path(job.cost_sweep))
+            spec.overrides |= {"cost_run": str(chosen), SWEEP_KEY: xi}
+        if job.sweep:
+            summary, outcome = sweep(spec, SWEEP_KEY, list(job.sweep), "paper")
+            path = summary
+        else:
+            outcome = run_variants(spec, [{}])
+            path = outcome.parents[0]
         status = "done" if outcome.trained else "skipped"
-        return JobResult(job, status, time.perf_counter() - t0, path=str(outcome.parents[0]))
+        return JobResult(job, status, time.perf_counter() - t0, path=str(path))
     except Exception as e:  # noqa: BLE001 - one failed run must not stop the others
         msg = str(e) if isinstance(e, IcrlBenchError) else f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=8)}"
         return JobResult(job, "failed", time.perf_counter() - t0, error=msg)

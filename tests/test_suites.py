@@ -21,8 +21,10 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
                for j in jobs if j.algo == "bc")
     paper = suite_jobs("table3", "paper", out=tmp_path)
     assert all(j.seeds == (1, 2, 3, 4, 5) and "steps" not in dict(j.overrides) for j in paper)
-    assert sorted(dict(j.overrides)["xi_r"] for j in paper if j.task == "mujoco/ant-ls" and j.algo == "icsdice") == \
-        sorted(["1e-2", "1e-3", "1e-4", "1e-5"])
+    # the paper's ξ_r sweep is one job (one batched model) per task, method and fraction
+    swept = [j for j in paper if j.task == "mujoco/ant-ls" and j.algo == "icsdice"]
+    assert [j.sweep for j in swept] == [("1e-2", "1e-3", "1e-4", "1e-5")] and "xi_r" not in dict(swept[0].overrides)
+    assert swept[0].summary.name == f"{swept[0].parent.name}_sweep_xi_r.json"
     # --steps changes the steps and nothing else of the preset's schedule
     longer = suite_jobs("table4", steps=500, out=tmp_path)
     assert all(dict(j.overrides)["steps"] == "500" for j in longer)
@@ -125,3 +127,26 @@ def test_ray_executor_on_a_local_instance(tmp_path, root):
         ray.shutdown()
     assert [r.status for r in results] == ["done"], results[0].error
     assert (tmp_path / "runs/gridworld_setting1/offline-il/seed_1/metrics.json").exists()
+
+
+def test_a_swept_transfer_source_hands_the_forward_stage_the_run_its_sweep_chose(tmp_path, root, monkeypatch):
+    """With the paper preset's ξ_r sweep (here on smoke data, two values): the source trains as one
+    sweep job, and the forward stage reads the cost and ξ_r of the run the paper rule chose."""
+    import dataclasses
+
+    from icrl_bench import suites
+
+    monkeypatch.setattr(suites, "XI_SWEEP", ("1e-2", "1e-4"))
+    monkeypatch.setitem(suites.SUITE_PRESETS, "smoke", dataclasses.replace(SUITE_PRESETS["smoke"], xi_sweep=True))
+    out = tmp_path / "runs"
+    results, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False)
+    assert [(r.job.name or r.job.algo, bool(r.job.sweep), r.status) for r in results] == \
+        [("icsdice", True, "done"), ("forward_icsdice", False, "done"), ("forward_zero", False, "done")]
+    summary = json.loads(results[0].job.summary.read_text())
+    assert len(summary["candidates"]) == 2 and summary["rule"] == "paper"
+    chosen = results[0].job.summary.parent / summary["chosen"]
+    record = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
+    assert record["inputs"]["cost"]["path"] == str(chosen / "seed_1" / "cost.pt")
+    assert record["config"]["xi_r"] == float(summary["candidates"][summary["chosen"]]["value"])
+    again, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False)
+    assert {r.status for r in again} == {"skipped"}
