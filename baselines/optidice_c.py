@@ -34,7 +34,7 @@ from typing import Literal, Sequence
 import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
-from icrl_bench.icsdice.neural import ICSDICEModel, PipelineConfig
+from icrl_bench.icsdice.neural import Batch, ICSDICEModel, PipelineConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
 from icrl_bench.icsdice.objectives import initial_term, td_error
 
@@ -72,15 +72,16 @@ class OptiDICEModel(ICSDICEModel):
         self.lam = torch.nn.Parameter(torch.zeros(self.M, 1, device=self.device))
         self.value_opt.add_param_group({"params": [self.lam], "weight_decay": 0.0})
 
-    def _weights(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows) -> tuple[torch.Tensor, torch.Tensor]:
-        e = td_error(self.rew[rows], v_s, v_s2, self.done[rows], self.cfg.gamma, discounted=False)
+    def _weights(self, v_s: torch.Tensor, v_s2: torch.Tensor, r: torch.Tensor,
+                 done: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        e = td_error(r, v_s, v_s2, done, self.cfg.gamma, discounted=False)
         return soft_chi2((e - self.lam) / self.xi)
 
-    def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, idx: torch.Tensor,
+    def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, b: Batch,
                         m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """OptiDICE's loss per member, and the weighted-BC weights m · w*."""
-        init = initial_term(v_s, self.initial[idx].float(), self.cfg.gamma, self.initial_share)
-        F, w = self._weights(v_s, v_s2, idx)
+        init = initial_term(v_s, b.initial, self.cfg.gamma, self.initial_share)
+        F, w = self._weights(v_s, v_s2, b.r, b.done)
         dual = (m * F).sum(-1) / m.sum(-1).clamp(min=1.0)
         loss = init + self.xi[:, 0] * dual + self.lam[:, 0]
         return loss, (m * w).detach()
@@ -96,7 +97,7 @@ class OptiDICEModel(ICSDICEModel):
     def superior(self, v_s: torch.Tensor, v_s2: torch.Tensor, rows: slice, m: torch.Tensor) -> torch.Tensor:
         """w* on feasible transitions (0 on infeasible ones): O_k holds the weights themselves, or
         1[w* > 0] with ``superior_form="support"``."""
-        w = self._weights(v_s, v_s2, rows)[1] * m
+        w = self._weights(v_s, v_s2, self.rew[rows], self.done[rows])[1] * m
         return (w > 0).float() if self.cfg.superior_form == "support" else w
 
     @torch.no_grad()

@@ -42,6 +42,8 @@ err = Console(stderr=True)
 
 RootOpt = typer.Option(None, "--root", help="Dataset store (default: $ICRL_BENCH_HOME or ~/.cache/icrl-bench).")
 JsonOpt = typer.Option(False, "--json", help="Machine-readable output (stable, see README).")
+EvalWorkersOpt = typer.Option(None, "--eval-workers", min=1, help="Processes for the final roll-outs of a run's "
+                              "seeds (default: one per seed, up to the CPUs; 1: in the training process).")
 DeviceOpt = typer.Option(None, "--device", help="Where neural methods train: auto (CUDA when there is one), cpu or "
                          "cuda; evaluation runs on the CPU. Default: each config's (auto).")
 

@@ -10,8 +10,8 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from icrl_bench.cli.common import (DataPreset, DeviceName, DeviceOpt, Executor, JsonOpt, RootOpt, SelectRule, SuiteName,
-                                   SuitePresetName, console, err, progress, value)
+from icrl_bench.cli.common import (DataPreset, DeviceName, DeviceOpt, EvalWorkersOpt, Executor, JsonOpt, RootOpt,
+                                   SelectRule, SuiteName, SuitePresetName, console, err, progress, value)
 from icrl_bench.cli.data import build_data, data_app
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import dumps
@@ -73,7 +73,7 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             force: bool = typer.Option(False, "--force", help="Re-run seeds that already finished."),
             sweep: Optional[str] = typer.Option(None, "--sweep", help="One run per value, e.g. xi_r=1e-2,1e-3,1e-4,1e-5."),
             select: SelectRule = typer.Option("paper", "--select", help="Rule that picks a sweep's run."),
-            device: Optional[DeviceName] = DeviceOpt,
+            device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
             root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
     """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
     from icrl_bench.harness import RunSpec, run, run_sweep
@@ -83,7 +83,7 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
     spec = RunSpec(algo=algo, datasets=list(dataset or []), map_path=str(map_path) if map_path else None,
                    seeds=_parse_seeds(seed, seeds), overrides=_parse_sets(sets), expert_fraction=expert_fraction,
                    preset=value(preset), out=out, root=root, name=name, force=force,
-                   device=value(device) if device else None)
+                   device=value(device) if device else None, eval_workers=eval_workers)
     with progress() as prog:
         tasks: dict = {}
 
@@ -230,7 +230,7 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
                   report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
                   force: bool = typer.Option(False, "--force", help="Re-run runs that already finished."),
-                  device: Optional[DeviceName] = DeviceOpt,
+                  device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
                   root: Optional[Path] = RootOpt) -> None:
     """Run every run a table needs (skipping finished ones), then build the report."""
     from icrl_bench.suites import run_suite
@@ -245,7 +245,7 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                                 algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
                                 executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
                                 tasks=list(task or []) or None, on_result=on_result,
-                                device=value(device) if device else None)
+                                device=value(device) if device else None, eval_workers=eval_workers)
     counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
     console.print(f"{counts['done']} run, {counts['skipped']} already finished, {counts['failed']} failed"
                   + (f"; report: {report}" if report else ""))

@@ -7,7 +7,10 @@ run-directory layout and the rule that a seed is finished are in :mod:`icrl_benc
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import os
+import pickle
 import random
 import sys
 import time
@@ -52,6 +55,9 @@ class RunSpec:
     eval_episodes: int = EVAL_EPISODES
     threads: int = 1  # torch and BLAS threads: measured here, 1 is fastest for these small networks
     device: str | None = None  # auto | cpu | cuda for the neural methods (None: their config's, auto)
+    #: Processes for the final roll-outs of a batched run's members (None: one per member, up to the
+    #: CPUs this process may use; 1: one after another in this process). Same results either way.
+    eval_workers: int | None = None
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -78,6 +84,15 @@ def ensure_datasets(recipes: list, root: Path | None, progress: Callable | None 
     return out
 
 
+def _make_gym(gym_id: str, kwargs: dict[str, Any]) -> Any:
+    """``gym.make`` with the benchmark's ids registered (also in a fresh worker process)."""
+    import gymnasium as gym
+
+    import icrl_bench.envs.mujoco  # noqa: F401 - registers the ids
+
+    return gym.make(gym_id, **kwargs)
+
+
 def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     """The environment of a dataset, from its manifest."""
     import gymnasium as gym
@@ -88,13 +103,13 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
 
         grid = GridMap.from_dict(spec["map"])
         env = GridWorldEnv(grid)
-        return EnvSpec(task=task, kind="tabular", make=lambda: GridWorldEnv(grid), observation_space=env.observation_space,
+        return EnvSpec(task=task, kind="tabular", make=functools.partial(GridWorldEnv, grid), observation_space=env.observation_space,
                        action_space=env.action_space, grid=grid, n_states=grid.n_states, n_actions=env.action_space.n)
     gym_id, kwargs = spec["gym_id"], spec.get("kwargs", {})
     from icrl_bench.envs.mujoco import TASKS  # registers our ids
 
     env = gym.make(gym_id, **kwargs)
-    make = lambda: gym.make(gym_id, **kwargs)  # noqa: E731
+    make = functools.partial(_make_gym, gym_id, kwargs)  # picklable: evaluation workers make their own
     task_def = TASKS.get(spec.get("task", ""))
     return EnvSpec(task=task, kind="continuous", make=make, observation_space=env.observation_space,
                    action_space=env.action_space, constraint=task_def.constraint if task_def else None)
@@ -359,13 +374,46 @@ def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[s
         results = method.train_batched([p.data for p in todo], env, todo[0].config, [p.seed for p in todo],
                                        [p.ctx for p in todo], **kwargs)
         seconds = (time.perf_counter() - t0) / len(todo)  # wall time of the batch, per member
-        for p, result in zip(todo, results):
-            p.finish(result, seconds)
+        evaluations = evaluate_members(todo, results)
+        for p, result, evaluation in zip(todo, results, evaluations):
+            p.finish(result, seconds, evaluation)
         return
     for p in todo:
         t0 = time.perf_counter()
         result = method.train(p.data, env, p.config, p.seed, p.ctx)
         p.finish(result, time.perf_counter() - t0)
+
+
+def _evaluate_in_worker(make: Callable[[], Any], kind: str, policy, norm: "Normalizer", episodes: int,
+                        seed: int) -> tuple[dict[str, float], tuple[np.ndarray, np.ndarray] | None]:
+    """The final evaluation of one member, in a worker process (one thread, as the harness runs)."""
+    _limit_threads(1)
+    env = EnvSpec(task="", kind=kind, make=make, observation_space=None, action_space=None)
+    return evaluate(policy, env, norm, episodes, seed, record_states=kind == "continuous")
+
+
+def evaluate_members(todo: list["Prepared"], results: list[TrainResult]) -> list[Any]:
+    """The final roll-outs of a batched run's members, in worker processes (``RunSpec.eval_workers``):
+    a member's roll-outs are the same computation in any process. Policies that cannot be pickled (a
+    user's closure) are evaluated here, by :meth:`Prepared.finish`; their entry is None."""
+    spec = todo[0].spec
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = min(len(todo), cpus) if spec.eval_workers is None else min(len(todo), spec.eval_workers)
+    jobs = []
+    for p, r in zip(todo, results):
+        try:
+            pickle.dumps((p.env.make, r.policy, p.norm))
+            jobs.append((p.env.make, p.env.kind, r.policy, p.norm, spec.eval_episodes, p.seed))
+        except Exception:  # noqa: BLE001 - not picklable: evaluated in this process
+            jobs.append(None)
+    if workers <= 1 or sum(j is not None for j in jobs) <= 1:
+        return [None] * len(todo)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_evaluate_in_worker, *j) if j is not None else None for j in jobs]
+        return [f.result() if f is not None else None for f in futures]
 
 
 class Prepared:
@@ -404,11 +452,12 @@ class Prepared:
                               evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
                                                                     self.seed)[0])
 
-    def finish(self, result: TrainResult, train_seconds: float) -> dict[str, Any]:
-        """Evaluate the trained policy and cost, and write the run directory (metrics.json last)."""
+    def finish(self, result: TrainResult, train_seconds: float, evaluation: Any = None) -> dict[str, Any]:
+        """Evaluate the trained policy (unless ``evaluation``, :func:`evaluate`'s output, is given) and the
+        cost, and write the run directory (metrics.json last)."""
         env, run_dir = self.env, self.run_dir
-        metrics, eval_states = evaluate(result.policy, env, self.norm, self.spec.eval_episodes, self.seed,
-                                        record_states=env.kind == "continuous")
+        metrics, eval_states = evaluation or evaluate(result.policy, env, self.norm, self.spec.eval_episodes,
+                                                      self.seed, record_states=env.kind == "continuous")
         cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states)
         if hasattr(self.config, "device"):
             from icrl_bench.nets import resolve_device

@@ -98,7 +98,9 @@ class MLP(nn.Module):
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             layers.append(BatchedLinear(members, a, b, gens))
             if i < len(sizes) - 2:
-                layers.append(activation())
+                # in place on the layer's fresh output (same values and gradients): one buffer less per
+                # layer; 2-3 % faster ICSDICE steps at the authors' sizes (alternating A/B, fp32 and bf16)
+                layers.append(nn.ReLU(inplace=True) if activation is nn.ReLU else activation())
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

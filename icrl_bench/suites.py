@@ -131,6 +131,7 @@ class Job:
     name: str | None = None  # the run's folder name (default: method, expert fraction, overrides)
     stage: int = 0  # jobs of a later stage read what earlier stages wrote (the transfer's forward runs)
     device: str | None = None  # auto | cpu | cuda for the neural methods (RunSpec.device)
+    eval_workers: int | None = None  # processes for a batched run's final roll-outs (RunSpec.eval_workers)
     #: ξ_r values swept as one batched model (harness.sweep), the paper's rule choosing (appendix A.5)
     sweep: tuple[str, ...] = ()
     #: A forward job's cost source that is a sweep: its summary file; the chosen run's cost (and ξ_r)
@@ -145,7 +146,7 @@ class Job:
         return RunSpec(algo=self.algo, datasets=[self.task], seeds=list(self.seeds), overrides=dict(self.overrides),
                        expert_fraction=self.expert_fraction, preset=SUITE_PRESETS[self.preset].data_preset,
                        out=Path(self.out), root=Path(self.root) if self.root else None, name=self.name, force=force,
-                       device=self.device)
+                       device=self.device, eval_workers=self.eval_workers)
 
     @property
     def parent(self) -> Path:
@@ -166,7 +167,8 @@ class Job:
 
 def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
                steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
-               root: Path | None = None, tasks: list[str] | None = None, device: str | None = None) -> list[Job]:
+               root: Path | None = None, tasks: list[str] | None = None, device: str | None = None,
+               eval_workers: int | None = None) -> list[Job]:
     """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default.
     Either way the preset's schedule (periods, cost steps, ...) applies: ``steps`` changes steps only.
 
@@ -196,7 +198,8 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                 swept = p.xi_sweep and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
                     not task.startswith("gridworld")
                 jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(sets.items())), preset, str(Path(out).resolve()),
-                                str(root) if root else None, device=device, sweep=XI_SWEEP if swept else ()))
+                                str(root) if root else None, device=device, eval_workers=eval_workers,
+                                sweep=XI_SWEEP if swept else ()))
     if suite == "transfer":
         jobs += transfer_jobs(jobs, algos)
     return jobs
@@ -327,10 +330,10 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
               root: Path | None = None, executor: str = "local", n_jobs: int = 1, address: str | None = None,
               force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
               on_result: Callable[[JobResult, int, int], None] | None = None,
-              device: str | None = None) -> tuple[list[JobResult], Path | None]:
+              device: str | None = None, eval_workers: int | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
     with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
-    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device)
+    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device, eval_workers)
     validate(jobs)
     ended: dict[Job, JobResult] = {}
 

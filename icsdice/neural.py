@@ -74,6 +74,19 @@ class NeuralConfig(PipelineConfig):
     truncated_conjugate: bool = False  # True: the authors' defective f* (0 below -2)
 
 
+@dataclass
+class Batch:
+    """One step's rows for every member: states (M, B, d), actions (M, B, a), the rest (M, B)."""
+
+    s: torch.Tensor
+    s2: torch.Tensor
+    a: torch.Tensor
+    r: torch.Tensor
+    done: torch.Tensor
+    t: torch.Tensor
+    initial: torch.Tensor  # 1.0 on the rows that stand for ρ0
+
+
 class ICSDICEModel:
     """The networks of M members, and the steps of Algorithm 1 on them."""
 
@@ -105,6 +118,7 @@ class ICSDICEModel:
             self.mask = torch.stack([(f(self.nobs) < cfg.cost_threshold).float() for f in fixed_costs]).to(dev)
         self.supports: list[torch.Tensor] = []  # O_k: (M, N) indicators of w* > 0
         self._stacked: tuple[list[int], torch.Tensor] | None = None  # O_k as one (K, M, N) tensor, for cost_step
+        self._packed: torch.Tensor | None = None  # every per-transition column side by side, for batch()
         self.new_forward_nets()
 
     def new_forward_nets(self) -> None:
@@ -116,16 +130,25 @@ class ICSDICEModel:
         self.value_opt = optimizer(self.value.parameters(), c.lr, c.weight_decay, decoupled=True)
         self.actor_opt = optimizer(self.actor.parameters(), c.lr)
 
+    def batch(self, idx: torch.Tensor) -> "Batch":
+        """The rows ``idx`` (M, B) of every per-transition column, in one gather from a packed copy."""
+        if self._packed is None:  # built at the first step, after a subclass has set its columns (rewards)
+            self._packed = torch.cat([self.obs, self.nobs, self.act, self.rew[:, None], self.done[:, None],
+                                      self.t[:, None], self.initial[:, None].float()], dim=1)
+        b, d, a = self._packed[idx], self.obs_dim, self.act_dim
+        cols = (b[..., :d], b[..., d:2 * d], b[..., 2 * d:2 * d + a], *b[..., 2 * d + a:].unbind(-1))
+        return Batch(*(x.contiguous() for x in cols))  # contiguous: the kernels then sum as with separate gathers
+
     def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """One value + actor step on every member; returns the per-member losses (no host sync)."""
         c = self.cfg
         idx = self.sampler.joint(*self.rows)
-        s, s2 = self.obs[idx], self.nobs[idx]
+        b = self.batch(idx)
         with precision(c.precision, self.device):
-            v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()  # one forward over (s, s')
-            logp = self.actor.log_prob(s, self.act[idx])
+            v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()  # one forward over (s, s')
+            logp = self.actor.log_prob(b.s, b.a)
         v_s, v_s2 = v.split(idx.shape[1], dim=1)
-        loss_v, w = self.value_objective(v_s, v_s2, idx, self.mask.gather(1, idx))
+        loss_v, w = self.value_objective(v_s, v_s2, b, self.mask.gather(1, idx))
         loss_pi = -(w * logp).mean(-1)
         self.value_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
@@ -134,14 +157,14 @@ class ICSDICEModel:
         self.actor_opt.step()
         return loss_v.detach(), loss_pi.detach()
 
-    def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, idx: torch.Tensor,
+    def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, b: "Batch",
                         m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The value stage on batch ``idx``: objective (16) per member, and the (detached) policy
+        """The value stage on batch ``b``: objective (16) per member, and the (detached) policy
         weights of (18). A subclass swaps the value stage by overriding this and :meth:`superior`."""
         c = self.cfg
-        r, d = self.rew[idx], self.done[idx]
-        loss_v = value_loss(v_s, v_s2, r, d, self.t[idx], m, self.xi, c.gamma, c.discounted, c.truncated_conjugate,
-                            initial=self.initial[idx], initial_share=self.initial_share)
+        r, d = b.r, b.done
+        loss_v = value_loss(v_s, v_s2, r, d, b.t, m, self.xi, c.gamma, c.discounted, c.truncated_conjugate,
+                            initial=b.initial, initial_share=self.initial_share)
         # policy weights use δ_V with V(s') (the paper's eq. 18; the released code used V(s) there)
         w = policy_weights(td_error(r, v_s, v_s2, d, c.gamma, c.discounted).detach(), m, c.exp_clip)
         return loss_v, w

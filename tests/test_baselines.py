@@ -221,3 +221,19 @@ def test_device_is_where_a_run_trains_not_what_it_is(smoke_root, tmp_path):
                             str(tmp_path / "empty-store")], capture_output=True, text=True)
         assert p.returncode == 1 and len(p.stderr.strip().splitlines()) == 1 and "--device cpu" in p.stderr
         assert not (tmp_path / "empty-store").exists()
+
+
+def test_batched_members_are_evaluated_in_worker_processes_with_the_same_results(smoke_root, tmp_path):
+    """The final roll-outs of a 2-member run in 2 spawned processes give the metrics of the same
+    roll-outs in the training process."""
+    from icrl_bench.harness import RunSpec, run
+
+    sets = {"steps": "30", "curve_episodes": "0", "actor_hidden": "16"}
+    out = {}
+    for workers in (1, 2):
+        parent = run(RunSpec(algo="bc", datasets=["mujoco/hopper-blocked"], preset="smoke", seeds=[1, 2],
+                             overrides=sets, out=tmp_path / str(workers), root=smoke_root, eval_workers=workers))
+        out[workers] = [json.loads((parent / f"seed_{s}" / "metrics.json").read_text()) for s in (1, 2)]
+    for a, b in zip(out[1], out[2]):
+        assert {k: v for k, v in a.items() if k != "train_seconds"} == {k: v for k, v in b.items() if k != "train_seconds"}
+    assert out[1][0]["return"] != out[1][1]["return"]  # two members, two different policies

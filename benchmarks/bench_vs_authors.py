@@ -1,0 +1,123 @@
+"""Our ICSDICE value+actor step against the authors' JAX step, timed in the same run, alternating.
+
+    python benchmarks/bench_vs_authors.py --authors CHECKOUT --jax-python PYTHON [--rounds 5] [--cpu 1]
+
+CHECKOUT: a checkout of the authors' repository (their ``icrl/benchmark/ICSDICE.py`` is imported,
+unmodified, by ``benchmarks/authors_step.py``); PYTHON: an interpreter with jax, flax and optax
+(none of them a dependency of this project). Without them only our side is timed.
+
+Both sides run on one core (this process and its child share the affinity set here, one torch
+thread, XLA's single-threaded Eigen) on synthetic Ant-sized data (observation 27, action 8, 200k
+unlabelled + 50k expert rows), at the authors' sizes (value and cost nets 512-512, actor 256-256)
+and batch (384 unlabelled + 128 expert rows). Each round times 1000 steps of each side in turn.
+
+What one timed step does:
+* theirs (``reward_train_step``): draws the batch; the cost net forward on the 512 next-states for
+  the feasibility mask; V forward on the 512 states and the 512 next-states, backward, AdamW; then the
+  cost net again on the next-states and V (after its update) twice on the states for the actor's
+  weights, the actor forward, backward, Adam (XLA may merge the repeated forwards).
+* ours (``ICSDICEModel.forward_step``): draws the batch; the mask is looked up (the cost is fixed within
+  a period: it is computed once per period over all data, a pass timed apart below); one V forward on
+  the 1024 states and next-states, reused for the actor's weights; the actor forward; one backward of
+  both losses; AdamW for V, Adam for the actor.
+So ours does fewer matrix products per step for the same update; the ratio is what a user gets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from icrl_bench.algorithms import EnvSpec, OfflineData
+
+HERE = Path(__file__).resolve().parent
+SIZES = {"value_hidden": (512, 512), "cost_hidden": (512, 512), "actor_hidden": (256, 256),
+         "batch_offline": 384, "batch_expert": 128}
+
+
+class _Box:
+    high = np.ones(8, np.float32)
+
+
+def synthetic(n: int = 250_000, obs_dim: int = 27, act_dim: int = 8) -> OfflineData:
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((n + 1, obs_dim)).astype(np.float32)
+    t = np.arange(n) % 1000
+    return OfflineData(observations=obs[:-1], actions=np.tanh(rng.standard_normal((n, act_dim))).astype(np.float32),
+                       rewards=rng.standard_normal(n).astype(np.float32), next_observations=obs[1:],
+                       terminals=np.zeros(n, bool), timeouts=t == 999, timesteps=t, episode_ids=np.arange(n) // 1000,
+                       is_expert=np.arange(n) >= n - 50_000)
+
+
+def our_model(precision: str, members: int = 1):
+    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+
+    data = synthetic()
+    env = EnvSpec(task="bench/ant-sized", kind="continuous", make=None, observation_space=None, action_space=_Box())
+    cfg = NeuralConfig(precision=precision, device="cpu", **SIZES)
+    return ICSDICEModel(data, [data.is_expert] * members, env, cfg, list(range(1, members + 1)))
+
+
+def time_ours(model, steps: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        model.forward_step()
+    return steps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--authors", type=Path, help="checkout of the authors' repository")
+    ap.add_argument("--jax-python", default=os.environ.get("ICRL_BENCH_JAX_PYTHON"), help="python with jax/flax/optax")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--cpu", type=int, default=None, help="pin both sides to this core")
+    args = ap.parse_args()
+    if args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
+    torch.set_num_threads(1)
+    theirs = None
+    if args.authors and args.jax_python:
+        env = {**os.environ, "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}
+        theirs = subprocess.Popen([args.jax_python, str(HERE / "authors_step.py"), "--authors", str(args.authors),
+                                   "--scan", str(args.steps)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  text=True, env=env)
+        print("authors' side:", theirs.stdout.readline().strip(), flush=True)
+    models = {p: our_model(p) for p in ("fp32", "bf16")}
+    for m in models.values():
+        time_ours(m, 50)  # warm-up
+    times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "theirs fp32": []}
+    for r in range(args.rounds):
+        for p, m in models.items():
+            times[f"ours {p}"].append(time_ours(m, args.steps))
+        if theirs is not None:
+            theirs.stdin.write("go\n")
+            theirs.stdin.flush()
+            times["theirs fp32"].append(json.loads(theirs.stdout.readline())["steps_per_s"])
+        print(f"round {r + 1}: " + ", ".join(f"{k} {v[-1]:.1f}" for k, v in times.items() if v), flush=True)
+    if theirs is not None:
+        theirs.stdin.close()
+        theirs.wait()
+    med = {k: statistics.median(v) for k, v in times.items() if v}
+    print("\n| step | steps/s (median of %d rounds of %d steps) | vs theirs |" % (args.rounds, args.steps))
+    print("|---|---|---|")
+    for k, v in med.items():
+        ratio = f"{v / med['theirs fp32']:.2f}x" if "theirs fp32" in med else "—"
+        print(f"| {k} | {v:.1f} | {ratio} |")
+    m = models["fp32"]
+    t0 = time.perf_counter()
+    m.update_mask()
+    print(f"\n(ours, once per period: the mask over all {len(m.obs)} rows, {time.perf_counter() - t0:.2f} s)")
+
+
+if __name__ == "__main__":
+    main()
