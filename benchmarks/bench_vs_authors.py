@@ -108,10 +108,14 @@ def main() -> None:
         theirs.stdin.close()
         theirs.wait()
     med = {k: statistics.median(v) for k, v in times.items() if v}
-    print("\n| step | steps/s (median of %d rounds of %d steps) | vs theirs |" % (args.rounds, args.steps))
+    print("\n| step | steps/s (median of %d rounds of %d steps) | vs theirs: median of the rounds' ratios (range) |"
+          % (args.rounds, args.steps))
     print("|---|---|---|")
     for k, v in med.items():
-        ratio = f"{v / med['theirs fp32']:.2f}x" if "theirs fp32" in med else "—"
+        ratio = "—"
+        if times["theirs fp32"]:
+            r = [a / b for a, b in zip(times[k], times["theirs fp32"])]
+            ratio = f"{statistics.median(r):.2f}x ({min(r):.2f}-{max(r):.2f})"
         print(f"| {k} | {v:.1f} | {ratio} |")
     m = models["fp32"]
     t0 = time.perf_counter()
