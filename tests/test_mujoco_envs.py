@@ -242,3 +242,17 @@ def test_mujoco_writes_no_log_file_and_no_deprecation_noise(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert "settotalmass" not in p.stdout + p.stderr and not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_ant_ls_reset_transient_breaks_the_limit_whatever_the_policy():
+    """The Ant drops onto its legs after a reset, and its torso x-velocity passes 0.5 in the first
+    steps of many episodes even under zero torque: Ant(LS)'s per-trajectory violation rate has a floor
+    that no policy removes (10 of these 20 episodes; 26 of 50 with seeds 1304-1353), so its expert check bounds the
+    share of violating steps (docs/mujoco-data.md)."""
+    env = make_env("ant-ls")
+    violating = 0
+    for i in range(20):
+        env.reset(seed=1304 + i)
+        hits = [env.step(np.zeros(8, np.float32))[4]["cost"] for _ in range(30)]
+        violating += any(hits)
+    assert 4 <= violating <= 18, violating
