@@ -316,3 +316,29 @@ def test_the_support_figure_draws_each_methods_support_per_period(tmp_path):
     unl, exp = ax.lines[:2]
     assert unl.get_xdata().tolist() == [1, 2] and unl.get_ydata().tolist() == [0.95, 0.2]
     assert exp.get_ydata().tolist() == [0.8, 0.5] and unl.get_label() == "ICSDICE"
+
+
+def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, root):
+    """From the coverage in the manifests of the datasets the runs trained on: the smoke SAC data holds
+    nothing superior (its 300-step SAC never beats the expert); a dataset not in the store (or with
+    other data under its id) is 'unknown'; expert sets have no coverage and no row."""
+    from icrl_bench.registry.api import build_dataset
+
+    for kind in ("expert", "sac"):
+        build_dataset(f"mujoco/hopper-blocked/{kind}-smoke-v1", root=root)
+    from icrl_bench.registry.store import Store
+
+    store = Store(root)
+    sac, expert = "mujoco/hopper-blocked/sac-smoke-v1", "mujoco/hopper-blocked/expert-smoke-v1"
+    out = tmp_path / "runs"
+    parent = make_run(out, "mujoco/hopper-blocked", "icsdice", {"violation_rate": [0.0]}, datasets=[sac, expert])
+    cfg = parent / "seed_1" / "config.json"
+    record = json.loads(cfg.read_text())
+    record["datasets"] = [{"id": i, "sha256": store.manifest(i)["sha256"]} for i in (sac, expert)]
+    cfg.write_text(json.dumps(record))
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0]}, datasets=["mujoco/ant-ls/sac-quick-v2"])
+    build_report(out, tmp_path / "rep", root=root, reps=50)
+    rows = list(csv.DictReader(open(tmp_path / "rep" / "tables" / "coverage.csv")))
+    assert [(r["dataset"], r["superior_behaviour"]) for r in rows] == [(sac, "no"), ("mujoco/ant-ls/sac-quick-v2", "unknown")]
+    assert int(rows[0]["superior"]) == 0 and int(rows[0]["units"]) > 0
+    assert "Data coverage" in (tmp_path / "rep" / "report.md").read_text()

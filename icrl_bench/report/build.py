@@ -10,6 +10,7 @@ expert fractions; layout in :mod:`icrl_bench.runs`) and writes into ``OUT``::
     tables/table4.{md,csv}         AUC (and IoU in grid worlds) of the learned cost
     tables/transfer.{md,csv}       the transfer experiment, when its forward runs are there
     tables/aggregate.{md,csv}      IQM / mean with stratified-bootstrap CIs, P(method > ICSDICE)
+    tables/coverage.{md,csv}       whether each MuJoCo dataset holds superior behaviour (its manifest's coverage)
     figures/*.png                  ROC (Fig. 5), learning curves (Fig. 7), cost vs its feature
                                    (Fig. 8), grid maps (Figs. 2-3), transfer (Fig. 4), intervals
 
@@ -97,6 +98,9 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
         tables.append(tt)
     agg = T.aggregate_table(chosen, root=root, reps=reps)
     tables.append(agg)
+    cov = T.coverage_table(runs, root)
+    if cov is not None:
+        tables.insert(0, cov)
     for t in tables:
         t.write(tables_dir)
 
