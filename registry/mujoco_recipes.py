@@ -118,7 +118,10 @@ _QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 5
 #: (~110k) near 1800, above the expert while running backward into the obstacle. Walker's SAC learns
 #: faster (its best 20k-step episodes already beat the expert's 564): 100k steps. Built (v2): 73 of 150 and
 #: 110 of 266 window episodes superior (docs/mujoco-data.md).
-_QUICK_SAC_STEPS = {"halfcheetah-obstacle": (150_000, 75_000), "walker-ls": (100_000, 50_000)}
+#: v2 of Hopper(Blocked) and Ant(LS) likewise: their 20k windows held 1 or 2 episodes above half the
+#: expert's return (Hopper's SAC 288 on average against the expert's 997, Ant(LS)'s 20).
+_QUICK_SAC_STEPS = {"halfcheetah-obstacle": (150_000, 75_000), "walker-ls": (100_000, 50_000),
+                    "hopper-blocked": (100_000, 50_000), "ant-ls": (150_000, 75_000)}
 
 
 def _quick_note(task: str) -> str:
@@ -155,7 +158,8 @@ PRESETS: dict[str, Preset] = {
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
         sac_steps=_QUICK_SAC_STEPS,
         **_ant_overrides(_ANT_SLOW, _ANT_SLOW),
-        versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 2},
+        versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 2,
+                  "hopper-blocked": 2, "ant-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
