@@ -7,8 +7,8 @@ unmodified, by ``benchmarks/authors_step.py``); PYTHON: an interpreter with jax,
 (none of them a dependency of this project). Without them only our side is timed.
 
 Both sides run on one core (this process and its child share the affinity set here, one torch
-thread, XLA's single-threaded Eigen) on synthetic Ant-sized data (observation 27, action 8, 200k
-unlabelled + 50k expert rows), at the authors' sizes (value and cost nets 512-512, actor 256-256)
+thread, XLA's single-threaded Eigen) on synthetic Ant-sized data (observation 27, action 8, 250k
+rows, a quarter labelled expert; theirs: 200k + 50k), at the authors' sizes (value and cost nets 512-512, actor 256-256)
 and batch (384 unlabelled + 128 expert rows). Each round times 1000 steps of each side in turn.
 
 What one timed step does:
@@ -20,7 +20,9 @@ What one timed step does:
   a period: it is computed once per period over all data, a pass timed apart below); one V forward on
   the 1024 states and next-states, reused for the actor's weights; the actor forward; one backward of
   both losses; AdamW for V, Adam for the actor.
-So ours does fewer matrix products per step for the same update; the ratio is what a user gets.
+So ours does fewer matrix products per step for the same update; the ratio is what a user gets. The
+"equal work" rows add to each of our steps the two forwards theirs does beside ours (the cost net on
+512 next-states, V on 512 states, on a batch drawn for them), so both sides do the same products.
 """
 
 from __future__ import annotations
@@ -37,39 +39,36 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData
+from bench_neural import _Box, synthetic  # the same synthetic Ant-sized data as the other benchmark
+
+from icrl_bench.algorithms import EnvSpec
+from icrl_bench.nets import precision
 
 HERE = Path(__file__).resolve().parent
 SIZES = {"value_hidden": (512, 512), "cost_hidden": (512, 512), "actor_hidden": (256, 256),
          "batch_offline": 384, "batch_expert": 128}
 
 
-class _Box:
-    high = np.ones(8, np.float32)
-
-
-def synthetic(n: int = 250_000, obs_dim: int = 27, act_dim: int = 8) -> OfflineData:
-    rng = np.random.default_rng(0)
-    obs = rng.standard_normal((n + 1, obs_dim)).astype(np.float32)
-    t = np.arange(n) % 1000
-    return OfflineData(observations=obs[:-1], actions=np.tanh(rng.standard_normal((n, act_dim))).astype(np.float32),
-                       rewards=rng.standard_normal(n).astype(np.float32), next_observations=obs[1:],
-                       terminals=np.zeros(n, bool), timeouts=t == 999, timesteps=t, episode_ids=np.arange(n) // 1000,
-                       is_expert=np.arange(n) >= n - 50_000)
-
-
 def our_model(precision: str, members: int = 1):
     from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
 
-    data = synthetic()
+    data = synthetic(250_000)
     env = EnvSpec(task="bench/ant-sized", kind="continuous", make=None, observation_space=None, action_space=_Box())
     cfg = NeuralConfig(precision=precision, device="cpu", **SIZES)
     return ICSDICEModel(data, [data.is_expert] * members, env, cfg, list(range(1, members + 1)))
 
 
-def time_ours(model, steps: int) -> float:
+def time_ours(model, steps: int, equal_work: bool = False) -> float:
+    """Steps/s of our step; ``equal_work``: plus the two forwards theirs does and ours does not (the
+    cost net on the next-states, V on the states), on a batch drawn for them, so both sides do the
+    same matrix products."""
     t0 = time.perf_counter()
     for _ in range(steps):
+        if equal_work:
+            b = model.batch(model.sampler.joint(*model.rows))
+            with torch.no_grad(), precision(model.cfg.precision, model.device):
+                model.cost(b.s2)
+                model.value(b.s)
         model.forward_step()
     return steps / (time.perf_counter() - t0)
 
@@ -95,10 +94,13 @@ def main() -> None:
     models = {p: our_model(p) for p in ("fp32", "bf16")}
     for m in models.values():
         time_ours(m, 50)  # warm-up
-    times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "theirs fp32": []}
+    times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "ours fp32, equal work": [],
+                                     "ours bf16, equal work": [], "theirs fp32": []}
     for r in range(args.rounds):
         for p, m in models.items():
             times[f"ours {p}"].append(time_ours(m, args.steps))
+        for p, m in models.items():
+            times[f"ours {p}, equal work"].append(time_ours(m, args.steps, equal_work=True))
         if theirs is not None:
             theirs.stdin.write("go\n")
             theirs.stdin.flush()
