@@ -282,8 +282,8 @@ def test_recipe_configs_are_plain_json():
         "task": "ant-ls", "gym_id": "icrl_bench/AntLS-v0", "preset": "quick", "max_episode_steps": 1000,
         "cost": "torso x-velocity (obs[13]) > 0.5",
         "sac": {"batch_size": 256, "cost_penalty": 1.0, "gamma": 0.99, "gradient_steps": 1, "learning_rate": 0.0003,
-                "learning_starts": 1000, "net_arch": [128, 128], "tau": 0.005, "total_steps": 20000,
-                "train_freq": 1, "window_start": 10000},
+                "learning_starts": 1000, "net_arch": [128, 128], "tau": 0.005, "total_steps": 150000,
+                "train_freq": 1, "window_start": 75000},
         "ppo": {"batch_size": 256, "clip_range": 0.2, "ent_coef": 0.0, "gae_lambda": 0.95, "gamma": 0.99,
                 "learning_rate": 0.0003, "log_std_init": -1.0, "n_envs": 4, "n_epochs": 10, "n_steps": 512,
                 "net_arch": [64, 64], "normalize_reward": True, "total_steps": 500000},
@@ -291,9 +291,9 @@ def test_recipe_configs_are_plain_json():
                        "warmup_steps": 100000},
         "expert_trajectories": 50, "expert_deterministic": True, "random_episodes": 10,
         "check": {"min_return": 500.0, "max_violation_rate": None, "max_cost_rate": 0.01},
-        "preset_note": "reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 500k steps",
+        "preset_note": "reduced sizes: SAC 150k steps (window 75k-150k), 128-unit SAC nets, PPO-Lagrangian 500k steps",
     }
-    assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v1"] == task_config("ant-ls", "quick")
+    assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v2"] == task_config("ant-ls", "quick")
 
 
 def test_manifests_name_each_observation_index_and_the_stored_dtypes(smoke_root):
