@@ -224,10 +224,12 @@ def transfer_jobs(source_jobs: list[Job], algos: list[str] | None = None) -> lis
 
 def validate(jobs: list[Job]) -> None:
     """Fail before running anything: every method registered, every override known to it, the device there."""
-    for device in {j.device for j in jobs} - {None}:
+    devices = {j.device for j in jobs} - {None}
+    if devices:
         from icrl_bench.nets import resolve_device
 
-        resolve_device(device)
+        for device in devices:
+            resolve_device(device)
     for job in jobs:
         for value in job.sweep or (None,):
             get_method(job.algo).config(job.kind, job.task, dict(job.overrides) | ({SWEEP_KEY: value} if value else {}))

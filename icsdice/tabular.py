@@ -49,6 +49,17 @@ class TabularConfig:
     tolerance: float = 1e-10  # stop when every component of the gradient is below this
 
 
+def _td_terms(v: np.ndarray, r: np.ndarray, done: np.ndarray, t: np.ndarray, s: np.ndarray, s2: np.ndarray,
+              mask: np.ndarray, cfg: TabularConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """What objective (16)'s value, gradient and Hessian share: per-sample γ^t weights, the bootstrap
+    factor γ', δ_V and the normaliser (Σ m + Σ m·done, or Σ m without discount; at least 1)."""
+    g = cfg.gamma ** t if cfg.discounted else np.ones_like(t)
+    boot = cfg.gamma * (np.ones_like(done) if cfg.discounted else 1.0 - done)
+    delta = r + boot * v[s2] - v[s]
+    z = max((mask.sum() + (mask * done).sum()) if cfg.discounted else mask.sum(), 1.0)
+    return g, boot, delta, z
+
+
 def value_hessian(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarray, done: np.ndarray, t: np.ndarray,
                   mask: np.ndarray, cfg: TabularConfig) -> np.ndarray:
     """Exact Hessian of objective (16) in V (piecewise constant: f*'' = 1/2 where y > −2, else 0).
@@ -57,11 +68,8 @@ def value_hessian(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarray, d
     weight; the absorbing term adds c'_i (γ−1)²/ξ · f*'' at (s', s'). tests/ checks it against
     torch.func.hessian of :func:`value_loss`.
     """
-    g = cfg.gamma ** t if cfg.discounted else np.ones_like(t)
-    boot = cfg.gamma * (np.ones_like(done) if cfg.discounted else 1.0 - done)
-    delta = r + boot * v[s2] - v[s]
-    z = (mask.sum() + (mask * done).sum()) if cfg.discounted else mask.sum()
-    c = mask * g * 0.5 * (delta / cfg.xi_r > -2.0) / (cfg.xi_r * max(z, 1.0))
+    g, boot, delta, z = _td_terms(v, r, done, t, s, s2, mask, cfg)
+    c = mask * g * 0.5 * (delta / cfg.xi_r > -2.0) / (cfg.xi_r * z)
     n = len(v)
     h = np.zeros((n, n))
     np.add.at(h, (s, s), c)
@@ -71,7 +79,7 @@ def value_hessian(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarray, d
     if cfg.discounted:
         y_abs = (cfg.gamma - 1.0) * v[s2] / cfg.xi_r
         ca = mask * done * g * cfg.gamma / (1.0 - cfg.gamma) * 0.5 * (y_abs > -2.0) * (cfg.gamma - 1.0) ** 2
-        np.add.at(h, (s2, s2), ca / (cfg.xi_r * max(z, 1.0)))
+        np.add.at(h, (s2, s2), ca / (cfg.xi_r * z))
     return h
 
 
@@ -81,10 +89,7 @@ def value_and_gradient(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarr
     per solve, ~10x faster than autograd of :func:`value_loss` on these sizes (tests/ checks both
     against :func:`value_loss` and its autograd)."""
     xi, gamma = cfg.xi_r, cfg.gamma
-    g = gamma ** t if cfg.discounted else np.ones_like(t)
-    boot = gamma * (np.ones_like(done) if cfg.discounted else 1.0 - done)
-    delta = r + boot * v[s2] - v[s]
-    z = max((mask.sum() + (mask * done).sum()) if cfg.discounted else mask.sum(), 1.0)
+    g, boot, delta, z = _td_terms(v, r, done, t, s, s2, mask, cfg)
     low = 0.0 if cfg.truncated_conjugate else -1.0
 
     def conj(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # f*(y) and f*'(y)
