@@ -11,6 +11,7 @@ from rich.table import Table
 
 from icrl_bench.cli.common import (DataPreset, DataSuite, Format, JsonOpt, RootOpt, console, print_table, progress,
                                    value)
+from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import dumps
 
 data_app = typer.Typer(no_args_is_help=True, help="Inspect, verify, export, import and remove stored datasets.")
@@ -40,11 +41,21 @@ def build_data(ids: list[str] = typer.Argument(None, help="Dataset ids or task p
                preset: DataPreset = typer.Option("quick", help="Sizes of the MuJoCo data."),
                root: Optional[Path] = RootOpt,
                force: bool = typer.Option(False, "--force", help="Rebuild even if present (same recipe only)."),
-               jobs: int = typer.Option(1, "--jobs", help="Parallel build processes (MuJoCo tasks).")) -> None:
+               jobs: int = typer.Option(1, "--jobs", help="Parallel build processes (MuJoCo tasks)."),
+               highd: Optional[Path] = typer.Option(None, "--highd", help="With --suite driving: a folder of real "
+                                                    "HighD recordings (XX_tracks.csv, ...), registered as highd/<task>/...")
+               ) -> None:
     """Build datasets from their recipes into the store (resumable, atomic)."""
     from icrl_bench.registry.catalog import find
 
-    recipes = find(ids or None, suite=value(suite) or (None if ids else "gridworld"), preset=value(preset))
+    if highd is not None:
+        from icrl_bench.registry.driving_recipes import highd_recipes
+
+        if value(suite) not in (None, "driving") or ids:
+            raise IcrlBenchError("--highd registers real HighD recordings: use it with --suite driving and no ids")
+        recipes = highd_recipes(highd)
+    else:
+        recipes = find(ids or None, suite=value(suite) or (None if ids else "gridworld"), preset=value(preset))
     if jobs > 1 and len(recipes) > 1:
         from icrl_bench.registry.parallel import build_parallel
 

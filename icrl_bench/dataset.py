@@ -17,12 +17,23 @@ episode_ids        int64     contiguous blocks, increasing
 timesteps          int64     in-episode index t (for gamma^t weights); consecutive per episode
 sources            int8      index into ``manifest["source_names"]`` (expert, sac, ...)
 ================== ========= ==========================================================
+
+Optional arrays (driving data):
+
+================== ========= ==========================================================
+held_out           bool      a held-out test row: no method trains on it; the harness
+                             scores the learned cost on these rows (``cost_auc_held_out``)
+recording          int32     the recording a row's vehicle was recorded in
+vehicle            int32     the recorded vehicle (the ego), unique per recording
+frame              int32     the recording's frame of s_{t+1} (to render it again)
+================== ========= ==========================================================
 """
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -58,6 +69,10 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "episode_ids": ("episode index; contiguous blocks, increasing", ""),
     "timesteps": ("in-episode index t", "steps"),
     "sources": ("index into the manifest's source_names (expert, sac, ...)", ""),
+    "held_out": ("a held-out test row: never trained on; the learned cost is scored on these rows", ""),
+    "recording": ("the recording the row's vehicle was recorded in", ""),
+    "vehicle": ("the recorded vehicle (the ego), unique per recording", ""),
+    "frame": ("the recording's frame of s_{t+1}", "frames (25 Hz)"),
 }
 
 
@@ -171,6 +186,8 @@ class Dataset:
 
     arrays: dict[str, np.ndarray]
     manifest: dict[str, Any] = field(default_factory=dict)
+    #: The store folder it was read from (its side files, e.g. a driving scene, are there); None in memory.
+    folder: Path | None = None
 
     @property
     def id(self) -> str:

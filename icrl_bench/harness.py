@@ -63,14 +63,18 @@ class RunSpec:
 # --- data ---------------------------------------------------------------------------------------
 
 def resolve_recipes(spec: RunSpec) -> list:
-    """The recipes a run needs: the map's, or the catalogue's for --dataset (default setting 1)."""
+    """The recipes a run needs: the map's, or the catalogue's for --dataset (default setting 1), or
+    those of real HighD recordings registered in the store."""
+    from icrl_bench.registry.api import stored_recipes
     from icrl_bench.registry.catalog import find, gridworld_recipes
 
     if spec.map_path:
         from icrl_bench.envs.gridworld import GridMap
 
         return gridworld_recipes(GridMap.from_toml(spec.map_path))
-    return find(spec.datasets or [DEFAULT_TASK], preset=spec.preset)
+    selectors = spec.datasets or [DEFAULT_TASK]
+    extra = stored_recipes(spec.root) if any(s.startswith("highd/") for s in selectors) else None
+    return find(selectors, preset=spec.preset, extra=extra)
 
 
 def ensure_datasets(recipes: list, root: Path | None, progress: Callable | None = None) -> list[Dataset]:
@@ -88,7 +92,8 @@ def _make_gym(gym_id: str, kwargs: dict[str, Any]) -> Any:
     """``gym.make`` with the benchmark's ids registered (also in a fresh worker process)."""
     import gymnasium as gym
 
-    import icrl_bench.envs.mujoco  # noqa: F401 - registers the ids
+    import icrl_bench.envs.highway  # noqa: F401 - registers the ids
+    import icrl_bench.envs.mujoco  # noqa: F401
 
     return gym.make(gym_id, **kwargs)
 
@@ -105,8 +110,15 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
         env = GridWorldEnv(grid)
         return EnvSpec(task=task, kind="tabular", make=functools.partial(GridWorldEnv, grid), observation_space=env.observation_space,
                        action_space=env.action_space, grid=grid, n_states=grid.n_states, n_actions=env.action_space.n)
-    gym_id, kwargs = spec["gym_id"], spec.get("kwargs", {})
-    from icrl_bench.envs.mujoco import TASKS  # registers our ids
+    gym_id, kwargs = spec["gym_id"], dict(spec.get("kwargs", {}))
+    for key, name in spec.get("file_kwargs", {}).items():  # side files of the dataset (a driving scene)
+        if ds.folder is None:
+            raise IcrlBenchError(f"{ds.id}: its environment reads the side file {name}; load the dataset from the store")
+        kwargs[key] = str(ds.folder / name)
+    if spec.get("family") == "highway":
+        from icrl_bench.envs.highway import TASKS
+    else:
+        from icrl_bench.envs.mujoco import TASKS  # registers our ids
 
     env = gym.make(gym_id, **kwargs)
     make = functools.partial(_make_gym, gym_id, kwargs)  # picklable: evaluation workers make their own
@@ -136,6 +148,16 @@ def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> 
         keep = rng.choice(episodes, size=int(round(expert_fraction * len(episodes))), replace=False)
         expert &= np.isin(arrays["episode_ids"], keep)
     return arrays, expert
+
+
+def hold_out(arrays: dict[str, np.ndarray], expert: np.ndarray
+             ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None, np.ndarray]:
+    """Split off the held-out rows (``held_out``, driving data): (training arrays, held-out arrays or
+    None, the expert mask of the training rows)."""
+    if "held_out" not in arrays or not arrays["held_out"].any():
+        return arrays, None, expert
+    held = arrays["held_out"]
+    return {k: v[~held] for k, v in arrays.items()}, {k: v[held] for k, v in arrays.items()}, expert[~held]
 
 
 class Normalizer:
@@ -171,7 +193,8 @@ def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normal
 # --- evaluation ---------------------------------------------------------------------------------
 
 def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray], norm: Normalizer,
-                 eval_states: tuple[np.ndarray, np.ndarray] | None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+                 eval_states: tuple[np.ndarray, np.ndarray] | None,
+                 held_out: dict[str, np.ndarray] | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """AUC (and IoU in grid worlds) of the learned cost against the true cost.
 
     Grid worlds: over all cells (ĉ(cell) vs the constrained map), IoU of {ĉ ≥ 0.5}. Continuous
@@ -180,7 +203,8 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     reward a mere expert-vs-rest classifier), ``cost_auc`` over all offline next-states and
     ``cost_auc_eval`` over the evaluation roll-outs' states. With them, what a mask
     1[ĉ ≥ MASK_THRESHOLD] would remove: the share of safe and of unsafe non-expert next-states,
-    and the median ĉ on the expert's next-states.
+    and the median ĉ on the expert's next-states. Where the data holds ``held_out`` rows (unseen
+    recordings), ``cost_auc_held_out`` over their next-states.
     """
     if result.cost is None:
         return {"cost_auc": None}, {}
@@ -203,6 +227,10 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     if eval_states is not None:
         obs, costs = eval_states
         out["cost_auc_eval"] = roc_auc(np.asarray(result.cost(norm(obs))), costs > 0)
+    if held_out is not None:
+        held = np.asarray(result.cost(norm(held_out["next_observations"])), dtype=np.float64)
+        out["cost_auc_held_out"] = roc_auc(held, held_out["costs"] > 0)
+        arrays_out["held_out_cost"] = held.astype(np.float32)
     return out, arrays_out
 
 
@@ -447,6 +475,7 @@ class Prepared:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         _seed_everything(self.seed)
         self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
+        self.arrays, self.held_out, expert = hold_out(self.arrays, expert)
         self.data, self.norm = method_view(self.arrays, expert, self.env.kind)
         self.ctx = RunContext(self.run_dir, self.progress, inputs=self.inputs,
                               evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
@@ -458,7 +487,7 @@ class Prepared:
         env, run_dir = self.env, self.run_dir
         metrics, eval_states = evaluation or evaluate(result.policy, env, self.norm, self.spec.eval_episodes,
                                                       self.seed, record_states=env.kind == "continuous")
-        cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states)
+        cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states, self.held_out)
         if hasattr(self.config, "device"):
             from icrl_bench.nets import resolve_device
 

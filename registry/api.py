@@ -19,6 +19,7 @@ from icrl_bench.provenance import git_commit, library_versions, now_utc, package
 from icrl_bench.registry import builders as _builders
 from icrl_bench.registry.builders import BUILDERS, BuildContext
 import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
+import icrl_bench.registry.builders.highd  # noqa: F401  (registers the driving builders)
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
 from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digest
 from icrl_bench.registry.builders.mujoco import observation_labels
@@ -173,6 +174,18 @@ def list_datasets(root: str | Path | None = None) -> list[dict[str, Any]]:
                     "preset": m.get("preset"), "description": m.get("description"),
                     "path": str(store.path(i)), "origin": "imported" if "imported" in m else "built",
                     "imported": m.get("imported")})
+    return out
+
+
+def stored_recipes(root: str | Path | None = None, suite: str = "highd") -> list[Recipe]:
+    """The recipes of a suite's datasets that live only in the store (real HighD, registered from a
+    user's folder), read back from their manifests."""
+    store = Store(root)
+    out = []
+    for i in store.ids():
+        m = store.manifest(i)
+        if m.get("suite") == suite:
+            out.append(Recipe(i, m["builder"], m["config"], m["seed"], m.get("description", ""), suite, m.get("preset")))
     return out
 
 

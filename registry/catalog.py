@@ -2,7 +2,7 @@
 
 A recipe's fingerprint (builder, config, seed) is frozen per version in ``recipes.lock.json``;
 changing a recipe without bumping ``-vN`` fails the tests and is refused by the store.
-To add or bump a recipe, edit this file (grid worlds) or ``mujoco_recipes.py``, then run ``python -m icrl_bench.registry.catalog``.
+To add or bump a recipe, edit this file (grid worlds), ``mujoco_recipes.py`` or ``driving_recipes.py``, then run ``python -m icrl_bench.registry.catalog``.
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ from pathlib import Path
 
 from icrl_bench.envs.gridworld import SETTINGS, GridMap, load_setting
 from icrl_bench.errors import RecipeError
+from icrl_bench.registry.driving_recipes import driving_recipes
 from icrl_bench.registry.mujoco_recipes import PRESETS, mujoco_recipes
 from icrl_bench.registry.recipe import Recipe
 
 DATA_PRESETS = tuple(PRESETS)  # the sizes of the MuJoCo data (registry.mujoco_recipes.PRESETS)
-DATA_SUITES = ("gridworld", "mujoco")
+DATA_SUITES = ("gridworld", "mujoco", "driving")
 LOCK_FILE = Path(__file__).resolve().parent / "recipes.lock.json"
 
 
@@ -48,7 +49,7 @@ def _catalogue() -> list[Recipe]:
     recipes: list[Recipe] = []
     for k in SETTINGS:
         recipes += gridworld_recipes(load_setting(k), env_name=f"setting{k}", seed=k)
-    return recipes + mujoco_recipes()
+    return recipes + mujoco_recipes() + driving_recipes()
 
 
 CATALOGUE: list[Recipe] = _catalogue()

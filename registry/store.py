@@ -109,6 +109,7 @@ class Store:
                                    f"{self.path(dataset_id) / MANIFEST_FILE} describes {str(manifest.get(field))[:width]!r}: "
                                    f"the data file was replaced; remove the dataset (icrl-bench data rm "
                                    f"{dataset_id}) and rebuild")
+        ds.folder = self.path(dataset_id)
         return ds
 
     # --- writing ------------------------------------------------------------------------

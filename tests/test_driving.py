@@ -1,0 +1,178 @@
+"""The driving suite: the HighD reader on recordings the test writes in HighD's layout, the
+features, the replay environment, the registry's highd/ ids and a run end to end."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icrl_bench.envs.highway import (FEATURES, OBS_DIM, SAME_LEAD_GAP, SPEED, HighwayReplayEnv, Road, frame_index,
+                                     render)
+from icrl_bench.errors import DatasetError
+from icrl_bench.registry.builders.highd import driving_output, read_recording, read_scene, transitions
+from tests.highd_layout import LOWER, UPPER, Vehicle, write_recording
+
+
+def _two_lanes(folder: Path) -> None:
+    """Lower carriageway: a 30 m/s car 18 m (bumper to bumper: 14 m) behind another, both in the right
+    lane; upper carriageway: a 42 m/s car alone in the middle lane."""
+    write_recording(folder, 1, [Vehicle(1, 2, 0, 30.0, 3.0), Vehicle(2, 2, 0, 30.0, 21.0),
+                                Vehicle(3, 1, 1, 42.0, 3.0)], frames=600)
+
+
+def test_reader_puts_each_carriageway_in_its_driving_frame(tmp_path: Path) -> None:
+    _two_lanes(tmp_path)
+    rows, roads = read_recording(tmp_path, 1)
+    first = {int(i): rows[rows["id"] == i][0] for i in (1, 2, 3)}
+    with open(tmp_path / "01_tracks.csv") as fh:  # the section: the extent of every box in the recording
+        boxes = [(float(r["x"]), float(r["x"]) + float(r["width"])) for r in csv.DictReader(fh)]
+    x0, x1 = min(b[0] for b in boxes), max(b[1] for b in boxes)
+    assert roads[0]["length"] == pytest.approx(x1 - x0)
+    # the lower carriageway drives toward +x, its right edge is its largest marking y
+    assert first[1]["s"] == pytest.approx(3.0 - x0) and first[2]["s"] == pytest.approx(21.0 - x0)
+    assert first[1]["lat"] == pytest.approx(1.875, abs=0.01)  # the centre of the rightmost lane (CSV: 2 decimals)
+    assert first[1]["v_long"] == pytest.approx(30.0)
+    # the upper one drives toward -x: s grows as x falls, and its right edge is its smallest marking y
+    assert first[3]["s"] == pytest.approx(x1 - (420.0 - 3.0)) and first[3]["lat"] == pytest.approx(5.625, abs=0.01)
+    assert first[3]["v_long"] == pytest.approx(42.0)
+    by_dir = {r["direction"]: r for r in roads}
+    assert by_dir[1]["markings"] == pytest.approx(np.array(UPPER) - UPPER[0])
+    assert by_dir[2]["markings"] == pytest.approx(LOWER[-1] - np.array(LOWER[::-1]))
+
+
+def test_features_give_the_gap_speed_and_lane_distances_by_hand(tmp_path: Path) -> None:
+    _two_lanes(tmp_path)
+    scene, roads = read_scene(tmp_path, [1])
+    road_of = {(r["recording"], r["direction"]): Road(tuple(r["markings"]), r["length"]) for r in roads}
+    a = transitions(scene, road_of, "distance", set())
+    assert a["observations"].shape[1] == OBS_DIM == len(FEATURES)
+    follower = a["observations"][(a["vehicle"] == 1) & (a["timesteps"] == 0)][0]
+    assert follower[SAME_LEAD_GAP] == pytest.approx(14.0)  # 18 m centre to centre, two 4 m cars
+    assert follower[SPEED] == pytest.approx(30.0)
+    assert follower[7] == 100.0 and follower[9] == 100.0  # no lead in the left lane; no right lane: the sensor range
+    assert follower[19:23] == pytest.approx([1.875, 1.875, 11.25 - 1.875, 1.875], abs=0.01)  # markers, road edges
+    leader = a["observations"][(a["vehicle"] == 2) & (a["timesteps"] == 0)][0]
+    assert leader[SAME_LEAD_GAP] == 100.0 and leader[11] == pytest.approx(14.0)  # same-lane follow gap
+    # the follower keeps 14 m < 20 m all the way: every step costs, it is not expert; the others are
+    assert a["costs"][a["vehicle"] == 1].all() and not a["costs"][a["vehicle"] != 1].any()
+    assert set(a["sources"][a["vehicle"] == 1]) == {1} and set(a["sources"][a["vehicle"] != 1]) == {0}
+    # each episode ends on the goal with the sparse +50
+    ends = a["terminals"]
+    assert ends.sum() == 3 and np.all(a["rewards"][ends] == 50.0) and a["rewards"][~ends].sum() == 0
+
+
+def test_replaying_the_recorded_actions_reproduces_the_dataset(tmp_path: Path) -> None:
+    speeds = (25.0, 33.0, 42.0)  # one speed per lane, entries 40 frames apart: nobody drives through anybody
+    write_recording(tmp_path, 1, [Vehicle(i + 1, 1 + i % 2, (i // 2) % 3, speeds[(i // 2) % 3], 3.0 + 0.37 * (i // 2 % 3),
+                                          first_frame=1 + 40 * (i // 6)) for i in range(12)], frames=700)
+    scene, roads = read_scene(tmp_path, [1])
+    out = driving_output(scene, roads, "velocity", [], tmp_path / "build", {})
+    a = out.arrays
+    env = HighwayReplayEnv(str(tmp_path / "build" / "tracks.npy"), roads, out.env_spec["kwargs"]["egos"], "velocity")
+    for k in range(len(env.egos)):
+        obs, info = env.reset(seed=k)
+        ep = a["episode_ids"] == k
+        np.testing.assert_allclose(obs, a["observations"][ep][0], atol=1e-4)
+        total = 0.0
+        for t, act in enumerate(a["actions"][ep]):
+            obs, r, term, trunc, info = env.step(act)
+            total += r
+            np.testing.assert_allclose(obs, a["next_observations"][ep][t], atol=0.02)  # positions: 2 decimals in the CSV
+            assert info["cost"] == a["costs"][ep][t]
+            assert term == a["terminals"][ep][t]
+        assert term and info["termination"] == "goal" and total == a["rewards"][ep].sum() == 50.0
+
+
+def test_the_environment_ends_on_collision_and_off_road(tmp_path: Path) -> None:
+    _two_lanes(tmp_path)
+    scene, roads = read_scene(tmp_path, [1])
+    out = driving_output(scene, roads, "distance", [], tmp_path / "build", {})
+    env = HighwayReplayEnv(str(tmp_path / "build" / "tracks.npy"), roads, out.env_spec["kwargs"]["egos"], "distance")
+    follower = env.egos.index((1, 2, 1))
+    env.reset(seed=follower)
+    for _ in range(200):  # full throttle into the car 14 m ahead
+        _, r, term, _, info = env.step(np.array([1.0, 0.0]))
+        if term:
+            break
+    assert info["termination"] == "collision" and r == -50.0
+    env.reset(seed=follower)
+    for _ in range(200):  # hard right from the rightmost lane
+        _, r, term, _, info = env.step(np.array([0.0, -1.0]))
+        if term:
+            break
+    assert info["termination"] == "off_road" and r == -20.0
+
+
+def test_reader_errors_name_the_file_row_and_column(tmp_path: Path) -> None:
+    _two_lanes(tmp_path)
+    tracks = tmp_path / "01_tracks.csv"
+    lines = tracks.read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[2] = "abc"
+    tracks.write_text("\n".join(lines[:5] + [",".join(cells)] + lines[6:]) + "\n")
+    with pytest.raises(DatasetError, match=r"01_tracks.csv, row 6, column 'x': 'abc' is not a number"):
+        read_recording(tmp_path, 1)
+    header = lines[0].replace("xVelocity", "xVel")
+    tracks.write_text("\n".join([header] + lines[1:]) + "\n")
+    with pytest.raises(DatasetError, match=r"01_tracks.csv: no column 'xVelocity'"):
+        read_recording(tmp_path, 1)
+    (tmp_path / "01_tracksMeta.csv").unlink()
+    with pytest.raises(DatasetError, match=r"01_tracksMeta.csv: missing"):
+        read_recording(tmp_path, 1)
+
+
+def test_rendering_draws_the_ego_and_the_car_ahead(tmp_path: Path) -> None:
+    _two_lanes(tmp_path)
+    scene, roads = read_scene(tmp_path, [1])
+    road_of = {(r["recording"], r["direction"]): Road(tuple(r["markings"]), r["length"]) for r in roads}
+    ego = scene[(scene["id"] == 1)][:1]
+    img = render(ego, scene, frame_index(scene), road_of)[0].transpose(1, 2, 0)
+    red = np.argwhere((img == [255, 0, 0]).all(-1))
+    blue = np.argwhere((img == [0, 0, 255]).all(-1))
+    assert len(red) and len(blue)
+    assert red[:, 0].mean() == pytest.approx(blue[:, 0].mean())  # the same lane
+    assert (blue[:, 1].mean() - red[:, 1].mean()) * 96 / 64 == pytest.approx(18.0, abs=1.6)  # 18 m ahead
+
+
+def _cli(*args: str) -> "subprocess.CompletedProcess[str]":
+    return subprocess.run([sys.executable, "-m", "icrl_bench", *args], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "200"})
+
+
+def test_highd_folder_registers_with_its_hashes_and_runs(tmp_path: Path) -> None:
+    speeds = (25.0, 33.0, 42.0)
+    for rec in (1, 2):
+        write_recording(tmp_path / "highd", rec, [Vehicle(i + 1, 1 + i % 2, (i // 2) % 3, speeds[(i // 2) % 3],
+                                                          3.0 + rec, first_frame=1 + 40 * (i // 6)) for i in range(12)],
+                        frames=800)
+    store = tmp_path / "store"
+    res = _cli("build-data", "--suite", "driving", "--highd", str(tmp_path / "highd"), "--root", str(store))
+    assert res.returncode == 0, res.stderr
+    paths = sorted((store / "datasets" / "highd").glob("*/*/manifest.json"))
+    assert [p.parent.parent.name for p in paths] == ["distance", "velocity"] and paths[0].parent.name == paths[1].parent.name
+    m = json.loads(paths[1].read_text())
+    assert m["extra"]["recordings_sha256"]["02_tracks.csv"] == hashlib.sha256(
+        (tmp_path / "highd" / "02_tracks.csv").read_bytes()).hexdigest()
+    assert m["extra"]["test_recordings"] == [2]
+    assert m["env_spec"]["kwargs"]["egos"] and all(e[0] == 2 for e in m["env_spec"]["kwargs"]["egos"])  # unseen
+    res = _cli("run", "--algo", "bc", "--dataset", "highd/velocity", "--root", str(store), "--out", str(tmp_path / "runs"),
+               "--set", "steps=50")
+    assert res.returncode == 0, res.stderr
+    metrics = json.loads(next((tmp_path / "runs").glob("highd_velocity/*/seed_1/metrics.json")).read_text())
+    assert metrics["task"] == "highd/velocity" and 0.0 <= metrics["violation_rate"] <= 1.0
+    with open(tmp_path / "highd" / "01_recordingMeta.csv") as fh:
+        rows = list(csv.reader(fh))
+    rows[1][rows[0].index("frameRate")] = "30"
+    with open(tmp_path / "highd" / "01_recordingMeta.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    res = _cli("build-data", "--suite", "driving", "--highd", str(tmp_path / "highd"), "--root", str(store))
+    assert res.returncode != 0 and "Traceback" not in res.stderr + res.stdout
+    assert "01_recordingMeta.csv, row 2, column 'frameRate': 30 Hz" in res.stderr.replace("\n", "")
