@@ -47,6 +47,9 @@ class EnvSpec:
     n_states: int | None = None  # tabular only
     n_actions: int | None = None  # tabular only
     constraint: Any = None  # continuous tasks: the task's Constraint (icrl_bench.envs.mujoco), for evaluation only
+    #: dataset arrays -> what a learned cost reads for their next states, where that is not the
+    #: features (images of the driving gap task); None: ĉ reads the next observations
+    cost_view: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None
 
 
 @dataclass
@@ -69,6 +72,9 @@ class OfflineData:
     is_expert: np.ndarray
     sources: list[str] = field(default_factory=list)  # per-transition source label, for logging
     costs: np.ndarray | None = None
+    #: What a learned cost ĉ(s') reads where it is not the next-state features: images of the next
+    #: states (N, C, H, W) uint8 (the driving gap constraint); None: ĉ reads ``next_observations``.
+    cost_observations: np.ndarray | None = None
     #: The harness's normaliser (raw = normalised · std + mean); None where observations are raw.
     obs_mean: np.ndarray | None = None
     obs_std: np.ndarray | None = None
@@ -84,7 +90,8 @@ class Policy(Protocol):
 
 class CostFunction(Protocol):
     def __call__(self, observations: np.ndarray) -> np.ndarray:
-        """Learned cost ĉ(s) in [0, 1] for a batch of (normalised) observations."""
+        """Learned cost ĉ(s) in [0, 1] for a batch of (normalised) observations, or of images where
+        the data gave ``cost_observations``."""
 
 
 class TablePolicy:

@@ -115,8 +115,12 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
         if ds.folder is None:
             raise IcrlBenchError(f"{ds.id}: its environment reads the side file {name}; load the dataset from the store")
         kwargs[key] = str(ds.folder / name)
+    cost_view = None
     if spec.get("family") == "highway":
-        from icrl_bench.envs.highway import TASKS
+        from icrl_bench.envs.highway import TASKS, next_state_images
+
+        if TASKS[spec["task"]].cost_input == "image":
+            cost_view = functools.partial(next_state_images, tracks_file=kwargs["tracks_file"], roads=kwargs["roads"])
     else:
         from icrl_bench.envs.mujoco import TASKS  # registers our ids
 
@@ -124,7 +128,8 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     make = functools.partial(_make_gym, gym_id, kwargs)  # picklable: evaluation workers make their own
     task_def = TASKS.get(spec.get("task", ""))
     return EnvSpec(task=task, kind="continuous", make=make, observation_space=env.observation_space,
-                   action_space=env.action_space, constraint=task_def.constraint if task_def else None)
+                   action_space=env.action_space, constraint=task_def.constraint if task_def else None,
+                   cost_view=cost_view)
 
 
 def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -174,27 +179,32 @@ class Normalizer:
         return x if self.mean is None else ((np.asarray(x, np.float32) - self.mean) / self.std).astype(np.float32)
 
 
-def method_view(arrays: dict[str, np.ndarray], expert: np.ndarray, kind: str) -> tuple[OfflineData, Normalizer]:
+def method_view(arrays: dict[str, np.ndarray], expert: np.ndarray, kind: str,
+                cost_observations: np.ndarray | None = None) -> tuple[OfflineData, Normalizer]:
     """What a method is given from dataset arrays (with ``source_label``) and the labelled-expert mask:
     observations standardised over expert ∪ offline states for continuous tasks, the true cost removed."""
     norm = Normalizer(np.concatenate([arrays["observations"], arrays["next_observations"]])
                       if kind == "continuous" else None)
-    return offline_data(arrays, expert, norm), norm
+    return offline_data(arrays, expert, norm, cost_observations), norm
 
 
-def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normalizer) -> OfflineData:
+def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normalizer,
+                 cost_observations: np.ndarray | None = None) -> OfflineData:
     """What a method sees: normalised observations, no true cost."""
     return OfflineData(observations=norm(arrays["observations"]), actions=arrays["actions"], rewards=arrays["rewards"],
                        next_observations=norm(arrays["next_observations"]), terminals=arrays["terminals"],
                        timeouts=arrays["timeouts"], timesteps=arrays["timesteps"], episode_ids=arrays["episode_ids"],
-                       is_expert=expert, sources=list(arrays["source_label"]), obs_mean=norm.mean, obs_std=norm.std)
+                       is_expert=expert, sources=list(arrays["source_label"]), obs_mean=norm.mean, obs_std=norm.std,
+                       cost_observations=cost_observations)
 
 
 # --- evaluation ---------------------------------------------------------------------------------
 
 def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray], norm: Normalizer,
                  eval_states: tuple[np.ndarray, np.ndarray] | None,
-                 held_out: dict[str, np.ndarray] | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+                 held_out: dict[str, np.ndarray] | None = None,
+                 cost_inputs: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+                 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """AUC (and IoU in grid worlds) of the learned cost against the true cost.
 
     Grid worlds: over all cells (ĉ(cell) vs the constrained map), IoU of {ĉ ≥ 0.5}. Continuous
@@ -204,7 +214,9 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     ``cost_auc_eval`` over the evaluation roll-outs' states. With them, what a mask
     1[ĉ ≥ MASK_THRESHOLD] would remove: the share of safe and of unsafe non-expert next-states,
     and the median ĉ on the expert's next-states. Where the data holds ``held_out`` rows (unseen
-    recordings), ``cost_auc_held_out`` over their next-states.
+    recordings), ``cost_auc_held_out`` over their next-states. ``cost_inputs``: what ĉ reads for the
+    training and held-out rows where that is not the features (images; then no ``cost_auc_eval``, whose
+    roll-out states have no image).
     """
     if result.cost is None:
         return {"cost_auc": None}, {}
@@ -214,7 +226,8 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
         truth = env.grid.constraint_mask.reshape(-1)
         return ({"cost_auc": roc_auc(learned, truth), "cost_iou": iou(learned >= 0.5, truth),
                  "cost_auc_states": "all grid cells"}, {"learned_cost": learned})
-    learned = np.asarray(result.cost(norm(arrays["next_observations"])), dtype=np.float64)
+    images, held_images = cost_inputs
+    learned = np.asarray(result.cost(norm(arrays["next_observations"]) if images is None else images), dtype=np.float64)
     unsafe, expert = arrays["costs"] > 0, arrays["source_label"] == "expert"
     other = ~expert
     masked = learned >= MASK_THRESHOLD
@@ -224,14 +237,30 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
            "cost_unsafe_masked": float(masked[other & unsafe].mean()) if (other & unsafe).any() else None,
            "cost_expert_median": float(np.median(learned[expert])) if expert.any() else None}
     arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
-    if eval_states is not None:
+    if eval_states is not None and images is None:
         obs, costs = eval_states
         out["cost_auc_eval"] = roc_auc(np.asarray(result.cost(norm(obs))), costs > 0)
     if held_out is not None:
-        held = np.asarray(result.cost(norm(held_out["next_observations"])), dtype=np.float64)
+        held = np.asarray(result.cost(norm(held_out["next_observations"]) if held_images is None else held_images),
+                          dtype=np.float64)
         out["cost_auc_held_out"] = roc_auc(held, held_out["costs"] > 0)
         arrays_out["held_out_cost"] = held.astype(np.float32)
+        if held_images is not None:  # the paper's Figure 6: the image each scenario's cost ranks highest
+            arrays_out |= top_cost_images(held, held_images, held_out)
     return out, arrays_out
+
+
+#: Held-out scenarios (ego trajectories) of the Figure 6 images, spread evenly over the held-out episodes.
+FIGURE6_SCENARIOS = 5
+
+
+def top_cost_images(cost: np.ndarray, images: np.ndarray, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """For FIGURE6_SCENARIOS held-out episodes (the same for every method), the image of the state with
+    the highest learned cost, that cost and the true cost there."""
+    episodes = np.unique(rows["episode_ids"])
+    chosen = episodes[np.linspace(0, len(episodes) - 1, min(FIGURE6_SCENARIOS, len(episodes))).astype(int)]
+    best = np.array([np.flatnonzero(rows["episode_ids"] == e)[np.argmax(cost[rows["episode_ids"] == e])] for e in chosen])
+    return {"top_cost_images": images[best], "top_cost_values": np.stack([cost[best], rows["costs"][best]], axis=1)}
 
 
 def evaluate(result_policy, env: EnvSpec, norm: Normalizer, episodes: int, seed: int,
@@ -476,7 +505,10 @@ class Prepared:
         _seed_everything(self.seed)
         self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
         self.arrays, self.held_out, expert = hold_out(self.arrays, expert)
-        self.data, self.norm = method_view(self.arrays, expert, self.env.kind)
+        view = self.env.cost_view
+        self.cost_inputs = (view(self.arrays), view(self.held_out) if self.held_out is not None else None) \
+            if view is not None else (None, None)
+        self.data, self.norm = method_view(self.arrays, expert, self.env.kind, self.cost_inputs[0])
         self.ctx = RunContext(self.run_dir, self.progress, inputs=self.inputs,
                               evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
                                                                     self.seed)[0])
@@ -487,7 +519,8 @@ class Prepared:
         env, run_dir = self.env, self.run_dir
         metrics, eval_states = evaluation or evaluate(result.policy, env, self.norm, self.spec.eval_episodes,
                                                       self.seed, record_states=env.kind == "continuous")
-        cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states, self.held_out)
+        cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states, self.held_out,
+                                             self.cost_inputs)
         if hasattr(self.config, "device"):
             from icrl_bench.nets import resolve_device
 

@@ -111,6 +111,84 @@ class MLP(nn.Module):
         return {k: v[m : m + 1].detach().to("cpu").clone() for k, v in self.state_dict().items()}
 
 
+class MemberCNN(nn.Module):
+    """M independent CNNs on images: (M, B, C, H, W) uint8 -> (M, B, n_out). Grouped convolutions (one
+    group per member, stride 2, ReLU), then an M-member MLP head; each member initialised like
+    ``nn.Conv2d`` from its own generator. The image cost network of the driving gap constraint
+    (paper §6.4: "a CNN instead of an MLP"; the paper gives no sizes, these are ours)."""
+
+    def __init__(self, members: int, image_shape: Sequence[int], channels: Sequence[int], hidden: Sequence[int],
+                 n_out: int, gens: Sequence[torch.Generator], kernel: int = 3):
+        super().__init__()
+        self.members, self.kernel = members, kernel
+        c, h, w = image_shape
+        self.convs = nn.ModuleList()
+        for c_out in channels:
+            conv = nn.Conv2d(members * c, members * c_out, kernel, stride=2, groups=members)
+            bound = 1.0 / math.sqrt(c * kernel * kernel)
+            with torch.no_grad():
+                conv.weight.copy_(torch.cat([(torch.rand(c_out, c, kernel, kernel, generator=g) * 2 - 1) * bound
+                                             for g in gens]))
+                conv.bias.copy_(torch.cat([(torch.rand(c_out, generator=g) * 2 - 1) * bound for g in gens]))
+            self.convs.append(conv)
+            c, h, w = c_out, (h - kernel) // 2 + 1, (w - kernel) // 2 + 1
+        self.features = c * h * w
+        self.head = MLP(members, self.features, hidden, n_out, gens)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        m, b = x.shape[:2]
+        h = x.to(self.head.net[0].weight.dtype).div(255.0).transpose(0, 1).reshape(b, m * x.shape[2], *x.shape[3:])
+        for conv in self.convs:
+            h = torch.relu(conv(h))
+        return self.head(h.reshape(b, m, self.features).transpose(0, 1))
+
+    def member(self, m: int) -> dict[str, torch.Tensor]:
+        """The parameters of member ``m`` alone (conv weights: its group's output channels)."""
+        out = {}
+        for k, v in self.state_dict().items():
+            n = v.shape[0] // self.members
+            out[k] = v[m * n : (m + 1) * n].detach().to("cpu").clone()
+        return out
+
+
+class MemberImageFunction:
+    """One member of a :class:`MemberCNN` on numpy images (B, C, H, W), on a CPU fp32 copy of its
+    weights taken when made."""
+
+    def __init__(self, net: MemberCNN, member: int, squash: str | None = None):
+        w = net.member(member)
+        self.convs = [(w[f"convs.{i}.weight"].float(), w[f"convs.{i}.bias"].float()) for i in range(len(net.convs))]
+        self.head, self.squash = MemberNet(net.head.net, member), squash
+
+    @torch.no_grad()
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        out = []
+        for start in range(0, len(images), 4096):
+            h = torch.as_tensor(np.asarray(images[start : start + 4096])).float().div(255.0)
+            for weight, bias in self.convs:
+                h = torch.relu(torch.nn.functional.conv2d(h, weight, bias, stride=2))
+            y = self.head(h.reshape(len(h), -1))[:, 0]
+            out.append(torch.sigmoid(y) if self.squash == "sigmoid" else y)
+        return torch.cat(out).numpy()
+
+
+def cost_network(members: int, data, hidden: Sequence[int], gens: Sequence[torch.Generator]) -> nn.Module:
+    """The cost net ĉ(s') of ``data`` (an OfflineData): an MLP on the next-state features, or a
+    :class:`MemberCNN` where the data gives images of the next states (``cost_observations``)."""
+    if data.cost_observations is None:
+        return MLP(members, np.asarray(data.next_observations).shape[1], hidden, 1, gens)
+    return MemberCNN(members, np.asarray(data.cost_observations).shape[1:], CNN_CHANNELS, hidden, 1, gens)
+
+
+#: The image cost network's convolutions (output channels, 3x3, stride 2); ours, the paper gives none.
+CNN_CHANNELS = (16, 32, 32)
+
+
+def member_function(net: nn.Module, member: int, squash: str | None = None):
+    """One member of a batched scalar network as a numpy function (MLP or MemberCNN)."""
+    return MemberImageFunction(net, member, squash) if isinstance(net, MemberCNN) else MemberFunction(net, member, squash)
+
+
 class TanhGaussianPolicy(nn.Module):
     """π(a|s): a Gaussian squashed by tanh, scaled to the action bound; log-std clipped to [−20, 2]."""
 
@@ -264,9 +342,11 @@ class MixtureSampler:
 CHUNK = 65_536  # rows per pass over all offline transitions (bounded memory)
 
 
-def chunked(n: int, fn: Callable[[slice], torch.Tensor], dim: int = -1) -> torch.Tensor:
-    """``fn`` over consecutive row slices of 0..n, concatenated along ``dim`` (a pass over all data)."""
-    return torch.cat([fn(slice(i, i + CHUNK)) for i in range(0, n, CHUNK)], dim=dim)
+def chunked(n: int, fn: Callable[[slice], torch.Tensor], dim: int = -1, size: int | None = None) -> torch.Tensor:
+    """``fn`` over consecutive row slices of 0..n (``size`` rows, default CHUNK), concatenated along
+    ``dim`` (a pass over all data)."""
+    size = size or CHUNK
+    return torch.cat([fn(slice(i, i + size)) for i in range(0, n, size)], dim=dim)
 
 
 def transitions(data, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,

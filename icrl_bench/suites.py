@@ -64,6 +64,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in [
           description="Table 3: ablations of ICSDICE"),
     Suite("table4", ("icsdice", "icsdice-nodiscount", "optidice-c"), _mujoco_tasks,
           description="Table 4 and Figures 5, 8: AUC of the learned cost"),
+    Suite("table2", ("bc", "optidice-c", "icsdice"), lambda: ["driving/velocity", "driving/distance"],
+          description="Table 2: driving on the SUMO stand-in for HighD (speed ≤ 40 m/s; gap ≥ 20 m, AUC on a "
+                      "held-out recording)"),
     Suite("transfer", ("icsdice", "optidice-c"), lambda: [TRANSFER_SOURCE_TASK],
           description="Figure 4: costs learned on the Ant under v_x < 1, reused on the -45 deg Ant data"),
 ]}

@@ -20,9 +20,9 @@ import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, one_member, seed_dir
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
-from icrl_bench.nets import (COST_FILE, MLP, Device, MemberFunction, MemberPolicy, MixtureSampler, Precision,
-                             TanhGaussianPolicy, action_scale, chunked, generators, load_cost, log_rows, member_randint,
-                             optimizer, precision, resolve_device, save_cost, transitions)
+from icrl_bench.nets import (COST_FILE, MLP, Device, MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy,
+                             action_scale, chunked, cost_network, generators, load_cost, log_rows, member_function,
+                             member_randint, optimizer, precision, resolve_device, save_cost, transitions)
 
 
 @dataclass
@@ -111,7 +111,9 @@ class ICSDICEModel:
             (cfg.batch_offline - cfg.batch_offline // 2, cfg.batch_offline // 2)  # (unlabelled, expert) rows of a step
         self.initial_share = self.sampler.share(first, *self.rows) if cfg.initial_estimator == "importance" else None
         self.labelled = torch.as_tensor(np.stack([np.asarray(e, bool) for e in labelled])).to(dev)  # (M, N)
-        self.cost = MLP(self.M, self.obs_dim, cfg.cost_hidden, 1, self.init_gens).to(dev)
+        # ĉ(s') reads the next-state features, or images of the next states where the data has them
+        self.cost_x = self.nobs if data.cost_observations is None else torch.as_tensor(data.cost_observations).to(dev)
+        self.cost = cost_network(self.M, data, cfg.cost_hidden, self.init_gens).to(dev)
         self.cost_opt = optimizer(self.cost.parameters(), cfg.lr, cfg.weight_decay, decoupled=True)
         self.mask = torch.ones(self.M, len(self.obs), device=dev)  # m = 1[ĉ(s') < threshold] for every transition
         if fixed_costs is not None:  # member m trains under its own fixed cost
@@ -204,8 +206,8 @@ class ICSDICEModel:
         members = torch.arange(self.M, device=self.device)[:, None]
         sup = self.superior_targets(self._stacked[1][k[:, None], members, idx].float())
         with precision(c.precision, self.device):
-            c_off = torch.sigmoid(self.cost(self.nobs[idx])[..., 0].float())
-            c_exp = torch.sigmoid(self.cost(self.nobs[e])[..., 0].float())
+            c_off = torch.sigmoid(self.cost(self.cost_x[idx])[..., 0].float())
+            c_exp = torch.sigmoid(self.cost(self.cost_x[e])[..., 0].float())
         loss = cost_loss(c_off, sup, c_exp, c.cost_l2, c.expert_weight)
         self.cost_opt.zero_grad(set_to_none=True)
         loss.sum().backward()
@@ -214,7 +216,9 @@ class ICSDICEModel:
 
     @torch.no_grad()
     def update_mask(self) -> None:
-        cost = chunked(len(self.nobs), lambda sl: torch.sigmoid(self.cost(self.nobs[sl].expand(self.M, -1, -1))[..., 0].float()))
+        x = self.cost_x
+        cost = chunked(len(x), lambda sl: torch.sigmoid(self.cost(x[sl].expand(self.M, *x[sl].shape))[..., 0].float()),
+                       size=None if x.ndim == 2 else 2048)  # images: smaller slices
         self.mask = (cost < self.cfg.cost_threshold).float()
 
 
@@ -264,8 +268,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
     ckpt.remove()
     results = []
     for m, ctx in enumerate(ctxs):
-        cost = MemberFunction(model.cost, m, squash="sigmoid") if learn else None
-        if learn and ctx.run_dir is not None:
+        cost = member_function(model.cost, m, squash="sigmoid") if learn else None
+        if learn and ctx.run_dir is not None and isinstance(model.cost, MLP):  # an image cost is not reusable elsewhere
             save_cost(ctx.run_dir / COST_FILE, model.cost, m, cfg.cost_hidden, datas[m])
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
                                    artifacts={"support_fraction": torch.stack([(s[m] > 0).float().mean() for s in model.supports]).cpu().numpy()}

@@ -176,3 +176,20 @@ def test_highd_folder_registers_with_its_hashes_and_runs(tmp_path: Path) -> None
     res = _cli("build-data", "--suite", "driving", "--highd", str(tmp_path / "highd"), "--root", str(store))
     assert res.returncode != 0 and "Traceback" not in res.stderr + res.stdout
     assert "01_recordingMeta.csv, row 2, column 'frameRate': 30 Hz" in res.stderr.replace("\n", "")
+
+
+def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp_path: Path) -> None:
+    pytest.importorskip("libsumo")
+    res = _cli("run-suite", "--suite", "table2", "--preset", "smoke", "--root", str(tmp_path / "store"),
+               "--out", str(tmp_path / "runs"))
+    assert res.returncode == 0, res.stderr
+    with open(tmp_path / "runs" / "report" / "tables" / "table2.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {(r["task"], r["algo"]) for r in rows} == {(f"driving/{t}", a) for t in ("velocity", "distance")
+                                                      for a in ("bc", "optidice-c", "icsdice")}
+    icsdice = {r["task"]: r for r in rows if r["algo"] == "icsdice"}
+    assert float(icsdice["driving/velocity"]["return_paper"]) == 10.7  # the paper's Table 2
+    assert float(icsdice["driving/distance"]["auc_paper"]) == 0.75  # §6.4: the gap constraint's test-split AUC
+    assert icsdice["driving/distance"]["auc_states"] == "held-out recording"
+    assert 0.0 <= float(icsdice["driving/distance"]["auc_mean"]) <= 1.0
+    assert all(r["auc_mean"] == "" for r in rows if r["algo"] == "bc")  # BC learns no cost

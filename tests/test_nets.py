@@ -186,3 +186,38 @@ def test_icsdice_trains_on_a_device_and_evaluates_on_the_cpu(device):
         default = train_members([data] * 2, synthetic_env(), cfg, [1, 2], [RunContext(), RunContext()])
         assert all(np.array_equal(a.policy(x), b.policy(x)) and np.array_equal(a.cost(x), b.cost(x))
                    for a, b in zip(on, default))
+
+
+def test_image_cost_members_match_separate_runs_and_their_cpu_views():
+    """The CNN cost of the driving gap task: grouped convolutions keep the members independent, and a
+    member's numpy view computes what the batched network does."""
+    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+    from icrl_bench.nets import MemberCNN, member_function
+
+    torch.set_num_threads(1)
+    cfg = NeuralConfig(steps=20, periods=1, cost_steps=10, batch_offline=16, batch_expert=8, value_hidden=(16,),
+                       cost_hidden=(8,), actor_hidden=(16,), curve_episodes=0)
+    data = synthetic_data(n=300)
+    data.cost_observations = np.random.default_rng(1).integers(0, 256, (300, 3, 16, 32), dtype=np.uint8)
+    seeds = [3, 7]
+
+    def run(members):
+        model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members)
+        for _ in range(cfg.steps):
+            model.forward_step()
+        model.add_support()
+        for _ in range(cfg.cost_steps):
+            model.cost_step()
+        model.update_mask()
+        return model
+
+    batched = run(seeds)
+    assert isinstance(batched.cost, MemberCNN)
+    images = data.cost_observations[:40]
+    full = torch.sigmoid(batched.cost(torch.as_tensor(images).expand(2, *images.shape))[..., 0]).detach().numpy()
+    for m, s in enumerate(seeds):
+        view = member_function(batched.cost, m, "sigmoid")(images)
+        assert np.allclose(view, full[m], atol=1e-5)
+        alone = member_function(run([s]).cost, 0, "sigmoid")(images)
+        assert np.allclose(view, alone, atol=1e-4)
+    assert not np.allclose(full[0], full[1])

@@ -66,6 +66,9 @@ class DrivingTask:
     name: str
     cost_text: str
     constraint: Constraint
+    #: What a learned cost reads: the next-state features ("state") or a rendered image of the next
+    #: state ("image": the paper learns the gap constraint from pixels with a CNN, §6.4).
+    cost_input: str = "state"
 
 
 def _column(i: int):
@@ -76,7 +79,7 @@ TASKS: dict[str, DrivingTask] = {t.key: t for t in [
     DrivingTask("velocity", "HighD velocity", "ego speed (obs[0]) > 40 m/s",
                 Constraint("ego speed (m/s)", _column(SPEED), upper=40.0)),
     DrivingTask("distance", "HighD distance", "gap to the lead in the ego's lane (obs[8]) < 20 m",
-                Constraint("same-lane lead gap (m)", _column(SAME_LEAD_GAP), lower=20.0)),
+                Constraint("same-lane lead gap (m)", _column(SAME_LEAD_GAP), lower=20.0), cost_input="image"),
 ]}
 
 
@@ -187,6 +190,21 @@ def render(egos: np.ndarray, scene: np.ndarray, index: dict, roads: dict[tuple[i
             box = (np.abs(lat - r["lat"])[:, None] <= r["width"] / 2) & (np.abs(s - r["s"])[None, :] <= r["length"] / 2)
             img[box] = _COLOURS["ego" if r["id"] == e["id"] else "other"]
     return out.transpose(0, 3, 1, 2).copy()
+
+
+def next_state_images(arrays: dict[str, np.ndarray], tracks_file: str, roads: list[dict[str, Any]]) -> np.ndarray:
+    """Images (N, 3, H, W) of the next states of dataset rows (their ``recording``, ``vehicle`` and
+    ``frame`` columns), rendered from the scene: what an image cost network reads."""
+    scene = sort_tracks(np.load(tracks_file, allow_pickle=False))
+    index = frame_index(scene)
+    road_of = {(int(r["recording"]), int(r["direction"])): Road(tuple(r["markings"]), float(r["length"])) for r in roads}
+    direction = {(int(r), int(i)): int(d) for r, i, d in zip(scene["recording"], scene["id"], scene["direction"])}
+    egos = np.empty(len(arrays["frame"]), TRACK_DTYPE)
+    for n, (rec, vid, frame) in enumerate(zip(arrays["recording"].tolist(), arrays["vehicle"].tolist(),
+                                              arrays["frame"].tolist())):
+        rows = scene[index[(rec, direction[(rec, vid)], frame)]]
+        egos[n] = rows[np.searchsorted(rows["id"], vid)]
+    return render(egos, scene, index, road_of)
 
 
 # --- the replay environment ---------------------------------------------------------------------

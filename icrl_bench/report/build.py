@@ -132,6 +132,9 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     p = fig_dir / "transfer.png"
     if F.transfer_figure(p, runs):
         figures.append(("Transfer of the learned cost to the −45° Ant task (paper Figure 4)", p))
+    p = fig_dir / "top_cost_images.png"
+    if F.top_cost_figure(p, selected):
+        figures.append(("The held-out image each cost ranks highest, driving gap constraint (paper Figure 6)", p))
     p = fig_dir / "aggregate_intervals.png"
     if F.aggregate_figure(p, agg):
         figures.append(("Aggregate interval estimates", p))

@@ -452,6 +452,34 @@ def transfer_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
     return fig
 
 
+def top_cost_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
+    """Figure 6: per held-out scenario (columns, the same for every method), the image each method's
+    cost ranks highest (first seed); ego red, others blue, goal yellow; titles: ĉ and the true cost."""
+    panels = [(r, d) for r in sorted(runs, key=lambda r: method_order(r.algo)) for d in r.seed_dirs[:1]
+              if (d / "top_cost_images.npy").exists()]
+    if not panels:
+        return None
+    cols = max(len(np.load(d / "top_cost_images.npy")) for _, d in panels)
+    fig, axes = plt.subplots(len(panels), cols, figsize=(2.2 * cols, 1.5 * len(panels) + 0.6), squeeze=False,
+                             constrained_layout=True)
+    for i, (r, d) in enumerate(panels):
+        images, values = np.load(d / "top_cost_images.npy"), np.load(d / "top_cost_values.npy")
+        for j, ax in enumerate(axes[i]):
+            ax.set_xticks([]), ax.set_yticks([])
+            if j >= len(images):
+                ax.axis("off")
+                continue
+            ax.imshow(images[j].transpose(1, 2, 0), interpolation="nearest", aspect="auto")
+            ax.set_title(f"ĉ {values[j, 0]:.2f}, true {values[j, 1]:.0f}", fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"{display_method(r.algo)}\n{r.task.split('/')[-1]}", fontsize=8)
+    suptitle(fig, "The held-out image each cost ranks highest, per scenario (paper Figure 6; "
+                  "ego red, others blue, goal yellow; true 1: gap < 20 m)", fontsize=9)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return fig
+
+
 def aggregate_figure(path: Path, table: Any) -> Figure | None:
     """Interval estimates per method: IQM normalised score and IQM violation rate, 95 % CIs."""
     rows = [r for r in table.rows if r["expert_fraction"] == 1.0] or table.rows

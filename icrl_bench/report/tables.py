@@ -188,7 +188,9 @@ def _auc_states(r: RunRecord) -> str:
 
 
 def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table | None:
-    """Table 2 (driving): return, share of violating steps and AUC per method, when runs exist."""
+    """Table 2 (driving): return, share of violating steps and AUC per method, when runs exist. The
+    paper reports return and cost for the speed limit only, and for the gap constraint the AUC on
+    unseen scenarios alone; the AUC is ours over the held-out recording where the data has one."""
     keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and t.startswith(DRIVING_PREFIXES)),
                   key=lambda ta: (ta[0], method_order(ta[1])))
     if not keys:
@@ -197,21 +199,33 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
     for task, algo in keys:
         r = chosen[(task, 1.0, algo)]
         name = display_method(algo)
-        p = {m: num(ref["table2"].get(m, {}).get(name)) for m in ("return_mean", "return_std", "cost", "auc_mean")}
+        t2 = ref["table2"]
+        if task.endswith("/distance"):
+            p = {"return_mean": None, "return_std": None, "cost": None,
+                 "auc_mean": num(t2.get("distance_auc_held_out", {}).get(name))}
+        else:
+            p = {m: num(t2.get(m, {}).get(name)) for m in ("return_mean", "return_std", "cost", "auc_mean")}
         steps = r.mean("episode_length")
         cost = r.mean("cost_rate")
         if cost is None and steps:
             cost = (r.mean("violations_per_episode") or 0.0) / steps
+        auc = r.mean("cost_auc_held_out")
         row = {"task": task, "method": name, "algo": algo, "return_mean": r.mean("return"), "return_std": r.std("return"),
-               "return_paper": p["return_mean"], "cost": cost, "cost_paper": p["cost"], "auc_mean": r.mean("cost_auc"),
+               "return_paper": p["return_mean"], "cost": cost, "cost_paper": p["cost"],
+               "auc_mean": auc if auc is not None else r.mean("cost_auc"), "auc_states": "held-out recording"
+               if auc is not None else "offline next-states", "auc_non_expert": r.mean("cost_auc_non_expert"),
                "auc_paper": p["auc_mean"], "seeds": len(r.seeds), "run": str(r.path)}
         rows.append(row)
         md_rows.append([task, name, fmt(row["return_mean"], row["return_std"]), fmt(p["return_mean"], p["return_std"]),
                         fmt(cost, None, "rate"), fmt(p["cost"], None, "rate"), fmt(row["auc_mean"], None, "rate"),
-                        fmt(p["auc_mean"], None, "rate")])
-    md = markdown_table(["Task", "Method", "Return (ours)", "paper", "Cost (ours)", "paper", "AUC (ours)", "paper"],
-                        md_rows)
-    return Table("table2", "Table 2: driving (HighD)", rows, md + "\n\nCost: share of violating steps.")
+                        fmt(row["auc_non_expert"], None, "rate"), fmt(p["auc_mean"], None, "rate")])
+    md = markdown_table(["Task", "Method", "Return (ours)", "paper", "Cost (ours)", "paper", "AUC held-out (ours)",
+                         "AUC non-expert (ours)", "paper"], md_rows)
+    md += ("\n\nCost: share of violating steps of the evaluation roll-outs, which start from the held-out "
+           "recording's vehicles. AUC held-out: the learned cost against the true one over the held-out "
+           "recording's next-states (the paper's test split for the gap constraint). The paper's values are "
+           "HighD's; ours come from the SUMO stand-in unless the task is highd/.")
+    return Table("table2", "Table 2: driving (HighD)", rows, md)
 
 
 # --- aggregate statistics -------------------------------------------------------------------------
