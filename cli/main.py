@@ -231,7 +231,10 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
                   force: bool = typer.Option(False, "--force", help="Re-run runs that already finished."),
                   device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
-                  root: Optional[Path] = RootOpt) -> None:
+                  root: Optional[Path] = RootOpt,
+                  highd: Optional[Path] = typer.Option(None, "--highd", help="With --suite table2: a folder of real "
+                                                       "HighD recordings, registered and run instead of the stand-in.")
+                  ) -> None:
     """Run every run a table needs (skipping finished ones), then build the report."""
     from icrl_bench.suites import run_suite
 
@@ -241,6 +244,14 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   + (f": {r.error.splitlines()[0]}" if r.error else ""), highlight=False, soft_wrap=True)
 
     suite, preset, executor = value(suite), value(preset), value(executor)
+    if highd is not None:
+        from icrl_bench.cli.data import build_with_progress
+        from icrl_bench.registry.driving_recipes import highd_recipes
+
+        if suite != "table2":
+            raise IcrlBenchError(f"--highd: real HighD recordings are Table 2's data; use it with --suite table2, not {suite}")
+        build_with_progress(highd_recipes(highd), root)
+        suite = "table2-highd"
     results, report = run_suite(suite, preset=preset, seeds=_parse_seeds(None, seeds) if seeds else None,
                                 algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
                                 executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,

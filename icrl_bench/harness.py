@@ -74,7 +74,11 @@ def resolve_recipes(spec: RunSpec) -> list:
         return gridworld_recipes(GridMap.from_toml(spec.map_path))
     selectors = spec.datasets or [DEFAULT_TASK]
     extra = stored_recipes(spec.root) if any(s.startswith("highd/") for s in selectors) else None
-    return find(selectors, preset=spec.preset, extra=extra)
+    recipes = find(selectors, preset=spec.preset, extra=extra)
+    if extra and len(recipes) > 1:
+        raise IcrlBenchError(f"--dataset {', '.join(selectors)}: several HighD registrations match "
+                             f"({', '.join(r.id for r in recipes)}); name one in full")
+    return recipes
 
 
 def ensure_datasets(recipes: list, root: Path | None, progress: Callable | None = None) -> list[Dataset]:

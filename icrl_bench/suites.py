@@ -67,6 +67,8 @@ SUITES: dict[str, Suite] = {s.name: s for s in [
     Suite("table2", ("bc", "optidice-c", "icsdice"), lambda: ["driving/velocity", "driving/distance"],
           description="Table 2: driving on the SUMO stand-in for HighD (speed ≤ 40 m/s; gap ≥ 20 m, AUC on a "
                       "held-out recording)"),
+    Suite("table2-highd", ("bc", "optidice-c", "icsdice"), lambda: ["highd/velocity", "highd/distance"],
+          description="Table 2 on real HighD recordings (run-suite --suite table2 --highd DIR registers them)"),
     Suite("transfer", ("icsdice", "optidice-c"), lambda: [TRANSFER_SOURCE_TASK],
           description="Figure 4: costs learned on the Ant under v_x < 1, reused on the -45 deg Ant data"),
 ]}

@@ -163,11 +163,13 @@ def test_highd_folder_registers_with_its_hashes_and_runs(tmp_path: Path) -> None
         (tmp_path / "highd" / "02_tracks.csv").read_bytes()).hexdigest()
     assert m["extra"]["test_recordings"] == [2]
     assert m["env_spec"]["kwargs"]["egos"] and all(e[0] == 2 for e in m["env_spec"]["kwargs"]["egos"])  # unseen
-    res = _cli("run", "--algo", "bc", "--dataset", "highd/velocity", "--root", str(store), "--out", str(tmp_path / "runs"),
-               "--set", "steps=50")
+    res = _cli("run-suite", "--suite", "table2", "--highd", str(tmp_path / "highd"), "--preset", "smoke", "--algo", "bc",
+               "--root", str(store), "--out", str(tmp_path / "runs"))  # the README's command for licensees
     assert res.returncode == 0, res.stderr
     metrics = json.loads(next((tmp_path / "runs").glob("highd_velocity/*/seed_1/metrics.json")).read_text())
     assert metrics["task"] == "highd/velocity" and 0.0 <= metrics["violation_rate"] <= 1.0
+    with open(tmp_path / "runs" / "report" / "tables" / "table2.csv") as fh:
+        assert {r["task"] for r in csv.DictReader(fh)} == {"highd/velocity", "highd/distance"}
     with open(tmp_path / "highd" / "01_recordingMeta.csv") as fh:
         rows = list(csv.reader(fh))
     rows[1][rows[0].index("frameRate")] = "30"
