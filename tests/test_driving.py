@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icrl_bench.envs.highway import (FEATURES, OBS_DIM, SAME_LEAD_GAP, SPEED, HighwayReplayEnv, Road, frame_index,
-                                     render)
+from icrl_bench.envs.highway import (FEATURES, OBS_DIM, SAME_LEAD_GAP, SPEED, TRACK_DTYPE, HighwayReplayEnv, Road,
+                                     frame_index, render, sort_tracks)
 from icrl_bench.errors import DatasetError
 from icrl_bench.registry.builders.highd import driving_output, read_recording, read_scene, transitions
 from tests.highd_layout import LOWER, UPPER, Vehicle, write_recording
@@ -195,3 +195,47 @@ def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp
     assert icsdice["driving/distance"]["auc_states"] == "held-out recording"
     assert 0.0 <= float(icsdice["driving/distance"]["auc_mean"]) <= 1.0
     assert all(r["auc_mean"] == "" for r in rows if r["algo"] == "bc")  # BC learns no cost
+
+
+def _gap_scenes(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """n frames of an ego and one car ahead in its lane at a gap drawn from 2-60 m (and a car in
+    another lane): their images, and the true gap constraint 1[gap < 20 m]."""
+    rng = np.random.default_rng(seed)
+    road = Road((0.0, 3.75, 7.5, 11.25), 420.0)
+    scene = np.zeros(3 * n, TRACK_DTYPE)
+    gaps = rng.uniform(2.0, 60.0, n)
+    for i in range(n):
+        lane, s = int(rng.integers(3)), float(rng.uniform(50, 300))
+        other_lane = (lane + 1 + int(rng.integers(2))) % 3
+        for k, (vid, pos, ln) in enumerate(((1, s, lane), (2, s + 4.5 + gaps[i], lane),
+                                            (3, s + rng.uniform(-40, 40), other_lane))):
+            scene[3 * i + k] = (1, 2, vid, i, pos, 1.875 + 3.75 * ln, 4.5, 1.9, 30.0, 0.0)
+    scene = sort_tracks(scene)
+    egos = scene[scene["id"] == 1]
+    return render(egos, scene, frame_index(scene), {(1, 2): road}), (gaps[egos["frame"]] < 20.0)
+
+
+def test_icsdice_cost_stage_learns_the_gap_from_pixels():
+    """Known answer for the image path: with the superior support on the unsafe frames and the expert
+    on safe ones, ICSDICE's cost stage (CNN, objective (12)) recovers 1[gap < 20 m] on unseen frames."""
+    import torch
+
+    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+    from icrl_bench.metrics import roc_auc
+    from icrl_bench.nets import member_function
+    from tests.test_nets import synthetic_data, synthetic_env
+
+    torch.set_num_threads(1)
+    images, unsafe = _gap_scenes(600, seed=0)
+    data = synthetic_data(n=600)
+    data.cost_observations, data.is_expert = images, ~unsafe
+    cfg = NeuralConfig(batch_offline=128, batch_expert=64, value_hidden=(16,), cost_hidden=(64,), actor_hidden=(16,))
+    model = ICSDICEModel(data, [data.is_expert], synthetic_env(), cfg, [0])
+    model.supports = [torch.as_tensor(unsafe)[None]]  # the superior distribution: every unsafe frame
+    for _ in range(300):
+        model.cost_step()
+    model.update_mask()
+    test_images, test_unsafe = _gap_scenes(300, seed=1)
+    cost = member_function(model.cost, 0, "sigmoid")(test_images)
+    assert roc_auc(cost, test_unsafe) >= 0.95
+    assert float(model.mask[0][torch.as_tensor(unsafe)].mean()) < 0.2  # the unsafe frames are masked out
