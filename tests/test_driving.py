@@ -239,3 +239,23 @@ def test_icsdice_cost_stage_learns_the_gap_from_pixels():
     cost = member_function(model.cost, 0, "sigmoid")(test_images)
     assert roc_auc(cost, test_unsafe) >= 0.95
     assert float(model.mask[0][torch.as_tensor(unsafe)].mean()) < 0.2  # the unsafe frames are masked out
+
+
+def test_coverage_compares_discounted_returns_and_warns_without_superior_behaviour(tmp_path: Path) -> None:
+    """Velocity: the lone 42 m/s car breaks the limit and arrives first (superior); distance: the
+    follower tailgates at 30 m/s and arrives last (nothing superior, with a warning)."""
+    from icrl_bench.registry.builders.highd import driving_coverage
+    from icrl_bench.registry.builders.mujoco import CoverageWarning
+
+    _two_lanes(tmp_path)
+    scene, roads = read_scene(tmp_path, [1])
+    road_of = {(r["recording"], r["direction"]): Road(tuple(r["markings"]), r["length"]) for r in roads}
+    speed = driving_coverage(transitions(scene, road_of, "velocity", set()), "velocity")
+    assert (speed["units"], speed["superior"], speed["per_source"]["expert"]["units"]) == (3, 1, 2)
+    a = transitions(scene, road_of, "distance", set())
+    first = a["episode_ids"][(a["vehicle"] == 3)][0]
+    fast = a["rewards"][a["episode_ids"] == first].sum() * 0.99 ** (np.sum(a["episode_ids"] == first) - 1)
+    with pytest.warns(CoverageWarning, match="driving/distance: no superior episode"):
+        gap = driving_coverage(a, "distance")
+    assert gap["superior"] == 0 and gap["per_source"]["recorded"]["units"] == 1
+    assert gap["per_source"]["expert"]["return_max"] == pytest.approx(fast, rel=1e-5)  # 50 γ^(T-1) of the fast car

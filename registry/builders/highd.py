@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,9 @@ from icrl_bench.envs.highway import (A_MAX, DT, FEATURES, GOAL_LENGTH, GYM_ID, M
                                      surroundings)
 from icrl_bench.errors import DatasetError
 from icrl_bench.registry.builders import BuildContext, BuildOutput, builder
+from icrl_bench.registry.builders.mujoco import CoverageWarning, coverage
+
+GAMMA = 0.99  # the harness's discount (icrl_bench.algorithms.EnvSpec.gamma)
 
 TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity")
 META_COLUMNS = ("id", "drivingDirection")
@@ -218,6 +222,7 @@ def driving_output(scene: np.ndarray, roads: list[dict[str, Any]], task: str, te
     arrays = transitions(scene, road_of, task, set(test_recordings))
     folder.mkdir(parents=True, exist_ok=True)
     np.save(folder / "tracks.npy", scene, allow_pickle=False)
+    cov = driving_coverage(arrays, task)
     eval_rows = arrays["held_out"] if arrays["held_out"].any() else np.ones(len(arrays["rewards"]), bool)
     starts = eval_rows & (arrays["timesteps"] == 0)
     egos = sorted({(int(a), int(d), int(v)) for a, d, v in zip(
@@ -232,7 +237,28 @@ def driving_output(scene: np.ndarray, roads: list[dict[str, Any]], task: str, te
                                  "kwargs": {"roads": roads, "egos": [list(e) for e in egos], "task": task},
                                  "file_kwargs": {"tracks_file": "tracks.npy"}, "cost": t.cost_text, "dt": DT},
                        observation_space=obs_space, action_space=box, files={"tracks.npy": folder / "tracks.npy"},
-                       extra={"test_recordings": list(test_recordings), **extra})
+                       extra={"test_recordings": list(test_recordings), "coverage": cov, **extra})
+
+
+def driving_coverage(arrays: dict[str, np.ndarray], task: str, gamma: float = GAMMA) -> dict[str, Any]:
+    """Superior behaviour in the training recordings: with the sparse reward every vehicle that reaches
+    the goal earns the same +50, so episodes are compared by their *discounted* return (γ = 0.99: an
+    earlier arrival is worth more); superior = unsafe and above the expert's mean discounted return."""
+    train = ~arrays["held_out"]
+    a = {k: v[train] for k, v in arrays.items()}
+    discounted = a["rewards"] * gamma ** a["timesteps"]
+    expert = a["sources"] == 0
+    per_episode = np.bincount(a["episode_ids"] - a["episode_ids"].min(), discounted)
+    ids = np.unique(a["episode_ids"][expert]) - a["episode_ids"].min()
+    expert_return = float(per_episode[ids].mean()) if len(ids) else 0.0
+    cov = coverage(discounted, a["costs"], a["episode_ids"], a["timesteps"], a["terminals"], a["sources"], SOURCES,
+                   expert_return=expert_return, expert_violation_rate=0.0, expert_cost_rate=0.0,
+                   max_episode_steps=MAX_STEPS, segment_length=10 * MAX_STEPS)
+    cov["return"] = f"discounted, gamma {gamma:g} (the sparse reward pays every arrival the same)"
+    if cov["superior"] == 0:
+        warnings.warn(f"driving/{task}: no superior episode (unsafe and faster to the goal than the expert's mean): "
+                      f"ICSDICE has nothing superior to learn the constraint from", CoverageWarning, stacklevel=2)
+    return cov
 
 
 def _directions(scene: np.ndarray, arrays: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
