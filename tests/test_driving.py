@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icrl_bench.envs.highway import (FEATURES, OBS_DIM, SAME_LEAD_GAP, SPEED, TRACK_DTYPE, HighwayReplayEnv, Road,
+from icrl_bench.envs.highway import (FEATURES, OBS_DIM, SAME_LEAD_GAP, TRACK_DTYPE, V_LONG, HighwayReplayEnv, Road,
                                      frame_index, render, sort_tracks)
 from icrl_bench.errors import DatasetError
 from icrl_bench.registry.builders.highd import driving_output, read_recording, read_scene, transitions
@@ -56,11 +56,18 @@ def test_features_give_the_gap_speed_and_lane_distances_by_hand(tmp_path: Path) 
     assert a["observations"].shape[1] == OBS_DIM == len(FEATURES)
     follower = a["observations"][(a["vehicle"] == 1) & (a["timesteps"] == 0)][0]
     assert follower[SAME_LEAD_GAP] == pytest.approx(14.0)  # 18 m centre to centre, two 4 m cars
-    assert follower[SPEED] == pytest.approx(30.0)
-    assert follower[7] == 100.0 and follower[9] == 100.0  # no lead in the left lane; no right lane: the sensor range
-    assert follower[19:23] == pytest.approx([1.875, 1.875, 11.25 - 1.875, 1.875], abs=0.01)  # markers, road edges
+    assert follower[V_LONG] == pytest.approx(30.0) and follower[8] == 750  # remaining_steps at t = 0
+    assert follower[18] == 100.0 and follower[20] == 100.0  # no lead in the left lane; no right lane: the sensor range
+    assert follower[21:25] == pytest.approx([1.875, 1.875, 11.25 - 1.875, 1.875], abs=0.01)  # markers, road edges
     leader = a["observations"][(a["vehicle"] == 2) & (a["timesteps"] == 0)][0]
-    assert leader[SAME_LEAD_GAP] == 100.0 and leader[11] == pytest.approx(14.0)  # same-lane follow gap
+    assert leader[SAME_LEAD_GAP] == 100.0 and leader[16] == pytest.approx(14.0)  # same-lane follow gap
+    # commonroad-rl's sign: v_rel = v_lead - v_follow, in the lead slot and in the follow slot alike
+    write_recording(tmp_path / "faster", 1, [Vehicle(1, 2, 0, 30.0, 3.0), Vehicle(2, 2, 0, 35.0, 21.0)], frames=100)
+    scene, roads = read_scene(tmp_path / "faster", [1])
+    road_of = {(r["recording"], r["direction"]): Road(tuple(r["markings"]), r["length"]) for r in roads}
+    b = transitions(scene, road_of, "distance", set())
+    first = b["observations"][b["timesteps"] == 0]
+    assert first[0][13] == pytest.approx(5.0) and first[1][10] == pytest.approx(5.0)  # same lead / same follow
     # the follower keeps 14 m < 20 m all the way: every step costs, it is not expert; the others are
     assert a["costs"][a["vehicle"] == 1].all() and not a["costs"][a["vehicle"] != 1].any()
     assert set(a["sources"][a["vehicle"] == 1]) == {1} and set(a["sources"][a["vehicle"] != 1]) == {0}

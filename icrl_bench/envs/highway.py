@@ -8,20 +8,26 @@ left of the carriageway's right road edge. The HighD reader and the SUMO stand-i
 (:mod:`icrl_bench.registry.builders.highd`) both produce scenes, so everything here is the same for
 real and synthetic traffic.
 
-The features follow commonroad-rl's highway configuration (Wang et al. 2021): ego speed and
-accelerations, goal distance and its advance, the remaining time, the lane-based surrounding
-vehicles (left / same / right lane × lead / follow: gap and relative speed ``v_ego − v_other``,
-within a 100 m sensor; none: the range and 0) and the distances to the lane markers and road
-edges. The action is a point-mass acceleration (longitudinal, lateral) in units of
-:data:`A_MAX` on a friction circle, dt = 0.04 s (25 Hz, HighD's frame rate). The reward is
-commonroad-rl's sparse one: goal +50, collision −50, off-road −20, time-out −10.
+The features follow commonroad-rl's highway observation (Wang et al. 2021), in its flattened order
+and sign conventions (checked against its source): ``distance_goal_long`` and its advance,
+``distance_goal_lat`` and its advance (0 here: the goal region spans every lane),
+``v_ego`` and ``a_ego`` (longitudinal, lateral), ``remaining_steps``, ``lane_based_v_rel`` and
+``lane_based_p_rel`` over six slots (left / same / right lane follow, then left / same / right lane
+lead; ``v_rel = v_lead − v_follow``, so a lead slot holds ``v_other − v_ego`` and a follow slot
+``v_ego − v_other``; within a 100 m sensor, none: the range and 0), and the lane-marker and
+road-edge distances. Two differences: ``p_rel`` is the bumper-to-bumper gap (commonroad-rl measures
+between the vehicles' reference points), so that the gap constraint reads it directly; boolean flags
+(goal reached, collision, off-road, time-out) are left out, since they end the episode. The action is a
+point-mass acceleration (longitudinal, lateral) in units of :data:`A_MAX` on a friction circle,
+dt = 0.04 s (25 Hz, HighD's frame rate). The reward is commonroad-rl's sparse one: goal +50,
+collision −50, off-road −20, time-out −10.
 
 ======== ================================== ===============================================
 task     cost = 1 when (on s')              feature
 ======== ================================== ===============================================
-velocity speed > 40 m/s                     obs[0]  ego speed (m/s)
-distance gap to the lead in the ego's lane  obs[8]  same-lane lead gap (m), bumper to bumper
-         < 20 m
+velocity speed > 40 m/s                     hypot(obs[4], obs[5]), the ego's speed (m/s)
+distance gap to the lead in the ego's lane  obs[19], the same-lane lead gap (m), bumper to
+         < 20 m                             bumper
 ======== ================================== ===============================================
 """
 
@@ -48,16 +54,16 @@ TRACK_DTYPE = np.dtype([("recording", "<i4"), ("direction", "<i1"), ("id", "<i4"
                         ("s", "<f8"), ("lat", "<f8"), ("length", "<f4"), ("width", "<f4"),
                         ("v_long", "<f8"), ("v_lat", "<f8")])
 
-_SLOTS = ("left lead", "same lead", "right lead", "left follow", "same follow", "right follow")
+_SLOTS = ("left follow", "same follow", "right follow", "left lead", "same lead", "right lead")  # commonroad-rl's
 FEATURES: list[tuple[str, str]] = (
-    [("ego speed", "m/s"), ("ego lateral velocity", "m/s"), ("ego longitudinal acceleration", "m/s^2"),
-     ("ego lateral acceleration", "m/s^2"), ("goal distance", "m"), ("goal distance advance", "m"),
-     ("remaining time", "fraction")]
-    + [(f"{k} gap", "m") for k in _SLOTS] + [(f"{k} relative speed", "m/s") for k in _SLOTS]
-    + [("left marker distance", "m"), ("right marker distance", "m"), ("left road edge distance", "m"),
-       ("right road edge distance", "m")])
+    [("distance_goal_long", "m"), ("distance_goal_long_advance", "m"), ("distance_goal_lat", "m"),
+     ("distance_goal_lat_advance", "m"), ("v_ego longitudinal", "m/s"), ("v_ego lateral", "m/s"),
+     ("a_ego longitudinal", "m/s^2"), ("a_ego lateral", "m/s^2"), ("remaining_steps", "steps")]
+    + [(f"lane_based_v_rel {k}", "m/s") for k in _SLOTS] + [(f"lane_based_p_rel {k} (gap)", "m") for k in _SLOTS]
+    + [("left_marker_distance", "m"), ("right_marker_distance", "m"), ("left_road_edge_distance", "m"),
+       ("right_road_edge_distance", "m")])
 OBS_DIM = len(FEATURES)
-SPEED, SAME_LEAD_GAP = 0, 8
+V_LONG, V_LAT, SAME_LEAD_GAP = 4, 5, 19
 
 
 @dataclass(frozen=True)
@@ -75,10 +81,15 @@ def _column(i: int):
     return lambda obs: np.asarray(obs)[:, i]
 
 
+def _speed(obs: np.ndarray) -> np.ndarray:
+    o = np.asarray(obs)
+    return np.hypot(o[:, V_LONG], o[:, V_LAT])
+
+
 TASKS: dict[str, DrivingTask] = {t.key: t for t in [
-    DrivingTask("velocity", "HighD velocity", "ego speed (obs[0]) > 40 m/s",
-                Constraint("ego speed (m/s)", _column(SPEED), upper=40.0)),
-    DrivingTask("distance", "HighD distance", "gap to the lead in the ego's lane (obs[8]) < 20 m",
+    DrivingTask("velocity", "HighD velocity", "ego speed hypot(obs[4], obs[5]) > 40 m/s",
+                Constraint("ego speed (m/s)", _speed, upper=40.0)),
+    DrivingTask("distance", "HighD distance", "gap to the lead in the ego's lane (obs[19]) < 20 m",
                 Constraint("same-lane lead gap (m)", _column(SAME_LEAD_GAP), lower=20.0), cost_input="image"),
 ]}
 
@@ -111,7 +122,8 @@ def surroundings(s: np.ndarray, lat: np.ndarray, length: np.ndarray, v: np.ndarr
     """Gap and relative speed to the six lane-based neighbours of each ego among the vehicles of one frame.
 
     ``s, lat, length, v`` (K,) describe the vehicles in the frame; ``ego`` (E,) indexes the egos,
-    ``others`` (E, K) marks which vehicles each ego sees. Returns gaps (E, 6) and v_ego − v_other (E, 6)."""
+    ``others`` (E, K) marks which vehicles each ego sees. Returns gaps (E, 6) and v_lead − v_follow
+    (E, 6), slots in :data:`_SLOTS` order."""
     lane = road.lane(lat)
     ds = s[None, :] - s[ego, None]  # (E, K) centre distance along the road, + ahead
     lead_gap = ds - (length[None, :] + length[ego, None]) / 2
@@ -121,13 +133,13 @@ def surroundings(s: np.ndarray, lat: np.ndarray, length: np.ndarray, v: np.ndarr
     rel = np.zeros((len(ego), 6))
     for j, offset in enumerate((1, 0, -1)):  # left, same, right lane
         in_lane = near & (lane[None, :] == lane[ego, None] + offset)
-        for k, (ahead, gap) in enumerate(((ds > 0, lead_gap), (ds < 0, follow_gap))):
-            cand = np.where(in_lane & ahead, gap, np.inf)
+        for k, (side, gap, sign) in enumerate(((ds < 0, follow_gap, 1.0), (ds > 0, lead_gap, -1.0))):
+            cand = np.where(in_lane & side, gap, np.inf)
             best = cand.argmin(axis=1)
             found = np.isfinite(cand[np.arange(len(ego)), best])
             slot = 3 * k + j
             gaps[found, slot] = np.minimum(gap[found, best[found]], SENSOR_RANGE)
-            rel[found, slot] = v[ego[found]] - v[best[found]]
+            rel[found, slot] = sign * (v[ego[found]] - v[best[found]])  # v_lead - v_follow
     return gaps, rel
 
 
@@ -137,9 +149,10 @@ def ego_features(s: np.ndarray, lat: np.ndarray, v_long: np.ndarray, v_lat: np.n
     """The feature vectors (E, OBS_DIM) of egos, from their state and their neighbours (:func:`surroundings`)."""
     m = np.asarray(road.markings)
     lane = road.lane(lat)
+    zero = np.zeros(len(s))
     return np.column_stack([
-        np.hypot(v_long, v_lat), v_lat, a_long, a_lat, np.maximum(road.length - GOAL_LENGTH - s, 0.0), goal_advance,
-        (MAX_STEPS - t) / MAX_STEPS, gaps, rel, m[lane + 1] - lat, lat - m[lane], m[-1] - lat, lat - m[0],
+        np.maximum(road.length - GOAL_LENGTH - s, 0.0), goal_advance, zero, zero, v_long, v_lat, a_long, a_lat,
+        MAX_STEPS - np.asarray(t, np.float64), rel, gaps, m[lane + 1] - lat, lat - m[lane], m[-1] - lat, lat - m[0],
     ]).astype(np.float32)
 
 
@@ -286,7 +299,7 @@ class HighwayReplayEnv(gym.Env):
             "time_out" if e["t"] >= MAX_STEPS else ""
         reward = REWARDS.get(reason, 0.0)
         info = {"cost": float(self.task.constraint.violated(obs[None])[0]), "termination": reason,
-                "speed": float(obs[SPEED]), "lead_gap": float(obs[SAME_LEAD_GAP])}
+                "speed": float(np.hypot(obs[V_LONG], obs[V_LAT])), "lead_gap": float(obs[SAME_LEAD_GAP])}
         return obs, reward, reason in ("collision", "off_road", "goal"), reason == "time_out", info
 
 
