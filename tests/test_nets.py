@@ -28,8 +28,25 @@ def synthetic_env():
     return EnvSpec(task="test/box", kind="continuous", make=None, observation_space=None, action_space=_Box())
 
 
+def run_algorithm_1(data, cfg, members):
+    """ICSDICE's periods (value and actor steps, support, cost steps, mask) on ``members`` seeds at once."""
+    from icrl_bench.icsdice.neural import ICSDICEModel
+
+    model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members)
+    for k in range(cfg.periods):
+        if k:
+            model.new_forward_nets()
+        for _ in range(cfg.steps // cfg.periods):
+            model.forward_step()
+        model.add_support()
+        for _ in range(cfg.cost_steps):
+            model.cost_step()
+        model.update_mask()
+    return model
+
+
 def test_batched_members_match_separate_runs():
-    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+    from icrl_bench.icsdice.neural import NeuralConfig
 
     torch.set_num_threads(1)
     cfg = NeuralConfig(steps=60, periods=2, cost_steps=20, batch_offline=32, batch_expert=16,
@@ -38,17 +55,7 @@ def test_batched_members_match_separate_runs():
     seeds = [3, 7, 11]
 
     def run(members):
-        model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members)
-        for k in range(cfg.periods):
-            if k:
-                model.new_forward_nets()
-            for _ in range(cfg.steps // cfg.periods):
-                model.forward_step()
-            model.add_support()
-            for _ in range(cfg.cost_steps):
-                model.cost_step()
-            model.update_mask()
-        return model
+        return run_algorithm_1(data, cfg, members)
 
     batched = run(seeds)
     x = torch.as_tensor(data.observations[:50])
@@ -191,7 +198,7 @@ def test_icsdice_trains_on_a_device_and_evaluates_on_the_cpu(device):
 def test_image_cost_members_match_separate_runs_and_their_cpu_views():
     """The CNN cost of the driving gap task: grouped convolutions keep the members independent, and a
     member's numpy view computes what the batched network does."""
-    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+    from icrl_bench.icsdice.neural import NeuralConfig
     from icrl_bench.nets import MemberCNN, member_function
 
     torch.set_num_threads(1)
@@ -202,14 +209,7 @@ def test_image_cost_members_match_separate_runs_and_their_cpu_views():
     seeds = [3, 7]
 
     def run(members):
-        model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members)
-        for _ in range(cfg.steps):
-            model.forward_step()
-        model.add_support()
-        for _ in range(cfg.cost_steps):
-            model.cost_step()
-        model.update_mask()
-        return model
+        return run_algorithm_1(data, cfg, members)
 
     batched = run(seeds)
     assert isinstance(batched.cost, MemberCNN)
