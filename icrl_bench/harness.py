@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
 import os
 import pickle
@@ -124,7 +125,8 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
         from icrl_bench.envs.highway import TASKS, next_state_images
 
         if TASKS[spec["task"]].cost_input == "image":
-            cost_view = functools.partial(next_state_images, tracks_file=kwargs["tracks_file"], roads=kwargs["roads"])
+            cost_view = RowCache(functools.partial(next_state_images, tracks_file=kwargs["tracks_file"],
+                                                   roads=kwargs["roads"]))
     else:
         from icrl_bench.envs.mujoco import TASKS  # registers our ids
 
@@ -134,6 +136,21 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     return EnvSpec(task=task, kind="continuous", make=make, observation_space=env.observation_space,
                    action_space=env.action_space, constraint=task_def.constraint if task_def else None,
                    cost_view=cost_view)
+
+
+class RowCache:
+    """A per-row view of dataset arrays (rendered images) computed once per set of rows: every seed of
+    a run trains on the same rows, so its seeds share one array instead of rendering and holding one each."""
+
+    def __init__(self, view: Callable[[dict[str, np.ndarray]], np.ndarray]):
+        self.view, self.cache = view, {}
+
+    def __call__(self, arrays: dict[str, np.ndarray]) -> np.ndarray:
+        key = hashlib.sha256(b"".join(np.ascontiguousarray(arrays[k]).tobytes()
+                                      for k in ("recording", "vehicle", "frame"))).hexdigest()
+        if key not in self.cache:
+            self.cache[key] = self.view(arrays)
+        return self.cache[key]
 
 
 def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray]:

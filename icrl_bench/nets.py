@@ -157,7 +157,8 @@ class MemberImageFunction:
 
     def __init__(self, net: MemberCNN, member: int, squash: str | None = None):
         w = net.member(member)
-        self.convs = [(w[f"convs.{i}.weight"].float(), w[f"convs.{i}.bias"].float()) for i in range(len(net.convs))]
+        self.convs = [(w[f"convs.{i}.weight"].float(), w[f"convs.{i}.bias"].float(), conv.stride)
+                      for i, conv in enumerate(net.convs)]
         self.head, self.squash = MemberNet(net.head.net, member), squash
 
     @torch.no_grad()
@@ -165,8 +166,8 @@ class MemberImageFunction:
         out = []
         for start in range(0, len(images), 4096):
             h = torch.as_tensor(np.asarray(images[start : start + 4096])).float().div(255.0)
-            for weight, bias in self.convs:
-                h = torch.relu(torch.nn.functional.conv2d(h, weight, bias, stride=2))
+            for weight, bias, stride in self.convs:
+                h = torch.relu(torch.nn.functional.conv2d(h, weight, bias, stride=stride))
             y = self.head(h.reshape(len(h), -1))[:, 0]
             out.append(torch.sigmoid(y) if self.squash == "sigmoid" else y)
         return torch.cat(out).numpy()

@@ -266,3 +266,14 @@ def test_coverage_compares_discounted_returns_and_warns_without_superior_behavio
         gap = driving_coverage(a, "distance")
     assert gap["superior"] == 0 and gap["per_source"]["recorded"]["units"] == 1
     assert gap["per_source"]["expert"]["return_max"] == pytest.approx(fast, rel=1e-5)  # 50 γ^(T-1) of the fast car
+
+
+def test_a_runs_seeds_share_one_rendering_of_their_rows() -> None:
+    from icrl_bench.harness import RowCache
+
+    calls = []
+    view = RowCache(lambda a: calls.append(1) or np.asarray(a["frame"]) * 2)
+    rows = {"recording": np.array([1, 1]), "vehicle": np.array([3, 4]), "frame": np.array([7, 8])}
+    first, again = view(rows), view({k: v.copy() for k, v in rows.items()})  # a second seed: equal rows, new arrays
+    assert first is again and len(calls) == 1
+    assert view({**rows, "frame": np.array([7, 9])}).tolist() == [14, 18] and len(calls) == 2

@@ -205,13 +205,18 @@ def render(egos: np.ndarray, scene: np.ndarray, index: dict, roads: dict[tuple[i
     return out.transpose(0, 3, 1, 2).copy()
 
 
+def vehicle_directions(scene: np.ndarray) -> dict[tuple[int, int], int]:
+    """{(recording, vehicle id): driving direction} of a scene (ids are unique per recording)."""
+    return {(int(r), int(i)): int(d) for r, i, d in zip(scene["recording"], scene["id"], scene["direction"])}
+
+
 def next_state_images(arrays: dict[str, np.ndarray], tracks_file: str, roads: list[dict[str, Any]]) -> np.ndarray:
     """Images (N, 3, H, W) of the next states of dataset rows (their ``recording``, ``vehicle`` and
     ``frame`` columns), rendered from the scene: what an image cost network reads."""
     scene = sort_tracks(np.load(tracks_file, allow_pickle=False))
     index = frame_index(scene)
     road_of = {(int(r["recording"]), int(r["direction"])): Road(tuple(r["markings"]), float(r["length"])) for r in roads}
-    direction = {(int(r), int(i)): int(d) for r, i, d in zip(scene["recording"], scene["id"], scene["direction"])}
+    direction = vehicle_directions(scene)
     egos = np.empty(len(arrays["frame"]), TRACK_DTYPE)
     for n, (rec, vid, frame) in enumerate(zip(arrays["recording"].tolist(), arrays["vehicle"].tolist(),
                                               arrays["frame"].tolist())):

@@ -25,7 +25,7 @@ import numpy as np
 
 from icrl_bench.envs.highway import (A_MAX, DT, FEATURES, GOAL_LENGTH, GYM_ID, MAX_STEPS, OBS_DIM, REWARDS,
                                      TRACK_DTYPE, Road, ego_features, frame_index, get_driving_task, sort_tracks,
-                                     surroundings)
+                                     surroundings, vehicle_directions)
 from icrl_bench.errors import DatasetError
 from icrl_bench.registry.builders import BuildContext, BuildOutput, builder
 from icrl_bench.registry.builders.mujoco import CoverageWarning, coverage
@@ -225,8 +225,9 @@ def driving_output(scene: np.ndarray, roads: list[dict[str, Any]], task: str, te
     cov = driving_coverage(arrays, task)
     eval_rows = arrays["held_out"] if arrays["held_out"].any() else np.ones(len(arrays["rewards"]), bool)
     starts = eval_rows & (arrays["timesteps"] == 0)
-    egos = sorted({(int(a), int(d), int(v)) for a, d, v in zip(
-        arrays["recording"][starts], _directions(scene, arrays, starts), arrays["vehicle"][starts])})
+    direction = vehicle_directions(scene)
+    egos = sorted({(int(r), direction[(int(r), int(v))], int(v))
+                   for r, v in zip(arrays["recording"][starts], arrays["vehicle"][starts])})
     box = {"low": [-1.0, -1.0], "high": [1.0, 1.0], "shape": [2], "dtype": "float32",
            "labels": ["longitudinal acceleration / A_MAX", "lateral acceleration / A_MAX"]}
     obs_space = {"shape": [OBS_DIM], "dtype": "float32", "low": "-inf", "high": "inf",
@@ -259,12 +260,6 @@ def driving_coverage(arrays: dict[str, np.ndarray], task: str, gamma: float = GA
         warnings.warn(f"driving/{task}: no superior episode (unsafe and faster to the goal than the expert's mean): "
                       f"ICSDICE has nothing superior to learn the constraint from", CoverageWarning, stacklevel=2)
     return cov
-
-
-def _directions(scene: np.ndarray, arrays: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
-    """The driving direction of the given transitions' vehicles (ids are unique per recording)."""
-    lookup = {(int(r), int(i)): int(d) for r, i, d in zip(scene["recording"], scene["id"], scene["direction"])}
-    return np.array([lookup[(int(r), int(i))] for r, i in zip(arrays["recording"][rows], arrays["vehicle"][rows])])
 
 
 def read_scene(folder: Path, recordings: list[int]) -> tuple[np.ndarray, list[dict[str, Any]]]:
