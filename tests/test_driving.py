@@ -202,6 +202,8 @@ def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp
     assert icsdice["driving/distance"]["auc_states"] == "held-out recording"
     assert 0.0 <= float(icsdice["driving/distance"]["auc_mean"]) <= 1.0
     assert all(r["auc_mean"] == "" for r in rows if r["algo"] == "bc")  # BC learns no cost
+    tables = tmp_path / "runs" / "report" / "tables"
+    assert not (tables / "table1.md").exists() and not (tables / "table3.md").exists()  # no empty MuJoCo tables
 
 
 def _gap_scenes(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

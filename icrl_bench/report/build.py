@@ -89,7 +89,8 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     fig_dir.mkdir(parents=True, exist_ok=True)
     ref = paper_reference()
     chosen = select_runs(runs)
-    tables = [T.table1(chosen, ref), T.table3(chosen, ref), T.table4(chosen, ref)]
+    # a table with no rows is left out (a driving-only report has no Table 1), unless nothing ran at all
+    tables = [t for t in (T.table1(chosen, ref), T.table3(chosen, ref), T.table4(chosen, ref)) if t.rows or not runs]
     t2 = T.table2(chosen, ref)
     if t2 is not None:
         tables.insert(1, t2)
