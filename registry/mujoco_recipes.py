@@ -94,21 +94,30 @@ _ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=5.0, warmup_steps
 _ANT_SLOW = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=50_000)
 
 
-def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig) -> dict[str, Any]:
+def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig,
+                   others: dict[str, LagrangianConfig] | None = None) -> dict[str, Any]:
     return {"lagrangian_overrides": {"ant-ls": _ANT_LAGRANGIAN, "ant-blocked": blocked, "ant-transfer": transfer,
-                                     "ant-speed1": transfer},  # the transfer set's own limit and schedule
+                                     "ant-speed1": transfer,  # the transfer set's own limit and schedule
+                                     **(others or {})},
             "sac_penalty": {k: 1.0 for k in _ANT}, "ppo_log_std": {k: -1.0 for k in _ANT},
             "ppo_no_termination": ("ant-blocked",)}
 
 
 #: Fields added after the first quick build: left out of a config while at their default, so the
 #: recipes written before them keep their fingerprints.
-_LATER_FIELDS = {"lagrangian": {"warmup_steps": 0},
+_LATER_FIELDS = {"lagrangian": {"warmup_steps": 0, "cost_margin": 0.0},
                  "ppo": {"log_std_init": 0.0, "terminate_when_unhealthy": True}}
 
 #: Quick PPO-Lagrangian steps where 300k is not enough (each task's note names its own).
+#: Walker(LS) v3: its v2 expert (300k steps) returned 564 and fell after 495 steps on average, while safe
+#: cost-shaped SAC episodes of its window reached 1448, so the expert was far from optimal under the
+#: constraint (ICSDICE's premise) and the learned costs masked 40-60 % of the safe states: 1M steps.
+#: Trained 1M steps on the true limit it returned 1519 and walked 984 steps, but its torso velocity
+#: peaks within each stride, so 86 % of its deterministic trajectories passed v_x = 1 (8.7 steps each):
+#: its dual ascent trains on v_x > 0.8 instead (cost_margin 0.2); its data and check use v_x > 1.
+_WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
 _QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
-                    "hopper-ls": 500_000, "ant-speed1": 500_000}
+                    "hopper-ls": 500_000, "ant-speed1": 500_000, "walker-ls": 1_000_000}
 
 #: Quick SAC runs longer than 20k steps, as (total_steps, window_start), window (N/2, N] as in the paper.
 #: v1 of these tasks (20k steps) held little or no superior behaviour for ICSDICE to learn from: no SAC episode of
@@ -157,8 +166,8 @@ PRESETS: dict[str, Preset] = {
         ppo_steps=_QUICK_PPO_STEPS,
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
         sac_steps=_QUICK_SAC_STEPS,
-        **_ant_overrides(_ANT_SLOW, _ANT_SLOW),
-        versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 2,
+        **_ant_overrides(_ANT_SLOW, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN}),
+        versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 3,
                   "hopper-blocked": 2, "ant-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),

@@ -241,13 +241,18 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
         assert s["window_start"] * 2 == s["total_steps"]
         assert ids[f"mujoco/walker-ls/expert-{preset}-v{v}"].config["expert_trajectories"] == 50
     # quick v2 of HalfCheetah(Obstacle) and Walker(LS): longer SAC runs (window N/2..N), same everything else
+    # (Walker(LS) v3: the same SAC recipe, a longer-trained expert with a margin on its training cost)
+    walker = ids["mujoco/walker-ls/expert-quick-v3"].config
+    assert walker["ppo"]["total_steps"] == 1_000_000 and walker["lagrangian"]["cost_margin"] == 0.2
+    assert "cost_margin" not in ids["mujoco/hopper-blocked/expert-quick-v2"].config["lagrangian"]  # default: left out
     for task, total in (("halfcheetah-obstacle", 150_000), ("walker-ls", 100_000)):
-        new, old = ids[f"mujoco/{task}/sac-quick-v2"].config, recipes.task_config("ant-ls", "quick")["sac"]
+        v = recipes.PRESETS["quick"].versions[task]
+        new, old = ids[f"mujoco/{task}/sac-quick-v{v}"].config, recipes.task_config("ant-ls", "quick")["sac"]
         assert (new["sac"]["total_steps"], new["sac"]["window_start"]) == (total, total // 2)
         assert {k: v for k, v in new["sac"].items() if k not in ("total_steps", "window_start", "cost_penalty")} == \
             {k: v for k, v in old.items() if k not in ("total_steps", "window_start", "cost_penalty")}
         assert f"SAC {total // 1000}k steps" in new["preset_note"]
-        assert ids[f"mujoco/{task}/expert-quick-v2"].config == new  # a task's two recipes share one config
+        assert ids[f"mujoco/{task}/expert-quick-v{v}"].config == new  # a task's two recipes share one config
     table1 = {t.key for t in TASKS.values() if t.in_table1}
     assert table1 <= set(recipes.DATA_TASKS)
 

@@ -256,3 +256,22 @@ def test_ant_ls_reset_transient_breaks_the_limit_whatever_the_policy():
         hits = [env.step(np.zeros(8, np.float32))[4]["cost"] for _ in range(30)]
         violating += any(hits)
     assert 4 <= violating <= 18, violating
+
+
+def test_cost_margin_tightens_the_training_cost_only():
+    hopper = get_task("hopper-blocked").constraint.tightened(0.1)  # |foot angle| > 0.3 -> > 0.2
+    assert (hopper.lower, hopper.upper) == pytest.approx((-0.2, 0.2))
+    assert hopper.violated(np.array([[0, 0, 0, 0, a] + [0] * 6 for a in (-0.25, -0.15, 0.15, 0.25)])).tolist() == \
+        [True, False, False, True]
+    costs = {}
+    for margin in (0.0, 0.2):  # the same walker moving at v_x ~ 0.9: costly only under the 0.2 margin
+        env = make_env("walker-ls", cost_margin=margin)
+        env.reset(seed=0)
+        u = env.unwrapped
+        qvel = u.data.qvel.copy()
+        qvel[0] = 0.9
+        u.set_state(u.data.qpos.copy(), qvel)
+        obs, _, _, _, info = env.step(np.zeros(env.action_space.shape))
+        assert 0.8 < obs[8] < 1.0, obs[8]
+        costs[margin] = info["cost"]
+    assert costs == {0.0: 0.0, 0.2: 1.0}

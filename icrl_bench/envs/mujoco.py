@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -78,6 +78,11 @@ class Constraint:
     @property
     def limits(self) -> list[float]:
         return [v for v in (self.lower, self.upper) if v is not None]
+
+    def tightened(self, margin: float) -> "Constraint":
+        """The same constraint with each limit moved ``margin`` into the safe side."""
+        return replace(self, upper=None if self.upper is None else self.upper - margin,
+                       lower=None if self.lower is None else self.lower + margin)
 
 
 def _column(i: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -150,8 +155,11 @@ def get_task(key: str) -> Task:
 class ConstrainedMujocoEnv(gym.Wrapper):
     """A v5 MuJoCo model with the task's observation, reward and ``info["cost"]``."""
 
-    def __init__(self, task: str, **base_kwargs: Any):
+    def __init__(self, task: str, cost_margin: float = 0.0, **base_kwargs: Any):
         self.task = get_task(task)
+        # info["cost"] is on the task's limit; cost_margin > 0 moves it into the safe side (an expert's
+        # training cost, so that its deterministic policy keeps a margin; never the data's cost)
+        self._constraint = self.task.constraint.tightened(cost_margin) if cost_margin else self.task.constraint
         base = gym.make(self.task.base_id, **{**self.task.env_kwargs, **base_kwargs}).unwrapped
         super().__init__(base)
         if self.task.append_x_position:
@@ -195,7 +203,7 @@ class ConstrainedMujocoEnv(gym.Wrapper):
     def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         obs = self._obs(obs)
-        info["cost"] = self.task.cost(obs)
+        info["cost"] = float(self._constraint.violated(obs[None])[0])
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -209,7 +217,7 @@ class ConstrainedMujocoEnv(gym.Wrapper):
             reward = reward - info["reward_forward"] + forward
             info["reward_forward_original"] = info["reward_forward"]
             info["reward_forward"] = forward
-        info["cost"] = self.task.cost(obs)
+        info["cost"] = float(self._constraint.violated(obs[None])[0])
         return obs, float(reward), terminated, truncated, info
 
 

@@ -36,6 +36,7 @@ class LagrangianConfig:
     lambda_lr: float = 0.005  # per unit of mean episode cost (number of violating steps)
     lambda_max: float = 50.0
     warmup_steps: int = 0  # lambda stays at lambda_init (no dual ascent) for the first steps (our choice)
+    cost_margin: float = 0.0  # the dual ascent's cost puts the limit this far into the safe side (our choice)
 
 
 @dataclass(frozen=True)

@@ -112,6 +112,8 @@ def train_ppo(task: str, max_episode_steps: int, cfg: PpoConfig, lagrangian: Lag
     if all(p.exists() for p in files.values()):
         return json.loads(files["log"].read_text())
     kwargs = {} if cfg.terminate_when_unhealthy else {"terminate_when_unhealthy": False}
+    if lagrangian is not None and lagrangian.cost_margin:
+        kwargs["cost_margin"] = lagrangian.cost_margin  # trains on the tightened limit; rolled out on the true one
     venv = DummyVecEnv([lambda: make_env(task, max_episode_steps=max_episode_steps, **kwargs) for _ in range(cfg.n_envs)])
     lag_env = LagrangianVecEnv(venv, lam=lagrangian.lambda_init if lagrangian else 0.0)
     env = VecNormalize(lag_env, norm_obs=True, norm_reward=cfg.normalize_reward, gamma=cfg.gamma)
