@@ -231,6 +231,9 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
                   force: bool = typer.Option(False, "--force", help="Re-run runs that already finished."),
                   device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
+                  xi_sweep: Optional[bool] = typer.Option(None, "--xi-sweep/--no-xi-sweep", help="Sweep ξ_r over "
+                                                          "1e-2..1e-5 for ICSDICE and its variants, the paper's rule "
+                                                          "choosing (appendix A.5; default: only the paper preset)."),
                   root: Optional[Path] = RootOpt,
                   highd: Optional[Path] = typer.Option(None, "--highd", help="With --suite table2: a folder of real "
                                                        "HighD recordings, registered and run instead of the stand-in.")
@@ -256,7 +259,8 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                                 algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
                                 executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
                                 tasks=list(task or []) or None, on_result=on_result,
-                                device=value(device) if device else None, eval_workers=eval_workers)
+                                device=value(device) if device else None, eval_workers=eval_workers,
+                                xi_sweep=xi_sweep)
     counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
     console.print(f"{counts['done']} run, {counts['skipped']} already finished, {counts['failed']} failed"
                   + (f"; report: {report}" if report else ""))

@@ -173,9 +173,10 @@ class Job:
 def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
                steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
                root: Path | None = None, tasks: list[str] | None = None, device: str | None = None,
-               eval_workers: int | None = None) -> list[Job]:
+               eval_workers: int | None = None, xi_sweep: bool | None = None) -> list[Job]:
     """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default.
     Either way the preset's schedule (periods, cost steps, ...) applies: ``steps`` changes steps only.
+    ``xi_sweep``: sweep ξ_r for the ICSDICE family (appendix A.5) or not; None: as the preset does.
 
     ``algos`` and ``tasks`` restrict the suite (e.g. to a new method: ``algos=["mine"]``).
     """
@@ -200,7 +201,7 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                         sets.setdefault("steps", str(budget))
                     for k, v in _schedule(algo, "continuous", p.schedule).items():
                         sets.setdefault(k, v)
-                swept = p.xi_sweep and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
+                swept = (p.xi_sweep if xi_sweep is None else xi_sweep) and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
                     not task.startswith("gridworld")
                 jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(sets.items())), preset, str(Path(out).resolve()),
                                 str(root) if root else None, device=device, eval_workers=eval_workers,
@@ -337,10 +338,11 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
               root: Path | None = None, executor: str = "local", n_jobs: int = 1, address: str | None = None,
               force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
               on_result: Callable[[JobResult, int, int], None] | None = None,
-              device: str | None = None, eval_workers: int | None = None) -> tuple[list[JobResult], Path | None]:
+              device: str | None = None, eval_workers: int | None = None,
+              xi_sweep: bool | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
     with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
-    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device, eval_workers)
+    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device, eval_workers, xi_sweep)
     validate(jobs)
     ended: dict[Job, JobResult] = {}
 

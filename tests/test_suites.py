@@ -25,6 +25,10 @@ def test_table_suites_list_methods_tasks_fractions_and_the_preset_budget(tmp_pat
     swept = [j for j in paper if j.task == "mujoco/ant-ls" and j.algo == "icsdice"]
     assert [j.sweep for j in swept] == [("1e-2", "1e-3", "1e-4", "1e-5")] and "xi_r" not in dict(swept[0].overrides)
     assert swept[0].summary.name == f"{swept[0].parent.name}_sweep_xi_r.json"
+    # --xi-sweep / --no-xi-sweep: the paper's selection at another budget, or the paper's budget without it
+    quick = suite_jobs("table1", "quick", tasks=["mujoco/walker-ls"], out=tmp_path, xi_sweep=True)
+    assert {j.algo for j in quick if j.sweep} == {"icsdice"} and all(j.sweep == swept[0].sweep for j in quick if j.sweep)
+    assert not any(j.sweep for j in suite_jobs("table3", "paper", out=tmp_path, xi_sweep=False))
     # --steps changes the steps and nothing else of the preset's schedule
     longer = suite_jobs("table4", steps=500, out=tmp_path)
     assert all(dict(j.overrides)["steps"] == "500" for j in longer)
