@@ -201,7 +201,8 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                         sets.setdefault("steps", str(budget))
                     for k, v in _schedule(algo, "continuous", p.schedule).items():
                         sets.setdefault(k, v)
-                swept = (p.xi_sweep if xi_sweep is None else xi_sweep) and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
+                sweep_on = p.xi_sweep if xi_sweep is None else xi_sweep
+                swept = sweep_on and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
                     not task.startswith("gridworld")
                 jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(sets.items())), preset, str(Path(out).resolve()),
                                 str(root) if root else None, device=device, eval_workers=eval_workers,
