@@ -94,8 +94,10 @@ _ANT_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_max=5.0, warmup_steps
 _ANT_SLOW = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=50_000)
 
 
-def _ant_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig,
-                   others: dict[str, LagrangianConfig] | None = None) -> dict[str, Any]:
+def _task_overrides(blocked: LagrangianConfig, transfer: LagrangianConfig,
+                    others: dict[str, LagrangianConfig] | None = None) -> dict[str, Any]:
+    """A preset's per-task fields: the Ant tasks' PPO-Lagrangian schedules, SAC penalty and PPO std, and
+    ``others``' Lagrangian configs (e.g. Walker(LS)'s cost margin)."""
     return {"lagrangian_overrides": {"ant-ls": _ANT_LAGRANGIAN, "ant-blocked": blocked, "ant-transfer": transfer,
                                      "ant-speed1": transfer,  # the transfer set's own limit and schedule
                                      **(others or {})},
@@ -147,7 +149,7 @@ PRESETS: dict[str, Preset] = {
         ppo=PpoConfig(total_steps=1024, n_envs=2, n_steps=256, batch_size=128, n_epochs=2, net_arch=[32, 32]),
         lagrangian=LagrangianConfig(), expert_trajectories=2, random_episodes=2,
         checks={k: _TRIVIAL for k in DATA_TASKS + (TRANSFER_TASK,)},
-        **_ant_overrides(_ANT_SLOW, _ANT_LAGRANGIAN), versions={"ant-blocked": 2},
+        **_task_overrides(_ANT_SLOW, _ANT_LAGRANGIAN), versions={"ant-blocked": 2},
         note="code-path check only: tiny sizes, trivial expert checks"),
     # All five Table 1 tasks in under an hour on 2 shared cores: the recipe's shape (two SAC runs
     # stopped at N, window N/2..N; 50 PPO-Lagrangian trajectories of 1000 steps) at reduced sizes.
@@ -166,7 +168,7 @@ PRESETS: dict[str, Preset] = {
         ppo_steps=_QUICK_PPO_STEPS,
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
         sac_steps=_QUICK_SAC_STEPS,
-        **_ant_overrides(_ANT_SLOW, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN}),
+        **_task_overrides(_ANT_SLOW, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN}),
         versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 3,
                   "hopper-blocked": 2, "ant-ls": 2},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
@@ -182,7 +184,7 @@ PRESETS: dict[str, Preset] = {
                 "hopper-blocked": ExpertCheck(800.0, 0.05), "ant-ls": ExpertCheck(1000.0, None, 0.005),
                 "walker-ls": ExpertCheck(800.0, 0.05), "hopper-ls": ExpertCheck(800.0, 0.05),
                 "ant-transfer": ExpertCheck(500.0, None, 0.005), "ant-speed1": ExpertCheck(1000.0, None, 0.005)},
-        **_ant_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2},
+        **_task_overrides(_ANT_SLOW, _ANT_SLOW), versions={"ant-blocked": 2, "ant-transfer": 2},
         note="the paper's sizes"),
 }
 

@@ -159,7 +159,7 @@ class ConstrainedMujocoEnv(gym.Wrapper):
         self.task = get_task(task)
         # info["cost"] is on the task's limit; cost_margin > 0 moves it into the safe side (an expert's
         # training cost, so that its deterministic policy keeps a margin; never the data's cost)
-        self._constraint = self.task.constraint.tightened(cost_margin) if cost_margin else self.task.constraint
+        self._constraint = self.task.constraint.tightened(cost_margin)
         base = gym.make(self.task.base_id, **{**self.task.env_kwargs, **base_kwargs}).unwrapped
         super().__init__(base)
         if self.task.append_x_position:
