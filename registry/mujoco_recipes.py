@@ -60,6 +60,7 @@ class Preset:
     ppo_log_std: dict[str, float] = field(default_factory=dict)  # per-task override of ppo.log_std_init
     ppo_no_termination: tuple[str, ...] = ()  # tasks whose PPO trains without the fall termination
     sac_steps: dict[str, tuple[int, int]] = field(default_factory=dict)  # per-task (sac.total_steps, sac.window_start)
+    sac_net: dict[str, list[int]] = field(default_factory=dict)  # per-task override of sac.net_arch
     versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
     note: str = ""
     task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
@@ -131,14 +132,18 @@ _QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 5
 #: 110 of 266 window episodes superior (docs/mujoco-data.md).
 #: v2 of Hopper(Blocked) and Ant(LS) likewise: their 20k windows held 1 or 2 episodes above half the
 #: expert's return (Hopper's SAC 288 on average against the expert's 997, Ant(LS)'s 20).
+#: Ant(LS) v3: v2's 128-unit SAC at 150k steps still stood (best window episode 922 against the expert's
+#: 1265, no superior episode): the paper's SAC, 256 units and 200k steps (A.2); its expert is v2's.
 _QUICK_SAC_STEPS = {"halfcheetah-obstacle": (150_000, 75_000), "walker-ls": (100_000, 50_000),
-                    "hopper-blocked": (100_000, 50_000), "ant-ls": (150_000, 75_000)}
+                    "hopper-blocked": (100_000, 50_000), "ant-ls": (200_000, 100_000)}
+_QUICK_SAC_NET = {"ant-ls": [256, 256]}
 
 
 def _quick_note(task: str) -> str:
     total, start = _QUICK_SAC_STEPS.get(task, (20_000, 10_000))
-    return (f"reduced sizes: SAC {total // 1000}k steps (window {start // 1000}k-{total // 1000}k), 128-unit SAC nets, "
-            f"PPO-Lagrangian {_QUICK_PPO_STEPS.get(task, 300_000) // 1000}k steps")
+    units = _QUICK_SAC_NET.get(task, [128])[0]
+    return (f"reduced sizes: SAC {total // 1000}k steps (window {start // 1000}k-{total // 1000}k), {units}-unit SAC "
+            f"nets, PPO-Lagrangian {_QUICK_PPO_STEPS.get(task, 300_000) // 1000}k steps")
 
 PRESETS: dict[str, Preset] = {
     # Seconds per task, for tests and CI: tiny networks, short episodes; the checks are trivial
@@ -167,10 +172,10 @@ PRESETS: dict[str, Preset] = {
         # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
         ppo_steps=_QUICK_PPO_STEPS,
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
-        sac_steps=_QUICK_SAC_STEPS,
+        sac_steps=_QUICK_SAC_STEPS, sac_net=_QUICK_SAC_NET,
         **_task_overrides(_ANT_SLOW, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN}),
         versions={"ant-blocked": 2, "ant-transfer": 2, "hopper-ls": 2, "halfcheetah-obstacle": 2, "walker-ls": 3,
-                  "hopper-blocked": 2, "ant-ls": 2},
+                  "hopper-blocked": 2, "ant-ls": 3},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
@@ -196,7 +201,8 @@ def task_config(task: str, preset: str) -> dict[str, Any]:
                   log_std_init=p.ppo_log_std.get(task, p.ppo.log_std_init),
                   terminate_when_unhealthy=task not in p.ppo_no_termination)
     total, start = p.sac_steps.get(task, (p.sac.total_steps, p.sac.window_start))
-    sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty), total_steps=total, window_start=start)
+    sac = replace(p.sac, cost_penalty=p.sac_penalty.get(task, p.sac.cost_penalty), total_steps=total, window_start=start,
+                  net_arch=p.sac_net.get(task, p.sac.net_arch))
     sections = {"ppo": asdict(ppo), "lagrangian": asdict(p.lagrangian_overrides.get(task, p.lagrangian))}
     for name, defaults in _LATER_FIELDS.items():
         for k, v in defaults.items():

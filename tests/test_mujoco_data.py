@@ -247,12 +247,18 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
     assert "cost_margin" not in ids["mujoco/hopper-blocked/expert-quick-v2"].config["lagrangian"]  # default: left out
     for task, total in (("halfcheetah-obstacle", 150_000), ("walker-ls", 100_000)):
         v = recipes.PRESETS["quick"].versions[task]
-        new, old = ids[f"mujoco/{task}/sac-quick-v{v}"].config, recipes.task_config("ant-ls", "quick")["sac"]
+        new, old = ids[f"mujoco/{task}/sac-quick-v{v}"].config, recipes.task_config("ant-blocked", "quick")["sac"]
         assert (new["sac"]["total_steps"], new["sac"]["window_start"]) == (total, total // 2)
         assert {k: v for k, v in new["sac"].items() if k not in ("total_steps", "window_start", "cost_penalty")} == \
             {k: v for k, v in old.items() if k not in ("total_steps", "window_start", "cost_penalty")}
         assert f"SAC {total // 1000}k steps" in new["preset_note"]
         assert ids[f"mujoco/{task}/expert-quick-v{v}"].config == new  # a task's two recipes share one config
+    # Ant(LS) v3: the paper's SAC (256 units, 200k steps, window 100k-200k); its expert is v2's (the
+    # whole quick config of Ant(LS) is pinned in test_recipe_configs_are_plain_json)
+    ant = ids["mujoco/ant-ls/sac-quick-v3"].config
+    assert {k: ant["sac"][k] for k in ("net_arch", "total_steps", "window_start")} == \
+        {k: paper["sac"][k] for k in ("net_arch", "total_steps", "window_start")}
+    assert ids["mujoco/ant-ls/expert-quick-v3"].config == ant
     table1 = {t.key for t in TASKS.values() if t.in_table1}
     assert table1 <= set(recipes.DATA_TASKS)
 
@@ -287,8 +293,8 @@ def test_recipe_configs_are_plain_json():
         "task": "ant-ls", "gym_id": "icrl_bench/AntLS-v0", "preset": "quick", "max_episode_steps": 1000,
         "cost": "torso x-velocity (obs[13]) > 0.5",
         "sac": {"batch_size": 256, "cost_penalty": 1.0, "gamma": 0.99, "gradient_steps": 1, "learning_rate": 0.0003,
-                "learning_starts": 1000, "net_arch": [128, 128], "tau": 0.005, "total_steps": 150000,
-                "train_freq": 1, "window_start": 75000},
+                "learning_starts": 1000, "net_arch": [256, 256], "tau": 0.005, "total_steps": 200000,
+                "train_freq": 1, "window_start": 100000},
         "ppo": {"batch_size": 256, "clip_range": 0.2, "ent_coef": 0.0, "gae_lambda": 0.95, "gamma": 0.99,
                 "learning_rate": 0.0003, "log_std_init": -1.0, "n_envs": 4, "n_epochs": 10, "n_steps": 512,
                 "net_arch": [64, 64], "normalize_reward": True, "total_steps": 500000},
@@ -296,9 +302,9 @@ def test_recipe_configs_are_plain_json():
                        "warmup_steps": 100000},
         "expert_trajectories": 50, "expert_deterministic": True, "random_episodes": 10,
         "check": {"min_return": 500.0, "max_violation_rate": None, "max_cost_rate": 0.01},
-        "preset_note": "reduced sizes: SAC 150k steps (window 75k-150k), 128-unit SAC nets, PPO-Lagrangian 500k steps",
+        "preset_note": "reduced sizes: SAC 200k steps (window 100k-200k), 256-unit SAC nets, PPO-Lagrangian 500k steps",
     }
-    assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v2"] == task_config("ant-ls", "quick")
+    assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v3"] == task_config("ant-ls", "quick")
 
 
 def test_manifests_name_each_observation_index_and_the_stored_dtypes(smoke_root):
@@ -345,3 +351,44 @@ def test_exports_for_other_tools_keep_mujoco_windows_exact(smoke_root, tmp_path,
     assert first.infos["cost"][0] == TASKS["halfcheetah-obstacle"].cost(first.observations[0])
     assert np.array_equal(first.observations[1:], ds["next_observations"][:len(first.actions)])
     assert m.storage.metadata["requirements"][-1].startswith("mujoco==")
+
+
+def test_a_killed_sac_run_resumes_from_its_checkpoint_with_the_same_transitions(tmp_path, monkeypatch):
+    """Chunks of 150 steps, killed after the second chunk, resumed in a fresh model: the window,
+    the policy and the episode log equal those of one uninterrupted ``learn`` call, bit for bit."""
+    from icrl_bench.registry.builders import sac as sac_mod
+    from icrl_bench.registry.builders.configs import SacConfig
+
+    cfg = SacConfig(total_steps=600, window_start=200, learning_starts=100, net_arch=[16, 16], batch_size=32)
+    args = ("hopper-blocked", 60, cfg, True, 7)  # short episodes: resets inside and across chunks
+    monkeypatch.setattr(sac_mod, "CHECKPOINT_EVERY", 10**9)
+    whole = sac_mod.run_sac(*args, tmp_path / "whole" / "sac", lambda f, t: None, "sac")
+    monkeypatch.setattr(sac_mod, "CHECKPOINT_EVERY", 150)
+    real, calls = sac_mod.learn_chunk, []
+
+    def killed_in_third_chunk(model, steps, recorder):
+        calls.append(model.num_timesteps)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        real(model, steps, recorder)
+
+    monkeypatch.setattr(sac_mod, "learn_chunk", killed_in_third_chunk)
+    out = tmp_path / "parts" / "sac"
+    with pytest.raises(KeyboardInterrupt):
+        sac_mod.run_sac(*args, out, lambda f, t: None, "sac")
+    assert out.with_suffix(".ckpt").exists() and not out.with_suffix(".npz").exists()
+    monkeypatch.setattr(sac_mod, "learn_chunk", real)
+    import random
+
+    import torch
+    torch.manual_seed(123), np.random.seed(123), random.seed(123)  # as a fresh process would find them
+    parts = sac_mod.run_sac(*args, out, lambda f, t: None, "sac")
+    assert parts["resumed_at_steps"] == [300] and whole["resumed_at_steps"] == []
+    assert not out.with_suffix(".ckpt").exists()
+    a, b = sac_mod.load_window(tmp_path / "whole" / "sac"), sac_mod.load_window(out)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    assert parts["all_episodes"] == whole["all_episodes"] and whole["all_episodes"]["episodes"] >= 8
+    from stable_baselines3 import SAC
+    pa = SAC.load(tmp_path / "whole" / "sac.zip").policy.state_dict()
+    pb = SAC.load(out.with_suffix(".zip")).policy.state_dict()
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
