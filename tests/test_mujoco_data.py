@@ -361,6 +361,9 @@ def test_a_killed_sac_run_resumes_from_its_checkpoint_with_the_same_transitions(
 
     cfg = SacConfig(total_steps=600, window_start=200, learning_starts=100, net_arch=[16, 16], batch_size=32)
     args = ("hopper-blocked", 60, cfg, True, 7)  # short episodes: resets inside and across chunks
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where SB3's default logger makes folders
+    (tmp_path / "tmp").mkdir()
     monkeypatch.setattr(sac_mod, "CHECKPOINT_EVERY", 10**9)
     whole = sac_mod.run_sac(*args, tmp_path / "whole" / "sac", lambda f, t: None, "sac")
     monkeypatch.setattr(sac_mod, "CHECKPOINT_EVERY", 150)
@@ -392,3 +395,4 @@ def test_a_killed_sac_run_resumes_from_its_checkpoint_with_the_same_transitions(
     pa = SAC.load(tmp_path / "whole" / "sac.zip").policy.state_dict()
     pb = SAC.load(out.with_suffix(".zip")).policy.state_dict()
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
+    assert not list((tmp_path / "tmp").glob("SB3-*"))  # no log folder per learn() call

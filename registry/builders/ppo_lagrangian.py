@@ -26,7 +26,9 @@ from typing import Any, Callable
 import numpy as np
 
 from stable_baselines3 import PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper, VecNormalize
 
 from icrl_bench.envs.mujoco import make_env
@@ -102,6 +104,13 @@ def format_step_count(n: int) -> str:
     return f"{n / 1000:.1f}k" if n < 100_000 else f"{n // 1000}k"
 
 
+def quiet(model: BaseAlgorithm) -> BaseAlgorithm:
+    """``model`` with a logger that writes nowhere: SB3's default one makes an empty /tmp/SB3-<time>
+    folder at every ``learn`` call, even at verbose 0."""
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def train_ppo(task: str, max_episode_steps: int, cfg: PpoConfig, lagrangian: LagrangianConfig | None, seed: int,
               out: Path, report: Callable[[float, str], None], label: str = "ppo-lag") -> dict[str, Any]:
     """Train PPO (PPO-Lagrangian when ``lagrangian`` is given) and save ``out``.zip / _obs_norm.npz / .json.
@@ -123,7 +132,7 @@ def train_ppo(task: str, max_episode_steps: int, cfg: PpoConfig, lagrangian: Lag
                 seed=seed, device="cpu", verbose=0)
     callback = DualAscent(lag_env, lagrangian, cfg.total_steps, label, report)
     t0 = time.perf_counter()
-    model.learn(cfg.total_steps, callback=callback)
+    quiet(model).learn(cfg.total_steps, callback=callback)
     seconds = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(files["policy"])

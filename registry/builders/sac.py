@@ -30,7 +30,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from icrl_bench.envs.mujoco import make_env
 from icrl_bench.registry.builders.configs import SacConfig
-from icrl_bench.registry.builders.ppo_lagrangian import format_step_count
+from icrl_bench.registry.builders.ppo_lagrangian import format_step_count, quiet
 
 ROW_KEYS = ("observations", "actions", "rewards", "costs", "next_observations", "terminals", "timeouts", "timesteps")
 
@@ -123,10 +123,10 @@ def run_sac(task: str, max_episode_steps: int, cfg: SacConfig, shaped: bool, see
         env = make_env(task, max_episode_steps=max_episode_steps)
         if shaped:
             env = CostShapedReward(env, cfg.cost_penalty)
-        model = SAC("MlpPolicy", env, learning_starts=cfg.learning_starts, batch_size=cfg.batch_size,
+        model = quiet(SAC("MlpPolicy", env, learning_starts=cfg.learning_starts, batch_size=cfg.batch_size,
                     buffer_size=cfg.total_steps, learning_rate=cfg.learning_rate, gamma=cfg.gamma, tau=cfg.tau,
                     train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
-                    policy_kwargs={"net_arch": list(cfg.net_arch)}, seed=seed, device="cpu", verbose=0)
+                    policy_kwargs={"net_arch": list(cfg.net_arch)}, seed=seed, device="cpu", verbose=0))
     out.parent.mkdir(parents=True, exist_ok=True)
     while model.num_timesteps < cfg.total_steps:
         t0 = time.perf_counter()
