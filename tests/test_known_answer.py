@@ -6,12 +6,15 @@ a slower, safe one. Recovering the constraint means cost on the fast states and 
 ones; an expert-versus-rest classifier scores AUC ≈ 0.5 over these non-expert states.
 """
 
+import pytest
 import torch
 
 from icrl_bench.algorithms import EnvSpec, RunContext, TrainResult, get_method
 from icrl_bench.envs.speed_limit import SpeedLimitEnv, speed_limit_data
 from icrl_bench.harness import cost_metrics, method_view
 from icrl_bench.suites import SUITE_PRESETS
+
+pytestmark = pytest.mark.long  # minutes: collected first (conftest.py)
 
 TASK = "synthetic/speed-limit"
 
