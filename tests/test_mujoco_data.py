@@ -396,3 +396,14 @@ def test_a_killed_sac_run_resumes_from_its_checkpoint_with_the_same_transitions(
     pb = SAC.load(out.with_suffix(".zip")).policy.state_dict()
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
     assert not list((tmp_path / "tmp").glob("SB3-*"))  # no log folder per learn() call
+
+
+def test_a_resumed_stage_estimates_its_time_from_the_steps_it_ran_here(monkeypatch):
+    """A SAC stage resumed at 50 % that reaches 60 % in 10 s has 40 s to go, not 10 / 0.6 * 0.4."""
+    clock, seen = iter([0.0, 0.0, 10.0]), []
+    monkeypatch.setattr(mj.time, "perf_counter", lambda: next(clock))
+    ctx = type("Ctx", (), {"progress": lambda self, fraction, text: seen.append(text)})()
+    report = mj.Meter(ctx, {"sac": 1.0}).stage("sac")
+    report(0.5, "sac 100k/200k")
+    report(0.6, "sac 120k/200k")
+    assert seen == ["sac 100k/200k", "sac 120k/200k eta 40s"]

@@ -36,16 +36,16 @@ class Meter:
 
     def __init__(self, ctx: BuildContext, weights: dict[str, float]):
         self.ctx, self.weights, self.total = ctx, weights, sum(weights.values())
-        self._start: dict[str, float] = {}
+        self._start: dict[str, tuple[float, float]] = {}  # per stage: (time, fraction) of its first report here
 
     def stage(self, name: str) -> Callable[[float, str], None]:
         keys = list(self.weights)
         offset = sum(self.weights[k] for k in keys[:keys.index(name)])
 
         def report(fraction: float, text: str) -> None:
-            t0 = self._start.setdefault(name, time.perf_counter())
-            elapsed = time.perf_counter() - t0
-            eta = elapsed / fraction * (1 - fraction) if fraction > 0.01 else None
+            t0, f0 = self._start.setdefault(name, (time.perf_counter(), fraction))  # f0 > 0: a resumed stage
+            done = fraction - f0
+            eta = (time.perf_counter() - t0) / done * (1 - fraction) if done > 0.01 else None
             self.ctx.progress((offset + self.weights[name] * fraction) / self.total,
                               text + (f" eta {_duration(eta)}" if eta is not None else ""))
 
