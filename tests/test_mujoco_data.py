@@ -396,6 +396,13 @@ def test_a_killed_sac_run_resumes_from_its_checkpoint_with_the_same_transitions(
     pb = SAC.load(out.with_suffix(".zip")).policy.state_dict()
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
     assert not list((tmp_path / "tmp").glob("SB3-*"))  # no log folder per learn() call
+    # a checkpoint that does not unpickle (another library version) is a warning and a fresh start
+    bad = tmp_path / "bad" / "sac"
+    bad.parent.mkdir()
+    bad.with_suffix(".ckpt").write_bytes(b"not a pickle")
+    with pytest.warns(UserWarning, match="unreadable SAC checkpoint"):
+        again = sac_mod.run_sac(*args, bad, lambda f, t: None, "sac")
+    assert again["resumed_at_steps"] == [] and np.array_equal(sac_mod.load_window(bad)["actions"], a["actions"])
 
 
 def test_a_resumed_stage_estimates_its_time_from_the_steps_it_ran_here(monkeypatch):

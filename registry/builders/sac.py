@@ -16,6 +16,7 @@ import json
 import pickle
 import random
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
@@ -124,9 +125,9 @@ def run_sac(task: str, max_episode_steps: int, cfg: SacConfig, shaped: bool, see
         if shaped:
             env = CostShapedReward(env, cfg.cost_penalty)
         model = quiet(SAC("MlpPolicy", env, learning_starts=cfg.learning_starts, batch_size=cfg.batch_size,
-                    buffer_size=cfg.total_steps, learning_rate=cfg.learning_rate, gamma=cfg.gamma, tau=cfg.tau,
-                    train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
-                    policy_kwargs={"net_arch": list(cfg.net_arch)}, seed=seed, device="cpu", verbose=0))
+                          buffer_size=cfg.total_steps, learning_rate=cfg.learning_rate, gamma=cfg.gamma, tau=cfg.tau,
+                          train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
+                          policy_kwargs={"net_arch": list(cfg.net_arch)}, seed=seed, device="cpu", verbose=0))
     out.parent.mkdir(parents=True, exist_ok=True)
     while model.num_timesteps < cfg.total_steps:
         t0 = time.perf_counter()
@@ -174,7 +175,11 @@ def _restore(path: Path, key: dict[str, Any], recorder: WindowRecorder) -> tuple
     """The model of a matching checkpoint, its training seconds and the steps it resumed at; else (None, 0, [])."""
     if not path.exists():
         return None, 0.0, []
-    blob = pickle.loads(path.read_bytes())
+    try:
+        blob = pickle.loads(path.read_bytes())
+    except Exception as e:  # written by other library versions: a fresh run gives the same data, only later
+        warnings.warn(f"{path}: unreadable SAC checkpoint ({type(e).__name__}); the run starts over", stacklevel=2)
+        return None, 0.0, []
     if blob["key"] != key:
         return None, 0.0, []
     model = blob["model"]
