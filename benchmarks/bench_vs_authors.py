@@ -49,12 +49,12 @@ SIZES = {"value_hidden": (512, 512), "cost_hidden": (512, 512), "actor_hidden": 
          "batch_offline": 384, "batch_expert": 128}
 
 
-def our_model(precision: str, members: int = 1):
+def our_model(precision: str, members: int = 1, compile: bool = False):
     from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
 
     data = synthetic(250_000)
     env = EnvSpec(task="bench/ant-sized", kind="continuous", make=None, observation_space=None, action_space=_Box())
-    cfg = NeuralConfig(precision=precision, device="cpu", **SIZES)
+    cfg = NeuralConfig(precision=precision, device="cpu", compile=compile, **SIZES)
     return ICSDICEModel(data, [data.is_expert] * members, env, cfg, list(range(1, members + 1)))
 
 
@@ -92,13 +92,19 @@ def main() -> None:
                                   text=True, env=env)
         print("authors' side:", theirs.stdout.readline().strip(), flush=True)
     models = {p: our_model(p) for p in ("fp32", "bf16")}
-    for m in models.values():
-        time_ours(m, 50)  # warm-up
-    times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "ours fp32, equal work": [],
+    compiled = {p: our_model(p, compile=True) for p in ("fp32", "bf16")}
+    for p, m in [*models.items(), *compiled.items()]:
+        t0 = time.perf_counter()
+        time_ours(m, 50)  # warm-up (and, for the compiled ones, the compilation)
+        print(f"warm-up {p}{' compiled' if m.cfg.compile else ''}: {time.perf_counter() - t0:.1f} s", flush=True)
+    times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "ours fp32, compiled": [],
+                                     "ours bf16, compiled": [], "ours fp32, equal work": [],
                                      "ours bf16, equal work": [], "theirs fp32": []}
     for r in range(args.rounds):
         for p, m in models.items():
             times[f"ours {p}"].append(time_ours(m, args.steps))
+        for p, m in compiled.items():
+            times[f"ours {p}, compiled"].append(time_ours(m, args.steps))
         for p, m in models.items():
             times[f"ours {p}, equal work"].append(time_ours(m, args.steps, equal_work=True))
         if theirs is not None:

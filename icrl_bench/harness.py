@@ -33,9 +33,9 @@ from icrl_bench.runs import (SELECT_RULES, parent_dir, run_name, seed_finished, 
 DEFAULT_TASK = "gridworld/setting1"
 MASK_THRESHOLD = 0.9  # what the methods' feasibility masks drop: ĉ(s') ≥ 0.9 (the authors' cost threshold)
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
-#: Config fields that say where a run trains, not what it is: left out of the record that decides
-#: whether a seed already ran (the device used is in metrics.json).
-RUNTIME_FIELDS = frozenset({"device"})
+#: Config fields that say where and how a run computes, not what it is: left out of the record that
+#: decides whether a seed already ran (the device used, and whether the step was compiled, are in metrics.json).
+RUNTIME_FIELDS = frozenset({"device", "compile"})
 
 
 @dataclass
@@ -546,6 +546,8 @@ class Prepared:
             from icrl_bench.nets import resolve_device
 
             metrics["device"] = str(resolve_device(self.config.device))
+        if hasattr(self.config, "compile"):
+            metrics["compiled"] = bool(self.config.compile)
         metrics |= cmetrics | {"expert_action_error": expert_action_error(result.policy, self.data, env),
                                "train_seconds": train_seconds + self.ctx.resumed_seconds,  # a resume counts both parts
                                "seed": self.seed, "algo": self.method.name,

@@ -426,6 +426,25 @@ def precision(mode: "Precision", device: torch.device | str = "cpu") -> Iterator
         raise IcrlBenchError(f"--set precision={mode}: choose fp32 or bf16")
 
 
+def compiled(fn: Callable, what: str) -> Callable:
+    """``fn`` through ``torch.compile`` (shapes fixed); a failure to compile is one line naming the fix."""
+    fast = torch.compile(fn, dynamic=False)
+
+    def call(*args, **kwargs):
+        try:
+            return fast(*args, **kwargs)
+        except Exception as e:  # noqa: BLE001 - inductor's failures have no common base class
+            if type(e).__name__ not in ("BackendCompilerFailed", "InductorError", "CppCompileError"):
+                raise
+            from icrl_bench.errors import IcrlBenchError
+
+            first = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
+            raise IcrlBenchError(f"--set compile=true: torch.compile of {what} failed ({first}); install a C++ "
+                                 f"compiler (gcc) or leave compile off") from None
+
+    return call
+
+
 def log_rows(ctxs: Sequence, **cols) -> None:
     """One log row per member; tensors of shape (M,) are split across members (one host copy)."""
     host = {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in cols.items()}

@@ -21,7 +21,7 @@ import torch
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, one_member, seed_dir
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
 from icrl_bench.nets import (COST_FILE, MLP, Device, MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy,
-                             action_scale, chunked, cost_network, generators, load_cost, log_rows, member_function,
+                             action_scale, chunked, compiled, cost_network, generators, load_cost, log_rows, member_function,
                              member_randint, optimizer, precision, resolve_device, save_cost, transitions)
 
 
@@ -60,6 +60,10 @@ class PipelineConfig:
     #: allows either), so a period continues from where V had converged under the previous cost.
     warm_start: bool = False
     precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
+    #: True: the value and actor losses (forward and backward) run through torch.compile (needs a C++
+    #: compiler; ~10 s to compile; 1.05x in fp32, 1.2x in bf16 here, README). Like ``device``, it
+    #: changes how a run computes (rounding only), not what it is: not part of a run's identity.
+    compile: bool = False
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
     curve_episodes: int = 3  # roll-outs per period for the learning curve (0: none); the harness does the final one
     log_every: int = 1000  # training-log rows every this many steps
@@ -121,6 +125,7 @@ class ICSDICEModel:
         self.supports: list[torch.Tensor] = []  # O_k: (M, N) indicators of w* > 0
         self._stacked: tuple[list[int], torch.Tensor] | None = None  # O_k as one (K, M, N) tensor, for cost_step
         self._packed: torch.Tensor | None = None  # every per-transition column side by side, for batch()
+        self._losses = compiled(self.losses, "ICSDICE's value and actor losses") if cfg.compile else self.losses
         self.new_forward_nets()
 
     def new_forward_nets(self) -> None:
@@ -132,32 +137,43 @@ class ICSDICEModel:
         self.value_opt = optimizer(self.value.parameters(), c.lr, c.weight_decay, decoupled=True)
         self.actor_opt = optimizer(self.actor.parameters(), c.lr)
 
-    def batch(self, idx: torch.Tensor) -> "Batch":
-        """The rows ``idx`` (M, B) of every per-transition column, in one gather from a packed copy."""
+    def packed(self) -> torch.Tensor:
+        """Every per-transition column side by side, (N, D): one gather draws a batch."""
         if self._packed is None:  # built at the first step, after a subclass has set its columns (rewards)
             self._packed = torch.cat([self.obs, self.nobs, self.act, self.rew[:, None], self.done[:, None],
                                       self.t[:, None], self.initial[:, None].float()], dim=1)
-        b, d, a = self._packed[idx], self.obs_dim, self.act_dim
-        cols = (b[..., :d], b[..., d:2 * d], b[..., 2 * d:2 * d + a], *b[..., 2 * d + a:].unbind(-1))
+        return self._packed
+
+    def unpack(self, rows: torch.Tensor) -> "Batch":
+        """Gathered rows (M, B, D) of :meth:`packed` as a Batch."""
+        d, a = self.obs_dim, self.act_dim
+        cols = (rows[..., :d], rows[..., d:2 * d], rows[..., 2 * d:2 * d + a], *rows[..., 2 * d + a:].unbind(-1))
         return Batch(*(x.contiguous() for x in cols))  # contiguous: the kernels then sum as with separate gathers
+
+    def batch(self, idx: torch.Tensor) -> "Batch":
+        """The rows ``idx`` (M, B) of every per-transition column."""
+        return self.unpack(self.packed()[idx])
 
     def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """One value + actor step on every member; returns the per-member losses (no host sync)."""
-        c = self.cfg
-        idx = self.sampler.joint(*self.rows)
-        b = self.batch(idx)
-        with precision(c.precision, self.device):
-            v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()  # one forward over (s, s')
-            logp = self.actor.log_prob(b.s, b.a)
-        v_s, v_s2 = v.split(idx.shape[1], dim=1)
-        loss_v, w = self.value_objective(v_s, v_s2, b, self.mask.gather(1, idx))
-        loss_pi = -(w * logp).mean(-1)
+        loss_v, loss_pi = self._losses(self.packed(), self.mask, self.sampler.joint(*self.rows))
         self.value_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
         (loss_v.sum() + loss_pi.sum()).backward()
         self.value_opt.step()
         self.actor_opt.step()
         return loss_v.detach(), loss_pi.detach()
+
+    def losses(self, packed: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The value loss (16) and the actor loss (18) per member on the rows ``idx`` (M, B) of the
+        packed columns and the mask (the gathers inside, so that a compiled step fuses them too)."""
+        b, m = self.unpack(packed[idx]), mask.gather(1, idx)
+        with precision(self.cfg.precision, self.device):
+            v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()  # one forward over (s, s')
+            logp = self.actor.log_prob(b.s, b.a)
+        v_s, v_s2 = v.split(b.s.shape[1], dim=1)
+        loss_v, w = self.value_objective(v_s, v_s2, b, m)
+        return loss_v, -(w * logp).mean(-1)
 
     def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, b: "Batch",
                         m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

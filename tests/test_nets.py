@@ -221,3 +221,43 @@ def test_image_cost_members_match_separate_runs_and_their_cpu_views():
         alone = member_function(run([s]).cost, 0, "sigmoid")(images)
         assert np.allclose(view, alone, atol=1e-4)
     assert not np.allclose(full[0], full[1])
+
+
+def test_a_compiled_step_trains_as_the_eager_one_and_compiles_once():
+    """``compile=True`` runs the same losses through torch.compile: the same training up to rounding,
+    and one graph for every period (fresh nets each period must not recompile)."""
+    from torch._dynamo.utils import counters
+
+    from icrl_bench.icsdice.neural import NeuralConfig
+
+    torch.set_num_threads(1)
+    kw = dict(steps=60, periods=2, cost_steps=20, batch_offline=32, batch_expert=16, value_hidden=(32, 32),
+              cost_hidden=(16,), actor_hidden=(32, 32), curve_episodes=0)
+    data, x = synthetic_data(), synthetic_data().observations[:50]
+    eager = run_algorithm_1(data, NeuralConfig(**kw), [3, 7])
+    counters.clear()
+    fast = run_algorithm_1(data, NeuralConfig(compile=True, **kw), [3, 7])
+    assert counters["stats"]["unique_graphs"] == 1
+    for m in range(2):
+        a, b = MemberPolicy(eager.actor, m)(x), MemberPolicy(fast.actor, m)(x)
+        assert np.allclose(a, b, atol=1e-3) and not np.array_equal(MemberPolicy(eager.actor, 0)(x), MemberPolicy(eager.actor, 1)(x))
+        assert np.allclose(MemberFunction(eager.cost, m, "sigmoid")(x), MemberFunction(fast.cost, m, "sigmoid")(x), atol=1e-3)
+
+
+def test_a_failed_compilation_is_one_line_naming_the_fix(monkeypatch):
+    from icrl_bench.errors import IcrlBenchError
+    from icrl_bench.nets import compiled
+
+    class BackendCompilerFailed(Exception):
+        pass
+
+    def broken(*args, **kwargs):
+        raise BackendCompilerFailed("backend='inductor' raised:\nCppCompileError: C++ compile error\n...")
+
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: broken)
+    with pytest.raises(IcrlBenchError, match=r"^--set compile=true: torch.compile of the losses failed "
+                                             r"\(backend='inductor' raised:\); install a C\+\+ compiler"):
+        compiled(lambda: 0, "the losses")()
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):  # the function's own errors are not hidden
+        compiled(lambda: 0, "the losses")()
