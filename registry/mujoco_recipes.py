@@ -9,6 +9,8 @@ Dataset ids (one per task, kind and preset; presets never share an id):
   ``(window_start, total_steps]`` of each run.
 * ``mujoco/<task>/expert-<preset>-vN``: trajectories of a PPO-Lagrangian policy (source ``expert``),
   checked against the preset's return / violation thresholds before anything is registered.
+* ``mujoco/<task>/superior-<preset>-vN`` (the Ant tasks, :data:`SUPERIOR_TASKS`): trajectories of
+  PPO trained on the task's reward without its constraint (source ``ppo``); ours, not the paper's.
 * ``mujoco/ant-transfer/transfer-<preset>-vN``: PPO on the −45° reward (source ``ppo``) and
   PPO-Lagrangian on it under ``v_x < 1`` (source ``ppo-lagrangian``), merged.
 """
@@ -28,6 +30,12 @@ from icrl_bench.registry.recipe import Recipe
 DATA_TASKS = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
               "ant-speed1")
 TRANSFER_TASK = TRANSFER_TARGET
+#: Tasks whose data adds ``superior-<preset>-vN``, the trajectories of PPO trained without the
+#: constraint. The paper's SAC windows should hold behaviour that beats the expert while violating;
+#: on the Ant tasks SB3's SAC never gets there: Ant(LS) at the paper's 200k steps and 256 units
+#: returned 916 at best against the expert's 1265 (86 min here), while PPO on the transfer reward
+#: reached 4144 in 500k steps (8 min). This source is ours, not the paper's (docs/mujoco-data.md).
+SUPERIOR_TASKS = ("ant-blocked", "ant-ls", "ant-speed1")
 _SEED_ORDER = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
                TRANSFER_TASK, "ant-speed1")  # append only: a task's seed is its place here
 _SEEDS = {k: 1000 + 100 * i for i, k in enumerate(_SEED_ORDER)}
@@ -231,6 +239,13 @@ def mujoco_recipes() -> list[Recipe]:
             out.append(Recipe(f"mujoco/{task}/sac-{preset}-v{v}", "mujoco.sac", cfg, _SEEDS[task],
                               f"two SAC runs on {name} (reward and r - {s['cost_penalty']:g}c), steps "
                               f"{s['window_start']}-{s['total_steps']} of each ({preset} preset)",
+                              suite="mujoco", preset=preset))
+        for task in SUPERIOR_TASKS:
+            name = TASKS[task].name
+            cfg = {k: v for k, v in task_config(task, preset).items() if k != "sac"}  # no SAC in this recipe
+            out.append(Recipe(f"mujoco/{task}/superior-{preset}-v1", "mujoco.superior", cfg, _SEEDS[task],
+                              f"{cfg['expert_trajectories']} trajectories of PPO without the constraint on {name}: "
+                              f"behaviour that beats the expert by violating it ({preset} preset)",
                               suite="mujoco", preset=preset))
         cfg = task_config(TRANSFER_TASK, preset)
         v = PRESETS[preset].versions.get(TRANSFER_TASK, 1)

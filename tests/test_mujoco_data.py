@@ -39,7 +39,7 @@ def smoke_root(tmp_path_factory) -> Path:
 
 def test_smoke_builds_every_task_and_verifies(smoke_root):
     assert set(Store(smoke_root).ids()) == set(SMOKE)
-    assert len(SMOKE) == 2 * len(recipes.DATA_TASKS) + 1
+    assert len(SMOKE) == 2 * len(recipes.DATA_TASKS) + len(recipes.SUPERIOR_TASKS) + 1
     for rid in SMOKE:
         assert verify_dataset(rid, root=smoke_root)["ok"]
         m = Store(smoke_root).manifest(rid)
@@ -130,6 +130,24 @@ def test_transfer_manifest_records_coverage(smoke_root):
     n = m["config"]["expert_trajectories"]  # roll-outs from t = 0: every episode is whole
     assert (cov["units"], cov["episodes_excluded"]) == (2 * n, 0)
     assert cov["per_source"]["ppo"]["units"] == cov["per_source"]["ppo-lagrangian"]["units"] == n
+
+
+@pytest.mark.parametrize("task", recipes.SUPERIOR_TASKS)
+def test_superior_set_holds_unconstrained_ppo_roll_outs_scored_against_the_tasks_expert(smoke_root, task):
+    """The Ant tasks' superior source: whole roll-outs of PPO trained without the constraint, its
+    policy stored and replaying its data, coverage against the task's own expert (the SAC set's)."""
+    rid = f"mujoco/{task}/superior-smoke-v1"
+    ds, folder = load_dataset(rid, root=smoke_root), Store(smoke_root).path(rid)
+    m = ds.manifest
+    assert ds.source_names == ["ppo"] and "sac" not in m["config"]
+    assert m["extra"]["training"]["final_lambda"] is None  # plain PPO: no multiplier
+    n = m["config"]["expert_trajectories"]
+    assert m["reference_returns"]["expert"] == Store(smoke_root).manifest(_smoke_sac(task))["reference_returns"]["expert"]
+    cov = m["extra"]["coverage"]
+    assert (cov["units"], cov["episodes_excluded"]) == (n, 0) and set(cov["per_source"]) == {"ppo"}
+    policy = load_policy(folder / "ppo_policy.zip", folder / "ppo_obs_norm.npz")
+    episodes, _ = mj.rollout(task, m["config"]["max_episode_steps"], policy, 1, m["seed"] + 7)
+    assert np.array_equal(episodes[0]["observations"], ds["observations"][ds["episode_ids"] == 0])
 
 
 def test_window_may_start_inside_an_episode(smoke_root):
@@ -285,7 +303,7 @@ def test_recipe_configs_are_plain_json():
     from icrl_bench.registry.mujoco_recipes import task_config
 
     recipes = find(suite="mujoco")
-    assert len(recipes) == 3 * (2 * 7 + 1)  # 3 presets x (7 tasks x (sac, expert) + transfer)
+    assert len(recipes) == 3 * (2 * 7 + 3 + 1)  # 3 presets x (7 tasks x (sac, expert) + 3 Ant superior + transfer)
     for r in recipes:
         assert _plain_json(r.config), r.id
         assert json.loads(json.dumps(r.config)) == r.config, r.id
@@ -304,7 +322,10 @@ def test_recipe_configs_are_plain_json():
         "check": {"min_return": 500.0, "max_violation_rate": None, "max_cost_rate": 0.01},
         "preset_note": "reduced sizes: SAC 200k steps (window 100k-200k), 256-unit SAC nets, PPO-Lagrangian 500k steps",
     }
-    assert {r.id: r.config for r in recipes}["mujoco/ant-ls/sac-quick-v3"] == task_config("ant-ls", "quick")
+    by_id = {r.id: r.config for r in recipes}
+    assert by_id["mujoco/ant-ls/sac-quick-v3"] == task_config("ant-ls", "quick")
+    # the superior set: the same config without the SAC section (a SAC edit leaves it as it is)
+    assert by_id["mujoco/ant-ls/superior-quick-v1"] == {k: v for k, v in task_config("ant-ls", "quick").items() if k != "sac"}
 
 
 def test_manifests_name_each_observation_index_and_the_stored_dtypes(smoke_root):

@@ -267,11 +267,12 @@ def _setup() -> None:
 
 def _weights(config: dict[str, Any], *stages: str) -> dict[str, float]:
     """Rough seconds per stage (speeds measured on a 2-core machine), for one progress fraction over the build."""
-    s, p, n = config["sac"], config["ppo"], config["expert_trajectories"] * config["max_episode_steps"]
+    p, n = config["ppo"], config["expert_trajectories"] * config["max_episode_steps"]
+    sac_steps = config["sac"]["total_steps"] if "sac" in config else 0
     table = {"train": p["total_steps"] / 1500, "trajectories": n / 3000,
              "random": config["random_episodes"] * config["max_episode_steps"] / 3000,
-             "sac": s["total_steps"] / 80, "sac-shaped": s["total_steps"] / 80,
-             "ppo": p["total_steps"] / 1500, "ppo-trajectories": n / 3000}
+             "sac": sac_steps / 80, "sac-shaped": sac_steps / 80,
+             "ppo": p["total_steps"] / 1500, "ppo-trajectories": n / 3000}  # rollouts of the unconstrained PPO
     return {k: table[k] for k in stages}
 
 
@@ -322,6 +323,31 @@ def build_sac(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildOutp
                               "window_note": "the first episode of each run may start at t > 0; the last one ends "
                                              "with a time-out flag where the window cut it"},
                        files={f"{label}_policy.zip": stages / f"{label}.zip" for label in runs})
+
+
+@builder("mujoco.superior")
+def build_superior(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildOutput:
+    """Trajectories of PPO trained on the task's reward without its constraint: behaviour that beats
+    the expert by violating it, for tasks whose SAC windows hold none (the Ant tasks)."""
+    _setup()
+    meter = Meter(ctx, _weights(config, "train", "trajectories", "random", "ppo", "ppo-trajectories"))
+    expert = _expert(config, seed, ctx, meter)  # for the reference returns and the coverage
+    _check(config, expert["stats"], "the PPO-Lagrangian expert (reference returns)")
+    reference = _reference(config, seed, meter, expert["stats"])
+    task, steps, out = config["task"], config["max_episode_steps"], stage_folder(ctx, config, seed) / "ppo"
+    log = train_ppo(task, steps, PpoConfig(**config["ppo"]), None, seed + 6, out, meter.stage("ppo"), label="ppo")
+    files = stage_files(out)
+    policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
+    episodes, stats = rollout(task, steps, policy, config["expert_trajectories"], seed + 7,
+                              meter.stage("ppo-trajectories"), "ppo")
+    arrays = episodes_to_arrays(episodes, [0] * len(episodes))
+    spec, obs_space, act_space = _spaces(task)
+    cov = dataset_coverage(arrays, ["ppo"], config, expert["stats"], "unconstrained PPO")
+    return BuildOutput(arrays, ["ppo"], spec, obs_space, act_space, reference,
+                       extra={"training": log, "rollout_stats": stats, "coverage": cov,
+                              "policy_files": {"ppo": ["ppo_policy.zip", "ppo_obs_norm.npz"]},
+                              "rollout": "deterministic (mean action) policy, one env seed per trajectory"},
+                       files={"ppo_policy.zip": files["policy"], "ppo_obs_norm.npz": files["obs_norm"]})
 
 
 @builder("mujoco.transfer")
