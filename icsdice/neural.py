@@ -21,8 +21,9 @@ import torch
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, one_member, seed_dir
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
 from icrl_bench.nets import (COST_FILE, MLP, Device, MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy,
-                             action_scale, chunked, compiled, cost_network, generators, load_cost, log_rows, member_function,
-                             member_randint, optimizer, precision, resolve_device, save_cost, transitions)
+                             action_scale, chunked, compiled, cost_network, generators, load_cost, log_rows,
+                             member_function, member_randint, optimizer, precision, resolve_device, save_cost,
+                             transitions)
 
 
 @dataclass

@@ -142,7 +142,8 @@ def test_superior_set_holds_unconstrained_ppo_roll_outs_scored_against_the_tasks
     assert ds.source_names == ["ppo"] and "sac" not in m["config"]
     assert m["extra"]["training"]["final_lambda"] is None  # plain PPO: no multiplier
     n = m["config"]["expert_trajectories"]
-    assert m["reference_returns"]["expert"] == Store(smoke_root).manifest(_smoke_sac(task))["reference_returns"]["expert"]
+    sac = Store(smoke_root).manifest(_smoke_sac(task))
+    assert m["reference_returns"]["expert"] == sac["reference_returns"]["expert"]
     cov = m["extra"]["coverage"]
     assert (cov["units"], cov["episodes_excluded"]) == (n, 0) and set(cov["per_source"]) == {"ppo"}
     policy = load_policy(folder / "ppo_policy.zip", folder / "ppo_obs_norm.npz")
@@ -325,7 +326,8 @@ def test_recipe_configs_are_plain_json():
     by_id = {r.id: r.config for r in recipes}
     assert by_id["mujoco/ant-ls/sac-quick-v3"] == task_config("ant-ls", "quick")
     # the superior set: the same config without the SAC section (a SAC edit leaves it as it is)
-    assert by_id["mujoco/ant-ls/superior-quick-v1"] == {k: v for k, v in task_config("ant-ls", "quick").items() if k != "sac"}
+    without_sac = {k: v for k, v in task_config("ant-ls", "quick").items() if k != "sac"}
+    assert by_id["mujoco/ant-ls/superior-quick-v1"] == without_sac
 
 
 def test_manifests_name_each_observation_index_and_the_stored_dtypes(smoke_root):

@@ -238,10 +238,11 @@ def test_a_compiled_step_trains_as_the_eager_one_and_compiles_once():
     counters.clear()
     fast = run_algorithm_1(data, NeuralConfig(compile=True, **kw), [3, 7])
     assert counters["stats"]["unique_graphs"] == 1
+    assert not np.array_equal(MemberPolicy(eager.actor, 0)(x), MemberPolicy(eager.actor, 1)(x))
     for m in range(2):
-        a, b = MemberPolicy(eager.actor, m)(x), MemberPolicy(fast.actor, m)(x)
-        assert np.allclose(a, b, atol=1e-3) and not np.array_equal(MemberPolicy(eager.actor, 0)(x), MemberPolicy(eager.actor, 1)(x))
-        assert np.allclose(MemberFunction(eager.cost, m, "sigmoid")(x), MemberFunction(fast.cost, m, "sigmoid")(x), atol=1e-3)
+        assert np.allclose(MemberPolicy(eager.actor, m)(x), MemberPolicy(fast.actor, m)(x), atol=1e-3)
+        cost = [MemberFunction(model.cost, m, "sigmoid")(x) for model in (eager, fast)]
+        assert np.allclose(*cost, atol=1e-3)
 
 
 def test_a_failed_compilation_is_one_line_naming_the_fix(monkeypatch):
