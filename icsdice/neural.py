@@ -62,7 +62,7 @@ class PipelineConfig:
     warm_start: bool = False
     precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
     #: True: the value and actor losses (forward and backward) run through torch.compile (needs a C++
-    #: compiler; ~10 s to compile; 1.05x in fp32, 1.2x in bf16 here, README). Like ``device``, it
+    #: compiler; ~10 s to compile; ~1.04x in fp32, 1.2-1.3x in bf16 here, README). Like ``device``, it
     #: changes how a run computes (rounding only), not what it is: not part of a run's identity.
     compile: bool = False
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
@@ -125,7 +125,7 @@ class ICSDICEModel:
             self.mask = torch.stack([(f(self.nobs) < cfg.cost_threshold).float() for f in fixed_costs]).to(dev)
         self.supports: list[torch.Tensor] = []  # O_k: (M, N) indicators of w* > 0
         self._stacked: tuple[list[int], torch.Tensor] | None = None  # O_k as one (K, M, N) tensor, for cost_step
-        self._packed: torch.Tensor | None = None  # every per-transition column side by side, for batch()
+        self._packed: torch.Tensor | None = None  # every per-transition column side by side, see packed()
         self._losses = compiled(self.losses, "ICSDICE's value and actor losses") if cfg.compile else self.losses
         self.new_forward_nets()
 
