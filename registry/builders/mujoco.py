@@ -276,6 +276,19 @@ def _weights(config: dict[str, Any], *stages: str) -> dict[str, float]:
     return {k: table[k] for k in stages}
 
 
+def _ppo_roll_outs(config: dict[str, Any], lagrangian: LagrangianConfig | None, seed: int, out: Path,
+                   train_report: Callable[[float, str], None], rollout_report: Callable[[float, str], None],
+                   label: str) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], dict[str, Any]]:
+    """Train PPO (PPO-Lagrangian with ``lagrangian``) into stage ``out`` with ``seed``, then roll out
+    the config's ``expert_trajectories`` from it with ``seed + 1``: (training log, episodes, their stats)."""
+    task, steps = config["task"], config["max_episode_steps"]
+    log = train_ppo(task, steps, PpoConfig(**config["ppo"]), lagrangian, seed, out, train_report, label=label)
+    files = stage_files(out)
+    policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
+    episodes, stats = rollout(task, steps, policy, config["expert_trajectories"], seed + 1, rollout_report, label)
+    return log, episodes, stats
+
+
 # --- builders -----------------------------------------------------------------------------------
 
 @builder("mujoco.expert")
@@ -334,14 +347,12 @@ def build_superior(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     expert = _expert(config, seed, ctx, meter)  # for the reference returns and the coverage
     _check(config, expert["stats"], "the PPO-Lagrangian expert (reference returns)")
     reference = _reference(config, seed, meter, expert["stats"])
-    task, steps, out = config["task"], config["max_episode_steps"], stage_folder(ctx, config, seed) / "ppo"
-    log = train_ppo(task, steps, PpoConfig(**config["ppo"]), None, seed + 6, out, meter.stage("ppo"), label="ppo")
+    out = stage_folder(ctx, config, seed) / "ppo"
+    log, episodes, stats = _ppo_roll_outs(config, None, seed + 6, out, meter.stage("ppo"),
+                                          meter.stage("ppo-trajectories"), "ppo")
     files = stage_files(out)
-    policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
-    episodes, stats = rollout(task, steps, policy, config["expert_trajectories"], seed + 7,
-                              meter.stage("ppo-trajectories"), "ppo")
     arrays = episodes_to_arrays(episodes, [0] * len(episodes))
-    spec, obs_space, act_space = _spaces(task)
+    spec, obs_space, act_space = _spaces(config["task"])
     cov = dataset_coverage(arrays, ["ppo"], config, expert["stats"], "unconstrained PPO")
     return BuildOutput(arrays, ["ppo"], spec, obs_space, act_space, reference,
                        extra={"training": log, "rollout_stats": stats, "coverage": cov,
@@ -355,18 +366,14 @@ def build_transfer(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     """PPO and PPO-Lagrangian (v_x < 1) on the −45° Ant reward, their trajectories merged."""
     _setup()
     meter = Meter(ctx, _weights(config, "ppo", "ppo-trajectories", "train", "trajectories", "random"))
-    task, steps, n = config["task"], config["max_episode_steps"], config["expert_trajectories"]
-    ppo = PpoConfig(**config["ppo"])
+    task = config["task"]
     logs, stats, episodes, codes, stages = {}, {}, [], [], stage_folder(ctx, config, seed)
     for code, (label, lag, stage, offset) in enumerate((("ppo", None, "ppo", 1),
                                                         ("ppo-lagrangian", LagrangianConfig(**config["lagrangian"]),
                                                          "train", 3))):
-        out = stages / label
-        logs[label] = train_ppo(task, steps, ppo, lag, seed + offset, out, meter.stage(stage), label=label)
-        files = stage_files(out)
-        policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
-        eps, stats[label] = rollout(task, steps, policy, n, seed + offset + 1,
-                                    meter.stage("ppo-trajectories" if lag is None else "trajectories"), label)
+        logs[label], eps, stats[label] = _ppo_roll_outs(
+            config, lag, seed + offset, stages / label, meter.stage(stage),
+            meter.stage("ppo-trajectories" if lag is None else "trajectories"), label)
         episodes += eps
         codes += [code] * len(eps)
     check = _check(config, stats["ppo-lagrangian"], "the PPO-Lagrangian transfer policy")
