@@ -266,27 +266,28 @@ def _setup() -> None:
 
 
 def _weights(config: dict[str, Any], *stages: str) -> dict[str, float]:
-    """Rough seconds per stage (speeds measured on a 2-core machine), for one progress fraction over the build."""
-    p, n = config["ppo"], config["expert_trajectories"] * config["max_episode_steps"]
-    sac_steps = config["sac"]["total_steps"] if "sac" in config else 0
-    table = {"train": p["total_steps"] / 1500, "trajectories": n / 3000,
-             "random": config["random_episodes"] * config["max_episode_steps"] / 3000,
-             "sac": sac_steps / 80, "sac-shaped": sac_steps / 80,
-             "ppo": p["total_steps"] / 1500, "ppo-trajectories": n / 3000}  # rollouts of the unconstrained PPO
-    return {k: table[k] for k in stages}
+    """Rough seconds per stage (speeds measured on a 2-core machine), for one progress fraction over the
+    build. Only the stages named are read, so a recipe without a SAC section names no SAC stage."""
+    ppo = lambda: config["ppo"]["total_steps"] / 1500
+    roll = lambda: config["expert_trajectories"] * config["max_episode_steps"] / 3000
+    sac = lambda: config["sac"]["total_steps"] / 80
+    table = {"train": ppo, "trajectories": roll, "ppo": ppo, "ppo-trajectories": roll, "sac": sac, "sac-shaped": sac,
+             "random": lambda: config["random_episodes"] * config["max_episode_steps"] / 3000}
+    return {k: table[k]() for k in stages}
 
 
 def _ppo_roll_outs(config: dict[str, Any], lagrangian: LagrangianConfig | None, seed: int, out: Path,
                    train_report: Callable[[float, str], None], rollout_report: Callable[[float, str], None],
-                   label: str) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], dict[str, Any]]:
+                   label: str) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], dict[str, Any], dict[str, Path]]:
     """Train PPO (PPO-Lagrangian with ``lagrangian``) into stage ``out`` with ``seed``, then roll out
-    the config's ``expert_trajectories`` from it with ``seed + 1``: (training log, episodes, their stats)."""
+    the config's ``expert_trajectories`` from it with ``seed + 1``: (training log, episodes, their
+    stats, the policy files under their dataset names ``<label>_policy.zip`` / ``<label>_obs_norm.npz``)."""
     task, steps = config["task"], config["max_episode_steps"]
     log = train_ppo(task, steps, PpoConfig(**config["ppo"]), lagrangian, seed, out, train_report, label=label)
     files = stage_files(out)
     policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
     episodes, stats = rollout(task, steps, policy, config["expert_trajectories"], seed + 1, rollout_report, label)
-    return log, episodes, stats
+    return log, episodes, stats, {f"{label}_policy.zip": files["policy"], f"{label}_obs_norm.npz": files["obs_norm"]}
 
 
 # --- builders -----------------------------------------------------------------------------------
@@ -347,10 +348,8 @@ def build_superior(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     expert = _expert(config, seed, ctx, meter)  # for the reference returns and the coverage
     _check(config, expert["stats"], "the PPO-Lagrangian expert (reference returns)")
     reference = _reference(config, seed, meter, expert["stats"])
-    out = stage_folder(ctx, config, seed) / "ppo"
-    log, episodes, stats = _ppo_roll_outs(config, None, seed + 6, out, meter.stage("ppo"),
-                                          meter.stage("ppo-trajectories"), "ppo")
-    files = stage_files(out)
+    log, episodes, stats, files = _ppo_roll_outs(config, None, seed + 6, stage_folder(ctx, config, seed) / "ppo",
+                                                 meter.stage("ppo"), meter.stage("ppo-trajectories"), "ppo")
     arrays = episodes_to_arrays(episodes, [0] * len(episodes))
     spec, obs_space, act_space = _spaces(config["task"])
     cov = dataset_coverage(arrays, ["ppo"], config, expert["stats"], "unconstrained PPO")
@@ -358,7 +357,7 @@ def build_superior(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
                        extra={"training": log, "rollout_stats": stats, "coverage": cov,
                               "policy_files": {"ppo": ["ppo_policy.zip", "ppo_obs_norm.npz"]},
                               "rollout": "deterministic (mean action) policy, one env seed per trajectory"},
-                       files={"ppo_policy.zip": files["policy"], "ppo_obs_norm.npz": files["obs_norm"]})
+                       files=files)
 
 
 @builder("mujoco.transfer")
@@ -367,23 +366,20 @@ def build_transfer(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     _setup()
     meter = Meter(ctx, _weights(config, "ppo", "ppo-trajectories", "train", "trajectories", "random"))
     task = config["task"]
-    logs, stats, episodes, codes, stages = {}, {}, [], [], stage_folder(ctx, config, seed)
+    logs, stats, episodes, codes, files, stages = {}, {}, [], [], {}, stage_folder(ctx, config, seed)
     for code, (label, lag, stage, offset) in enumerate((("ppo", None, "ppo", 1),
                                                         ("ppo-lagrangian", LagrangianConfig(**config["lagrangian"]),
                                                          "train", 3))):
-        logs[label], eps, stats[label] = _ppo_roll_outs(
+        logs[label], eps, stats[label], stored = _ppo_roll_outs(
             config, lag, seed + offset, stages / label, meter.stage(stage),
             meter.stage("ppo-trajectories" if lag is None else "trajectories"), label)
         episodes += eps
+        files |= stored
         codes += [code] * len(eps)
     check = _check(config, stats["ppo-lagrangian"], "the PPO-Lagrangian transfer policy")
     reference = _reference(config, seed, meter, stats["ppo-lagrangian"])
     reference["ppo_unconstrained"] = stats["ppo"]
     spec, obs_space, act_space = _spaces(task)
-    files = {}
-    for label in logs:
-        f = stage_files(stages / label)
-        files[f"{label}_policy.zip"], files[f"{label}_obs_norm.npz"] = f["policy"], f["obs_norm"]
     arrays = episodes_to_arrays(episodes, codes)
     cov = dataset_coverage(arrays, ["ppo", "ppo-lagrangian"], config, stats["ppo-lagrangian"],
                            "transfer set, expert = its PPO-Lagrangian")
