@@ -23,6 +23,8 @@ What one timed step does:
 So ours does fewer matrix products per step for the same update; the ratio is what a user gets. The
 "equal work" rows add to each of our steps the two forwards theirs does beside ours (the cost net on
 512 next-states, V on 512 states, on a batch drawn for them), so both sides do the same products.
+The "compiled" rows run our step with ``compile=true`` (and, at equal work, those two forwards
+compiled too).
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ import torch
 from bench_neural import _Box, synthetic  # the same synthetic Ant-sized data as the other benchmark
 
 from icrl_bench.algorithms import EnvSpec
-from icrl_bench.nets import precision
+from icrl_bench.nets import compiled, precision
 
 HERE = Path(__file__).resolve().parent
 SIZES = {"value_hidden": (512, 512), "cost_hidden": (512, 512), "actor_hidden": (256, 256),
@@ -58,17 +60,29 @@ def our_model(precision: str, members: int = 1, compile: bool = False):
     return ICSDICEModel(data, [data.is_expert] * members, env, cfg, list(range(1, members + 1)))
 
 
+_EXTRA: dict[int, object] = {}  # per model: the two forwards theirs does beside ours
+
+
+def _extra_forwards(model):
+    """The cost net on the next-states and V on the states of a batch drawn for them, without gradients:
+    what their step computes and ours does not. Compiled like the model's own losses when it is."""
+    def forwards(packed: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b = model.unpack(packed[idx])
+        with torch.no_grad(), precision(model.cfg.precision, model.device):
+            return model.cost(b.s2), model.value(b.s)
+
+    return compiled(forwards, "the extra forwards") if model.cfg.compile else forwards
+
+
 def time_ours(model, steps: int, equal_work: bool = False) -> float:
     """Steps/s of our step; ``equal_work``: plus the two forwards theirs does and ours does not (the
     cost net on the next-states, V on the states), on a batch drawn for them, so both sides do the
     same matrix products."""
+    extra = _EXTRA.setdefault(id(model), _extra_forwards(model)) if equal_work else None
     t0 = time.perf_counter()
     for _ in range(steps):
-        if equal_work:
-            b = model.batch(model.sampler.joint(*model.rows))
-            with torch.no_grad(), precision(model.cfg.precision, model.device):
-                model.cost(b.s2)
-                model.value(b.s)
+        if extra is not None:
+            extra(model.packed(), model.sampler.joint(*model.rows))
         model.forward_step()
     return steps / (time.perf_counter() - t0)
 
@@ -96,10 +110,12 @@ def main() -> None:
     for p, m in [*models.items(), *compiled.items()]:
         t0 = time.perf_counter()
         time_ours(m, 50)  # warm-up (and, for the compiled ones, the compilation)
+        time_ours(m, 20, equal_work=True)
         print(f"warm-up {p}{' compiled' if m.cfg.compile else ''}: {time.perf_counter() - t0:.1f} s", flush=True)
     times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "ours fp32, compiled": [],
                                      "ours bf16, compiled": [], "ours fp32, equal work": [],
-                                     "ours bf16, equal work": [], "theirs fp32": []}
+                                     "ours bf16, equal work": [], "ours fp32, compiled, equal work": [],
+                                     "ours bf16, compiled, equal work": [], "theirs fp32": []}
     for r in range(args.rounds):
         for p, m in models.items():
             times[f"ours {p}"].append(time_ours(m, args.steps))
@@ -107,6 +123,8 @@ def main() -> None:
             times[f"ours {p}, compiled"].append(time_ours(m, args.steps))
         for p, m in models.items():
             times[f"ours {p}, equal work"].append(time_ours(m, args.steps, equal_work=True))
+        for p, m in compiled.items():
+            times[f"ours {p}, compiled, equal work"].append(time_ours(m, args.steps, equal_work=True))
         if theirs is not None:
             theirs.stdin.write("go\n")
             theirs.stdin.flush()

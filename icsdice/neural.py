@@ -62,7 +62,7 @@ class PipelineConfig:
     warm_start: bool = False
     precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
     #: True: the value and actor losses (forward and backward) run through torch.compile (needs a C++
-    #: compiler; ~10 s to compile; ~1.04x in fp32, 1.2-1.3x in bf16 here, README). Like ``device``, it
+    #: compiler; ~10 s to compile; 1.0-1.1x in fp32, 1.2-1.3x in bf16 here, README). Like ``device``, it
     #: changes how a run computes (rounding only), not what it is: not part of a run's identity.
     compile: bool = False
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
@@ -150,10 +150,6 @@ class ICSDICEModel:
         d, a = self.obs_dim, self.act_dim
         cols = (rows[..., :d], rows[..., d:2 * d], rows[..., 2 * d:2 * d + a], *rows[..., 2 * d + a:].unbind(-1))
         return Batch(*(x.contiguous() for x in cols))  # contiguous: the kernels then sum as with separate gathers
-
-    def batch(self, idx: torch.Tensor) -> "Batch":
-        """The rows ``idx`` (M, B) of every per-transition column."""
-        return self.unpack(self.packed()[idx])
 
     def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """One value + actor step on every member; returns the per-member losses (no host sync)."""
