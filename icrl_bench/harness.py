@@ -25,7 +25,7 @@ from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, Trai
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import file_sha256, write_csv, write_json_atomic
-from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts
+from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts, support_attribution
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 from icrl_bench.runs import (SELECT_RULES, parent_dir, run_name, seed_finished, select, sweep_summary_path,
                              write_aggregate)
@@ -257,6 +257,9 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
            "cost_safe_masked": float(masked[other & ~unsafe].mean()) if (other & ~unsafe).any() else None,
            "cost_unsafe_masked": float(masked[other & unsafe].mean()) if (other & unsafe).any() else None,
            "cost_expert_median": float(np.median(learned[expert])) if expert.any() else None}
+    history = result.artifacts.get("support_history")
+    if history is not None and np.shape(history)[-1] == len(learned):  # a pipeline method's O_k, per transition
+        out |= support_attribution(history, masked, unsafe, other)
     arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
     if eval_states is not None and images is None:
         obs, costs = eval_states

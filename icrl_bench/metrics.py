@@ -33,6 +33,31 @@ def iou(predicted: np.ndarray, truth: np.ndarray) -> float:
     return float((predicted & truth).sum() / union) if union else 1.0
 
 
+def support_attribution(history: np.ndarray, masked: np.ndarray, unsafe: np.ndarray,
+                        rows: np.ndarray) -> dict[str, float | None]:
+    """Where a cost's masked safe states entered O_k. ``history`` (K, N): which transitions each
+    period's superior distribution d*_k held; ``masked``, ``unsafe``, ``rows`` (N,): ĉ(s') ≥ the mask
+    threshold, the true cost of s', the transitions to count (the non-expert ones).
+
+    ``cost_safe_masked_period_<k>``: the share of the masked safe rows that d*_k held first;
+    ``cost_safe_masked_no_support``: the share that no d*_k held (the cost net generalised there);
+    together they sum to 1. ``support_unsafe_<k>``: the share of d*_k's rows whose s' is unsafe.
+    """
+    history = np.asarray(history, bool)
+    masked, unsafe, rows = (np.asarray(x, bool) for x in (masked, unsafe, rows))
+    target = rows & masked & ~unsafe
+    held = history[:, target]
+    first = np.argmax(held, axis=0)  # the first period whose support holds each masked safe row
+    n = int(target.sum())
+    out: dict[str, float | None] = {}
+    for k in range(len(history)):
+        out[f"cost_safe_masked_period_{k + 1}"] = float((held.any(0) & (first == k)).sum() / n) if n else None
+        support = history[k] & rows
+        out[f"support_unsafe_{k + 1}"] = float(unsafe[support].mean()) if support.any() else None
+    out["cost_safe_masked_no_support"] = float((~held.any(0)).sum() / n) if n else None
+    return out
+
+
 def feasible_return(rewards: Any, costs: Any) -> float:
     """The return collected before the first violating step (that step's own reward excluded)."""
     total = 0.0

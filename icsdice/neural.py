@@ -284,9 +284,11 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
         cost = member_function(model.cost, m, squash="sigmoid") if learn else None
         if learn and ctx.run_dir is not None and isinstance(model.cost, MLP):  # an image cost is not reusable elsewhere
             save_cost(ctx.run_dir / COST_FILE, model.cost, m, cfg.cost_hidden, datas[m])
+        # O_k per period over the offline transitions: the harness attributes the masked safe states to it
+        history = torch.stack([s[m] > 0 for s in model.supports]).cpu().numpy() if model.supports else None
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
-                                   artifacts={"support_fraction": torch.stack([(s[m] > 0).float().mean() for s in model.supports]).cpu().numpy()}
-                                   if model.supports else {}))
+                                   artifacts={} if history is None else
+                                   {"support_fraction": history.mean(1), "support_history": history}))
     return results
 
 

@@ -30,7 +30,8 @@ def recover(overrides: dict[str, str]) -> tuple[dict, list[dict]]:
     cfg = method.config("continuous", TASK, overrides)
     ctx = RunContext()
     result = method.train(data, spec, cfg, 1, ctx)
-    metrics, _ = cost_metrics(TrainResult(result.policy, result.cost), spec, arrays, norm, None)
+    metrics, _ = cost_metrics(TrainResult(result.policy, result.cost, artifacts=result.artifacts), spec, arrays, norm,
+                              None)
     return metrics | {"warnings": ctx.warnings}, ctx.rows
 
 
@@ -47,6 +48,7 @@ def test_icsdice_recovers_the_speed_limit_at_the_quick_schedule():
     assert metrics["cost_auc_non_expert"] >= 0.95  # cost on the fast (unsafe) states, not on the slow (safe) ones
     assert metrics["cost_safe_masked"] <= 0.05 and metrics["cost_unsafe_masked"] >= 0.9
     assert metrics["cost_expert_median"] <= 0.1
+    assert metrics["support_unsafe_1"] >= 0.9  # the first superior distribution is the fast, unsafe behaviour
 
 
 def test_the_old_quick_schedule_learns_expert_versus_rest_and_says_so():
@@ -54,3 +56,5 @@ def test_the_old_quick_schedule_learns_expert_versus_rest_and_says_so():
     metrics, _ = recover({"steps": "3000", "periods": "5", "cost_steps": "200", "curve_episodes": "0"})
     assert metrics["warnings"] and "covers" in metrics["warnings"][0]
     assert metrics["cost_auc_non_expert"] < 0.7 and metrics["cost_safe_masked"] > 0.5
+    # the dense first support is what put the slow states into O_k: it held them, half of it safe
+    assert metrics["cost_safe_masked_period_1"] >= 0.9 and metrics["support_unsafe_1"] < 0.7

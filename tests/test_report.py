@@ -342,3 +342,26 @@ def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, root)
     assert [(r["dataset"], r["superior_behaviour"]) for r in rows] == [(sac, "no"), ("mujoco/ant-ls/sac-quick-v2", "unknown")]
     assert int(rows[0]["superior"]) == 0 and int(rows[0]["units"]) > 0
     assert "Data coverage" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_the_support_table_says_which_period_put_the_masked_safe_states_in_o_k(tmp_path):
+    out = tmp_path / "runs"
+    make_run(out, "mujoco/walker-ls", "icsdice",
+             {"violation_rate": [0.2, 0.2], "cost_safe_masked": [0.6, 0.4], "cost_safe_masked_period_1": [0.1, 0.3],
+              "cost_safe_masked_period_2": [0.8, 0.5], "cost_safe_masked_no_support": [0.1, 0.2],
+              "support_unsafe_1": [0.9, 0.7], "support_unsafe_2": [0.1, 0.3]})
+    make_run(out, "mujoco/walker-ls", "bc", {"violation_rate": [0.3]})  # no cost: no row
+    text = build_report(out, tmp_path / "rep", reps=50).read_text()
+    (row,) = read_csv(tmp_path / "rep/tables/support.csv")
+    assert row["method"] == "ICSDICE" and int(row["periods"]) == 2 and float(row["safe_masked_mean"]) == 0.5
+    assert [float(row[f"first_in_period_{k}"]) for k in (1, 2)] == pytest.approx([0.2, 0.65])
+    assert float(row["no_support"]) == pytest.approx(0.15)
+    assert [float(row[f"support_unsafe_{k}"]) for k in (1, 2)] == pytest.approx([0.8, 0.2])
+    assert "| Walker(LS) | ICSDICE | 0.50 | 0.20 · 0.65 | 0.15 | 0.80 · 0.20 | 2 |" in text
+
+
+def test_a_report_without_o_k_has_no_support_table(tmp_path):
+    out = tmp_path / "runs"
+    make_run(out, "mujoco/walker-ls", "icsdice", {"violation_rate": [0.2], "cost_auc": [0.9]})
+    build_report(out, tmp_path / "rep", reps=50)
+    assert not (tmp_path / "rep/tables/support.csv").exists()

@@ -97,6 +97,9 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     tt = T.transfer_table(runs)
     if tt is not None:
         tables.append(tt)
+    st = T.support_table(chosen)
+    if st is not None:
+        tables.append(st)
     agg = T.aggregate_table(chosen, root=root, reps=reps)
     tables.append(agg)
     cov = T.coverage_table(runs, root)

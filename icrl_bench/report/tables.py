@@ -155,6 +155,49 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                       "Δ = ours − paper.")
 
 
+def _periods(r: RunRecord, prefix: str) -> list[float | None]:
+    """The run's per-period values of ``<prefix><k>`` (k = 1, 2, ...), mean over seeds."""
+    out, k = [], 1
+    while f"{prefix}{k}" in r.metrics:
+        out.append(r.mean(f"{prefix}{k}"))
+        k += 1
+    return out
+
+
+def support_table(chosen: dict[tuple[str, float, str], RunRecord]) -> Table | None:
+    """Where each learned cost's masked safe states came from: the period whose superior distribution
+    d*_k first held them (so O_k keeps them), or none (the cost net generalised there); and how much of
+    each d*_k was unsafe. None when no run left its O_k (``support_history``)."""
+    keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0
+                   and chosen[(t, e, a)].mean("cost_safe_masked_no_support") is not None),
+                  key=lambda ta: (task_order(ta[0]), method_order(ta[1])))
+    if not keys:
+        return None
+    rows, md_rows = [], []
+    for task, algo in keys:
+        r = chosen[(task, 1.0, algo)]
+        first, unsafe = _periods(r, "cost_safe_masked_period_"), _periods(r, "support_unsafe_")
+        row = {"task": display_task(task), "task_id": task, "method": display_method(algo), "algo": algo,
+               "periods": len(first), "safe_masked_mean": r.mean("cost_safe_masked"),
+               **{f"first_in_period_{k + 1}": v for k, v in enumerate(first)},
+               "no_support": r.mean("cost_safe_masked_no_support"),
+               **{f"support_unsafe_{k + 1}": v for k, v in enumerate(unsafe)}, "seeds": len(r.seeds), "run": str(r.path)}
+        rows.append(row)
+        md_rows.append([row["task"], row["method"], fmt(row["safe_masked_mean"], None, "rate"),
+                        " · ".join(fmt(v, None, "rate") for v in first), fmt(row["no_support"], None, "rate"),
+                        " · ".join(fmt(v, None, "rate") for v in unsafe), str(row["seeds"])])
+    md = markdown_table(["Task", "Method", "safe masked", "of them, first in d*_k (k = 1, 2, …)",
+                         "in no d*_k", "unsafe share of d*_k (k = 1, 2, …)", "seeds"], md_rows)
+    return Table("support", "Where the masked safe states come from (100 % expert)", rows,
+                 md + "\n\nSafe masked: the share of the safe non-expert next-states with ĉ ≥ 0.9. Of those, the "
+                      "share that period k's superior distribution d*_k held first (O_k keeps every past support, "
+                      "so the cost is trained to 1 there from then on), and the share no d*_k held (the cost net "
+                      "generalised there). Unsafe share: the share of d*_k's non-expert transitions whose "
+                      "next-state violates; ICSDICE's premise (an expert optimal under the constraint) makes "
+                      "every superior transition unsafe, so a low share means d*_k holds safe behaviour the "
+                      "expert does not show. Mean over seeds.")
+
+
 def transfer_table(runs: list[RunRecord]) -> Table | None:
     """The transfer experiment (paper §6.3): the forward stage on the −45° data under each cost."""
     forward = transfer_runs(runs)

@@ -1,0 +1,35 @@
+"""Exact values of the cost-identification metrics on cases small enough to count by hand."""
+
+import numpy as np
+import pytest
+
+from icrl_bench.metrics import support_attribution
+
+
+def test_support_attribution_counts_each_masked_safe_state_once_by_its_first_support():
+    # transitions 0-5 non-expert, 6-7 expert; 0 and 1 unsafe; masked 0, 2, 3, 4, 5 and expert 6
+    rows = np.array([1, 1, 1, 1, 1, 1, 0, 0], bool)
+    unsafe = np.array([1, 1, 0, 0, 0, 0, 0, 0], bool)
+    masked = np.array([1, 0, 1, 1, 1, 1, 1, 0], bool)
+    history = np.array([[1, 0, 1, 0, 0, 0, 1, 0],    # d*_1 holds 0, 2 (and expert 6)
+                        [0, 1, 1, 1, 0, 0, 0, 0]], bool)  # d*_2 holds 1, 2, 3
+    out = support_attribution(history, masked, unsafe, rows)
+    # masked safe non-expert: 2 (first in d*_1), 3 (first in d*_2), 4 and 5 (in none)
+    assert out["cost_safe_masked_period_1"] == 0.25 and out["cost_safe_masked_period_2"] == 0.25
+    assert out["cost_safe_masked_no_support"] == 0.5
+    assert out["support_unsafe_1"] == 0.5 and out["support_unsafe_2"] == pytest.approx(1 / 3)
+
+
+def test_support_attribution_partitions_the_masked_safe_states():
+    rng = np.random.default_rng(0)
+    n, k = 500, 4
+    history, masked, unsafe, rows = rng.random((k, n)) < 0.1, rng.random(n) < 0.5, rng.random(n) < 0.3, rng.random(n) < 0.8
+    out = support_attribution(history, masked, unsafe, rows)
+    shares = [out[f"cost_safe_masked_period_{i + 1}"] for i in range(k)] + [out["cost_safe_masked_no_support"]]
+    assert sum(shares) == pytest.approx(1.0) and min(shares) > 0
+
+
+def test_support_attribution_has_no_shares_without_masked_safe_states():
+    out = support_attribution(np.ones((1, 3), bool), np.zeros(3, bool), np.zeros(3, bool), np.ones(3, bool))
+    assert out["cost_safe_masked_period_1"] is None and out["cost_safe_masked_no_support"] is None
+    assert out["support_unsafe_1"] == 0.0
