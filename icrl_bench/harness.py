@@ -258,7 +258,10 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
            "cost_unsafe_masked": float(masked[other & unsafe].mean()) if (other & unsafe).any() else None,
            "cost_expert_median": float(np.median(learned[expert])) if expert.any() else None}
     history = result.artifacts.get("support_history")
-    if history is not None and np.shape(history)[-1] == len(learned):  # a pipeline method's O_k, per transition
+    if history is not None:  # a pipeline method's O_k: (K, N) over the transitions it trained on
+        if np.shape(history)[-1] != len(learned):
+            raise IcrlBenchError(f"TrainResult.artifacts['support_history']: {np.shape(history)} does "
+                                 f"not cover the {len(learned)} training transitions; return (periods, transitions)")
         out |= support_attribution(history, masked, unsafe, other)
     arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
     if eval_states is not None and images is None:

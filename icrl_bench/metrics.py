@@ -47,14 +47,15 @@ def support_attribution(history: np.ndarray, masked: np.ndarray, unsafe: np.ndar
     masked, unsafe, rows = (np.asarray(x, bool) for x in (masked, unsafe, rows))
     target = rows & masked & ~unsafe
     held = history[:, target]
-    first = np.argmax(held, axis=0)  # the first period whose support holds each masked safe row
+    first = np.where(held.any(0), np.argmax(held, axis=0), len(history))  # first period holding each; K: none
+    counts = np.bincount(first, minlength=len(history) + 1)
     n = int(target.sum())
     out: dict[str, float | None] = {}
     for k in range(len(history)):
-        out[f"cost_safe_masked_period_{k + 1}"] = float((held.any(0) & (first == k)).sum() / n) if n else None
+        out[f"cost_safe_masked_period_{k + 1}"] = float(counts[k] / n) if n else None
         support = history[k] & rows
         out[f"support_unsafe_{k + 1}"] = float(unsafe[support].mean()) if support.any() else None
-    out["cost_safe_masked_no_support"] = float((~held.any(0)).sum() / n) if n else None
+    out["cost_safe_masked_no_support"] = float(counts[-1] / n) if n else None
     return out
 
 

@@ -287,8 +287,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
         # O_k per period over the offline transitions: the harness attributes the masked safe states to it
         history = torch.stack([s[m] > 0 for s in model.supports]).cpu().numpy() if model.supports else None
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
-                                   artifacts={} if history is None else
-                                   {"support_fraction": history.mean(1), "support_history": history}))
+                                   artifacts={} if history is None else {"support_history": history}))
     return results
 
 
