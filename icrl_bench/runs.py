@@ -147,6 +147,15 @@ class RunRecord:
         return list(m["values"]) if isinstance(m, dict) else []
 
     @property
+    def budget(self) -> str:
+        """What the run trained on and for: the data preset, gradient steps and periods (from its record)."""
+        cfg = self.config.get("config", {})
+        parts = [f"{self.config['preset']} data" if self.config.get("preset") else None,
+                 f"{cfg['steps']:,} steps" if isinstance(cfg.get("steps"), int) else None,
+                 f"{cfg['periods']} periods" if isinstance(cfg.get("periods"), int) else None]
+        return ", ".join(p for p in parts if p) or "—"
+
+    @property
     def primary_auc_key(self) -> str:
         """The cost AUC a table ranks by: over the non-expert offline states where the run has it."""
         return "cost_auc_non_expert" if self.mean("cost_auc_non_expert") is not None else "cost_auc"

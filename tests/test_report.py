@@ -365,3 +365,12 @@ def test_a_report_without_o_k_has_no_support_table(tmp_path):
     make_run(out, "mujoco/walker-ls", "icsdice", {"violation_rate": [0.2], "cost_auc": [0.9]})
     build_report(out, tmp_path / "rep", reps=50)
     assert not (tmp_path / "rep/tables/support.csv").exists()
+
+
+def test_the_runs_table_names_each_runs_budget(tmp_path):
+    out = tmp_path / "runs"
+    parent = make_run(out, "mujoco/walker-ls", "icsdice", {"violation_rate": [0.2]})
+    cfg = parent / "seed_1" / "config.json"
+    cfg.write_text(json.dumps(json.loads(cfg.read_text()) | {"config": {"steps": 20000, "periods": 2}}))
+    text = build_report(out, tmp_path / "rep", reps=50).read_text()
+    assert "| mujoco/walker-ls | ICSDICE | 1 | 1 | quick data, 20,000 steps, 2 periods |" in text

@@ -163,8 +163,10 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     lines += ["## Data versions", "", markdown_table(["dataset", "sha256"], [[d["id"], f"`{d['sha256']}`"]
                                                                           for d in datasets]), "",
-              "## Runs", "", markdown_table(["task", "method", "expert", "seeds", "run directory"], [
-                  [r.task, display_method(r.algo), f"{r.expert_fraction:g}", ",".join(map(str, r.seeds)), f"`{r.path}`"]
+              "## Runs", "", "Every table above reads these runs; the budget is each run's own record.", "",
+              markdown_table(["task", "method", "expert", "seeds", "budget", "run directory"], [
+                  [r.task, display_method(r.algo), f"{r.expert_fraction:g}", ",".join(map(str, r.seeds)), r.budget,
+                   f"`{r.path}`"]
                   for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo), str(r.path)))]), ""]
     report = out / "report.md"
     report.write_text("\n".join(lines))
