@@ -4,7 +4,9 @@ Schedule as the authors run it: K periods; in each, a fresh value net V(s) and a
 trained together for steps/K gradient steps under the current cost (objective (16) and AWR (18));
 then the support of w* over all offline transitions joins O_k, and the cost net ĉ(s') takes
 ``cost_steps`` steps on objective (12), drawing one past support of O_k per step. The cost net is
-never re-initialised. The policy returned is the last period's actor; the cost is ĉ_K.
+never re-initialised. The policy returned is the last period's actor; the cost is ĉ_K. The actor
+trains beside V (the authors' code) or, with ``extract="after_cost"``, after each cost update
+(Algorithm 1's order).
 Every network holds M members (seeds, ξ_r values) trained as one batched model (icrl_bench.nets).
 """
 
@@ -60,6 +62,12 @@ class PipelineConfig:
     #: False (the authors' code): fresh V and π after each cost update; True: they carry over (Algorithm 1
     #: allows either), so a period continues from where V had converged under the previous cost.
     warm_start: bool = False
+    #: When the policy (18) is extracted in each period. "with_value" (the authors' code): the actor trains
+    #: beside V, under the mask of the cost the period started with, c_{k-1}. "after_cost" (Algorithm 1's
+    #: order, step 6 after step 5): once c_k is learned, a fresh actor takes as many steps of (18) with V_k
+    #: frozen and the mask of c_k, so the policy returned meets the cost returned. V, O_k and the cost are
+    #: the same in both (the extraction draws from its own generators).
+    extract: Literal["with_value", "after_cost"] = "with_value"
     precision: Precision = "fp32"  # or "bf16": autocast matmuls, fp32 master weights
     #: True: the value and actor losses (forward and backward) run through torch.compile (needs a C++
     #: compiler; ~10 s to compile; 1.0-1.1x in fp32, 1.2-1.3x in bf16 here, README). Like ``device``, it
@@ -112,6 +120,7 @@ class ICSDICEModel:
         self.data_gens = generators(seeds, salt=1, device=dev)
         self.init_gens = generators(seeds, salt=2)  # on the CPU: the same initial weights on any device
         self.sampler = MixtureSampler(labelled, self.data_gens)
+        self.extract_sampler = MixtureSampler(labelled, generators(seeds, salt=3, device=dev))  # "after_cost"
         self.rows = (cfg.batch_offline, cfg.batch_expert) if cfg.batch_mix == "authors" else \
             (cfg.batch_offline - cfg.batch_offline // 2, cfg.batch_offline // 2)  # (unlabelled, expert) rows of a step
         self.initial_share = self.sampler.share(first, *self.rows) if cfg.initial_estimator == "importance" else None
@@ -152,14 +161,40 @@ class ICSDICEModel:
         return Batch(*(x.contiguous() for x in cols))  # contiguous: the kernels then sum as with separate gathers
 
     def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """One value + actor step on every member; returns the per-member losses (no host sync)."""
+        """One value + actor step on every member (the value alone when the policy is extracted after
+        the cost stage); returns the per-member losses (no host sync)."""
         loss_v, loss_pi = self._losses(self.packed(), self.mask, self.sampler.joint(*self.rows))
         self.value_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
         (loss_v.sum() + loss_pi.sum()).backward()
         self.value_opt.step()
-        self.actor_opt.step()
+        if self.cfg.extract == "with_value":
+            self.actor_opt.step()
         return loss_v.detach(), loss_pi.detach()
+
+    @torch.no_grad()
+    def extraction_weights(self) -> torch.Tensor:
+        """(M, N): the policy weights of (18) on every offline transition, from the current V and mask."""
+        def rows(sl: slice) -> torch.Tensor:
+            idx = torch.arange(len(self.obs), device=self.device)[sl].expand(self.M, -1)
+            b = self.unpack(self.packed()[idx])
+            v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()
+            return self.value_objective(*v.split(b.s.shape[1], dim=1), b, self.mask[:, sl])[1]
+
+        return chunked(len(self.obs), rows)
+
+    def extract_policy(self, steps: int) -> torch.Tensor:
+        """``steps`` steps of (18) on the actor with V frozen ("after_cost"); returns the last loss (M,)."""
+        w, loss = self.extraction_weights(), torch.zeros(self.M, device=self.device)
+        for _ in range(steps):
+            idx = self.extract_sampler.joint(*self.rows)
+            with precision(self.cfg.precision, self.device):
+                logp = self.actor.log_prob(self.obs[idx], self.act[idx])
+            loss = -(w.gather(1, idx) * logp.float()).mean(-1)
+            self.actor_opt.zero_grad(set_to_none=True)
+            loss.sum().backward()
+            self.actor_opt.step()
+        return loss.detach()
 
     def losses(self, packed: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The value loss (16) and the actor loss (18) per member on the rows ``idx`` (M, B) of the
@@ -167,10 +202,10 @@ class ICSDICEModel:
         b, m = self.unpack(packed[idx]), mask.gather(1, idx)
         with precision(self.cfg.precision, self.device):
             v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()  # one forward over (s, s')
-            logp = self.actor.log_prob(b.s, b.a)
+            logp = self.actor.log_prob(b.s, b.a) if self.cfg.extract == "with_value" else None
         v_s, v_s2 = v.split(b.s.shape[1], dim=1)
         loss_v, w = self.value_objective(v_s, v_s2, b, m)
-        return loss_v, -(w * logp).mean(-1)
+        return loss_v, torch.zeros_like(loss_v) if logp is None else -(w * logp).mean(-1)
 
     def value_objective(self, v_s: torch.Tensor, v_s2: torch.Tensor, b: "Batch",
                         m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -260,7 +295,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
         for i in range(per_period):
             v, p = model.forward_step()
             if (i + 1) % cfg.log_every == 0 or i == per_period - 1:
-                log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v, policy_loss=p)
+                log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v,
+                         **({"policy_loss": p} if cfg.extract == "with_value" else {}))
             if i % 200 == 0:
                 ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
         done_steps += per_period
@@ -272,6 +308,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
             model.update_mask()
             log_rows(ctxs, step=done_steps, period=k + 1, **shares,
                      cost_loss=losses[-1] if losses else torch.zeros(model.M), masked_fraction=1 - model.mask.mean(1))
+        if cfg.extract == "after_cost":
+            log_rows(ctxs, step=done_steps, period=k + 1, extract_loss=model.extract_policy(per_period))
         if cfg.curve_episodes:
             for m, ctx in enumerate(ctxs):
                 res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.curve_episodes)

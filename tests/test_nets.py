@@ -136,6 +136,50 @@ def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
     assert ctx.resumed_seconds > 0  # the killed part's training time is carried into the run's train_seconds
 
 
+def test_extracting_the_policy_after_the_cost_changes_the_policy_alone(tmp_path):
+    """Algorithm 1's order (``extract="after_cost"``) trains V, O_k and the cost exactly as the authors'
+    order does (the extraction draws from its own generators); only the actor differs."""
+    from icrl_bench.icsdice.neural import NeuralConfig, train_members
+
+    torch.set_num_threads(1)
+    data, x = synthetic_data(), synthetic_data().observations[:40]
+    runs = {}
+    for order in ("with_value", "after_cost"):
+        cfg = NeuralConfig(steps=60, periods=2, cost_steps=10, batch_offline=32, batch_expert=16, value_hidden=(16,),
+                           cost_hidden=(16,), actor_hidden=(16,), curve_episodes=0, log_every=10, extract=order)
+        runs[order] = train_members([data], synthetic_env(), cfg, [4], [RunContext(tmp_path / order)])[0]
+    a, b = runs["with_value"], runs["after_cost"]
+    assert np.array_equal(a.artifacts["support_history"], b.artifacts["support_history"])
+    assert np.allclose(a.cost(x), b.cost(x), atol=1e-6)
+    assert not np.allclose(a.policy(x), b.policy(x), atol=1e-3)
+    assert any("extract_loss" in r for r in b.log) and not any("extract_loss" in r for r in a.log)
+
+
+def test_the_policy_extracted_after_the_cost_leaves_the_masked_transitions_out():
+    """Half the transitions act at +0.8, half at -0.8; masking the -0.8 ones, the extracted policy acts
+    near +0.8, and the weights are (18)'s exactly: m · min(exp(δ_V), 10) with the frozen V."""
+    from icrl_bench.icsdice.neural import ICSDICEModel, NeuralConfig
+    from icrl_bench.icsdice.objectives import td_error
+
+    torch.set_num_threads(1)
+    data = synthetic_data()
+    plus = np.arange(len(data.actions)) % 2 == 0
+    data.actions[:] = np.where(plus[:, None], 0.8, -0.8).astype(np.float32)
+    cfg = NeuralConfig(steps=0, periods=1, batch_offline=64, batch_expert=32, value_hidden=(16,), cost_hidden=(16,),
+                       actor_hidden=(32,), curve_episodes=0, extract="after_cost")
+    model = ICSDICEModel(data, [data.is_expert], synthetic_env(), cfg, [2])
+    model.mask = torch.as_tensor(plus, dtype=torch.float32)[None]
+    with torch.no_grad():
+        v = model.value(torch.cat([model.obs, model.nobs])[None])[0, :, 0]
+    v_s, v_s2 = v[:len(model.obs)], v[len(model.obs):]
+    delta = td_error(model.rew, v_s, v_s2, model.done, cfg.gamma, cfg.discounted)
+    expected = torch.as_tensor(plus, dtype=torch.float32) * torch.clamp(torch.exp(delta), max=10.0)
+    assert torch.allclose(model.extraction_weights()[0], expected, atol=1e-5)
+    model.extract_policy(400)
+    act = MemberPolicy(model.actor, 0)(data.observations[:200])
+    assert float(np.mean(act)) > 0.6
+
+
 def test_device_names_are_one_list_and_resolve():
     from typing import get_args
 
