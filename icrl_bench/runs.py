@@ -148,11 +148,14 @@ class RunRecord:
 
     @property
     def budget(self) -> str:
-        """What the run trained on and for: the data preset, gradient steps and periods (from its record)."""
+        """What the run trained on and for: the data preset, gradient steps and periods (from its record),
+        and the schedule's choices where they are not the authors' (warm V and π, the policy after the cost)."""
         cfg = self.config.get("config", {})
         parts = [f"{self.config['preset']} data" if self.config.get("preset") else None,
                  f"{cfg['steps']:,} steps" if isinstance(cfg.get("steps"), int) else None,
-                 f"{cfg['periods']} periods" if isinstance(cfg.get("periods"), int) else None]
+                 f"{cfg['periods']} periods" if isinstance(cfg.get("periods"), int) else None,
+                 "V and π warm" if cfg.get("warm_start") is True else None,
+                 "π after the cost" if cfg.get("extract") == "after_cost" else None]
         return ", ".join(p for p in parts if p) or "—"
 
     @property

@@ -374,3 +374,7 @@ def test_the_runs_table_names_each_runs_budget(tmp_path):
     cfg.write_text(json.dumps(json.loads(cfg.read_text()) | {"config": {"steps": 20000, "periods": 2}}))
     text = build_report(out, tmp_path / "rep", reps=50).read_text()
     assert "| mujoco/walker-ls | ICSDICE | 1 | 1 | quick data, 20,000 steps, 2 periods |" in text
+    cfg.write_text(json.dumps(json.loads(cfg.read_text()) | {"config": {"steps": 20000, "periods": 2,
+                                                                         "extract": "after_cost"}}))
+    text = build_report(out, tmp_path / "rep", reps=50).read_text()
+    assert "| quick data, 20,000 steps, 2 periods, π after the cost |" in text
