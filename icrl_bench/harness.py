@@ -435,8 +435,25 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
         for ps in todo:
             _train(ps, method, env, [], batched)
     for parent, sub, ps in groups:
-        write_aggregate(parent, [p.metrics() for p in ps], method.name, sub.expert_fraction)
+        write_aggregate(parent, [p.metrics() for p in with_finished_siblings(ps)], method.name, sub.expert_fraction)
     return Outcome([parent for parent, _, _ in groups], [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
+
+
+def with_finished_siblings(ps: list["Prepared"]) -> list["Prepared"]:
+    """``ps`` and every other seed of their run directory that finished with the same record but for the
+    seed (e.g. seeds 3,4 added to a run of 1,2), by seed: the aggregate covers all of the run's seeds."""
+    first, known = ps[0], {p.seed for p in ps}
+    others = []
+    for d in first.run_dir.parent.glob("seed_*"):
+        n = d.name.removeprefix("seed_")
+        if n.isdigit() and int(n) not in known:
+            try:
+                sib = Prepared(first.method, first.spec, first.datasets, first.env, first.config, int(n), d, None)
+            except IcrlBenchError:  # its inputs are gone (e.g. another run's cost for that seed): not ours
+                continue
+            if seed_finished(d, sib.record):
+                others.append(sib)
+    return sorted([*ps, *others], key=lambda p: p.seed)
 
 
 def with_device(config: Any, device: str | None) -> Any:

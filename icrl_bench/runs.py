@@ -3,7 +3,7 @@
 The harness writes run directories; the suites, the report, the leaderboard and the command line
 read them, all through this module. Layout (one parent per method and task, one child per seed)::
 
-    OUT/<task>/<run name>/metrics.json          aggregate over seeds: mean, std, per-seed values
+    OUT/<task>/<run name>/metrics.json          aggregate over its finished seeds: mean, std, per-seed values
     OUT/<task>/<run name>/seed_<n>/config.json  the record (what the seed ran with) + provenance
                                  /metrics.json  return, feasible_return, violation_rate, cost_auc...
                                  /train_log.csv

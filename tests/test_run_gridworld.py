@@ -109,6 +109,14 @@ def test_seeds_aggregate_and_finished_seeds_are_skipped(tmp_path):
     assert (parent / "seed_1" / "metrics.json").stat().st_mtime_ns == before  # resumed, not re-run
     run(RunSpec(**{**spec.__dict__, "force": True}))
     assert (parent / "seed_1" / "metrics.json").stat().st_mtime_ns != before
+    # seeds added later join the run's aggregate; a seed that ran with another record does not
+    run(RunSpec(**{**spec.__dict__, "seeds": [4, 3]}))
+    agg = json.loads((parent / "metrics.json").read_text())
+    assert agg["seeds"] == [1, 2, 3, 4] and len(agg["metrics"]["return"]["values"]) == 4
+    cfg = parent / "seed_3" / "config.json"
+    cfg.write_text(json.dumps(json.loads(cfg.read_text()) | {"eval_episodes": 999}))
+    run(RunSpec(**{**spec.__dict__, "seeds": [1]}))
+    assert json.loads((parent / "metrics.json").read_text())["seeds"] == [1, 2, 4]
 
 
 def test_run_errors_are_one_line(tmp_path):
