@@ -120,7 +120,8 @@ class ICSDICEModel:
         self.data_gens = generators(seeds, salt=1, device=dev)
         self.init_gens = generators(seeds, salt=2)  # on the CPU: the same initial weights on any device
         self.sampler = MixtureSampler(labelled, self.data_gens)
-        self.extract_sampler = MixtureSampler(labelled, generators(seeds, salt=3, device=dev))  # "after_cost"
+        self.extract_gens = generators(seeds, salt=3, device=dev)  # "after_cost": the extraction's own batches
+        self.extract_sampler = MixtureSampler(labelled, self.extract_gens)
         self.rows = (cfg.batch_offline, cfg.batch_expert) if cfg.batch_mix == "authors" else \
             (cfg.batch_offline - cfg.batch_offline // 2, cfg.batch_offline // 2)  # (unlabelled, expert) rows of a step
         self.initial_share = self.sampler.share(first, *self.rows) if cfg.initial_estimator == "importance" else None
@@ -376,7 +377,7 @@ class Checkpoint:
         blob = {"key": self.key, "period": period, "supports": model.supports, "mask": model.mask,
                 "seconds": self.resumed + seconds,
                 "nets": {n: getattr(model, n).state_dict() for n in ("cost", "cost_opt", "value", "value_opt", "actor", "actor_opt")},
-                "gens": [g.get_state() for g in model.data_gens + model.init_gens],
+                "gens": [g.get_state() for g in model.data_gens + model.init_gens + model.extract_gens],
                 "rows": [ctx.rows for ctx in self.ctxs], "warnings": [ctx.warnings for ctx in self.ctxs]}
         tmp = self.path.with_suffix(".tmp")
         torch.save(blob, tmp)
@@ -392,7 +393,7 @@ class Checkpoint:
         model.supports, model.mask = blob["supports"], blob["mask"]
         for n, state in blob["nets"].items():
             getattr(model, n).load_state_dict(state)
-        for g, state in zip(model.data_gens + model.init_gens, blob["gens"]):
+        for g, state in zip(model.data_gens + model.init_gens + model.extract_gens, blob["gens"]):
             g.set_state(state)
         for ctx, rows, warnings in zip(self.ctxs, blob["rows"], blob.get("warnings", [[] for _ in self.ctxs])):
             ctx.rows[:] = rows

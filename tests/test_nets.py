@@ -105,14 +105,15 @@ def test_mixture_sampler_draws_half_expert_and_respects_labels():
     assert labelled[s.expert(8)[0]].all()
 
 
-def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path):
+@pytest.mark.parametrize("extract", ["with_value", "after_cost"])
+def test_a_killed_icsdice_run_resumes_after_its_last_period(tmp_path, extract):
     """Interrupt period 3 of 3; the rerun resumes from the checkpoint of period 2 and ends where an
-    uninterrupted run ends."""
+    uninterrupted run ends (in either extraction order: the extraction's generators are checkpointed too)."""
     from icrl_bench.icsdice.neural import NeuralConfig, train_members
 
     torch.set_num_threads(1)
     cfg = NeuralConfig(steps=90, periods=3, cost_steps=10, batch_offline=32, batch_expert=16, value_hidden=(16,),
-                       cost_hidden=(16,), actor_hidden=(16,), curve_episodes=0, log_every=10)
+                       cost_hidden=(16,), actor_hidden=(16,), curve_episodes=0, log_every=10, extract=extract)
     data = synthetic_data()
     x = data.observations[:40]
     whole = train_members([data], synthetic_env(), cfg, [5], [RunContext(tmp_path / "a")])[0]
