@@ -27,7 +27,7 @@ from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import file_sha256, write_csv, write_json_atomic
 from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts, support_attribution
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
-from icrl_bench.runs import (SELECT_RULES, parent_dir, run_name, seed_finished, select, sweep_summary_path,
+from icrl_bench.runs import (SELECT_RULES, parent_dir, run_name, seed_finished, seed_numbers, select, sweep_summary_path,
                              write_aggregate)
 
 DEFAULT_TASK = "gridworld/setting1"
@@ -442,17 +442,14 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
 def with_finished_siblings(ps: list["Prepared"]) -> list["Prepared"]:
     """``ps`` and every other seed of their run directory that finished with the same record but for the
     seed (e.g. seeds 3,4 added to a run of 1,2), by seed: the aggregate covers all of the run's seeds."""
-    first, known = ps[0], {p.seed for p in ps}
-    others = []
-    for d in first.run_dir.parent.glob("seed_*"):
-        n = d.name.removeprefix("seed_")
-        if n.isdigit() and int(n) not in known:
-            try:
-                sib = Prepared(first.method, first.spec, first.datasets, first.env, first.config, int(n), d, None)
-            except IcrlBenchError:  # its inputs are gone (e.g. another run's cost for that seed): not ours
-                continue
-            if seed_finished(d, sib.record):
-                others.append(sib)
+    p0, parent, others = ps[0], ps[0].run_dir.parent, []
+    for n in set(seed_numbers(parent)) - {p.seed for p in ps}:
+        try:
+            sib = Prepared(p0.method, p0.spec, p0.datasets, p0.env, p0.config, n, seed_dir(parent, n), None)
+        except IcrlBenchError:  # its inputs are gone (e.g. another run's cost for that seed): not ours
+            continue
+        if seed_finished(sib.run_dir, sib.record):  # not finished(): a --force re-run keeps the other seeds
+            others.append(sib)
     return sorted([*ps, *others], key=lambda p: p.seed)
 
 

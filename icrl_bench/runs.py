@@ -85,6 +85,11 @@ def sweep_choice(summary: Path) -> tuple[Path, str]:
     return Path(summary).parent / data["chosen"], data["candidates"][data["chosen"]]["value"]
 
 
+def seed_numbers(parent: Path) -> list[int]:
+    """The seeds that have a folder in run directory ``parent`` (finished or not), ascending."""
+    return sorted(int(n) for d in Path(parent).glob("seed_*") if (n := d.name.removeprefix("seed_")).isdigit())
+
+
 def seed_finished(run_dir: Path, record: dict[str, Any]) -> bool:
     """True when ``run_dir`` holds a finished seed whose config.json matches ``record``."""
     done, cfg = Path(run_dir) / "metrics.json", Path(run_dir) / "config.json"

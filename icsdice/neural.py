@@ -174,13 +174,18 @@ class ICSDICEModel:
         return loss_v.detach(), loss_pi.detach()
 
     @torch.no_grad()
+    def values(self, rows: slice) -> tuple[torch.Tensor, torch.Tensor]:
+        """V(s) and V(s') of every member on the offline transitions ``rows``, each (M, n)."""
+        s, s2 = self.obs[rows].expand(self.M, -1, -1), self.nobs[rows].expand(self.M, -1, -1)
+        v = self.value(torch.cat([s, s2], dim=1))[..., 0].float()
+        return v.split(s.shape[1], dim=1)
+
+    @torch.no_grad()
     def extraction_weights(self) -> torch.Tensor:
         """(M, N): the policy weights of (18) on every offline transition, from the current V and mask."""
         def rows(sl: slice) -> torch.Tensor:
-            idx = torch.arange(len(self.obs), device=self.device)[sl].expand(self.M, -1)
-            b = self.unpack(self.packed()[idx])
-            v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()
-            return self.value_objective(*v.split(b.s.shape[1], dim=1), b, self.mask[:, sl])[1]
+            b = self.unpack(self.packed()[sl].expand(self.M, -1, -1))
+            return self.value_objective(*self.values(sl), b, self.mask[:, sl])[1]
 
         return chunked(len(self.obs), rows)
 
@@ -232,13 +237,8 @@ class ICSDICEModel:
 
     def add_support(self) -> torch.Tensor:
         """The superior distribution over all offline transitions (see :meth:`superior`), added to O_k."""
-        @torch.no_grad()
-        def rows(sl: slice) -> torch.Tensor:
-            s, s2 = self.obs[sl].expand(self.M, -1, -1), self.nobs[sl].expand(self.M, -1, -1)
-            v_s, v_s2 = self.value(torch.cat([s, s2], dim=1))[..., 0].float().split(s.shape[1], dim=1)
-            return self.superior(v_s, v_s2, sl, self.mask[:, sl])
-
-        support = chunked(len(self.obs), rows)
+        with torch.no_grad():  # O_k holds plain indicators/weights (OptiDICE-c's w* reads a learned normaliser)
+            support = chunked(len(self.obs), lambda sl: self.superior(*self.values(sl), sl, self.mask[:, sl]))
         self.supports.append(support)
         return support
 
