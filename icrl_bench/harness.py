@@ -234,7 +234,8 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     reward a mere expert-vs-rest classifier), ``cost_auc`` over all offline next-states and
     ``cost_auc_eval`` over the evaluation roll-outs' states. With them, what a mask
     1[ĉ ≥ MASK_THRESHOLD] would remove: the share of safe and of unsafe non-expert next-states,
-    and the median ĉ on the expert's next-states. Where the data holds ``held_out`` rows (unseen
+    the median ĉ on the expert's next-states, and on the roll-outs the share of violating and of
+    safe states the mask covers (whether the policy went where its own cost says not to). Where the data holds ``held_out`` rows (unseen
     recordings), ``cost_auc_held_out`` over their next-states. ``cost_inputs``: what ĉ reads for the
     training and held-out rows where that is not the features (images; then no ``cost_auc_eval``, whose
     roll-out states have no image).
@@ -266,7 +267,12 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
     if eval_states is not None and images is None:
         obs, costs = eval_states
-        out["cost_auc_eval"] = roc_auc(np.asarray(result.cost(norm(obs))), costs > 0)
+        on_eval, violating = np.asarray(result.cost(norm(obs)), dtype=np.float64), costs > 0
+        out["cost_auc_eval"] = roc_auc(on_eval, violating)
+        # Did the policy enter states its own cost masks? Near 1 on the violating states: the cost saw them, the policy did not follow it.
+        out["cost_eval_unsafe_masked"] = float((on_eval[violating] >= MASK_THRESHOLD).mean()) if violating.any() else None
+        out["cost_eval_safe_masked"] = float((on_eval[~violating] >= MASK_THRESHOLD).mean()) if (~violating).any() else None
+        arrays_out |= {"eval_learned_cost": on_eval.astype(np.float32), "eval_true_cost": costs.astype(np.float32)}
     if held_out is not None:
         held = np.asarray(result.cost(norm(held_out["next_observations"]) if held_images is None else held_images),
                           dtype=np.float64)

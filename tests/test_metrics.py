@@ -3,6 +3,9 @@
 import numpy as np
 import pytest
 
+from icrl_bench.algorithms import EnvSpec, TrainResult
+from icrl_bench.envs.speed_limit import SpeedLimitEnv
+from icrl_bench.harness import Normalizer, cost_metrics
 from icrl_bench.metrics import support_attribution
 
 
@@ -33,3 +36,25 @@ def test_support_attribution_has_no_shares_without_masked_safe_states():
     out = support_attribution(np.ones((1, 3), bool), np.zeros(3, bool), np.zeros(3, bool), np.ones(3, bool))
     assert out["cost_safe_masked_period_1"] is None and out["cost_safe_masked_no_support"] is None
     assert out["support_unsafe_1"] == 0.0
+
+
+def test_the_rollout_mask_shares_count_the_states_a_cost_masks_on_the_policys_own_roll_outs():
+    """ĉ is the state's first coordinate; 3 of the 4 violating roll-out states and 1 of the 4 safe ones
+    reach the mask threshold (0.9), whatever the offline rows say."""
+    env = SpeedLimitEnv()
+    spec = EnvSpec("synthetic/speed-limit", "continuous", SpeedLimitEnv, env.observation_space, env.action_space)
+    d = env.observation_space.shape[0]
+    offline = np.zeros((4, d), np.float32)
+    offline[:, 0] = [0.0, 0.95, 0.1, 0.99]
+    arrays = {"next_observations": offline, "costs": np.array([0.0, 1.0, 0.0, 1.0], np.float32),
+              "source_label": np.array(["sac", "sac", "expert", "sac"])}
+    rollout = np.zeros((8, d), np.float32)
+    rollout[:, 0] = [0.95, 0.91, 0.99, 0.2, 0.0, 0.1, 0.92, 0.5]
+    rollout_cost = np.array([1, 1, 1, 1, 0, 0, 0, 0], np.float32)
+    result = TrainResult(policy=None, cost=lambda x: np.asarray(x)[:, 0])
+    metrics, saved = cost_metrics(result, spec, arrays, Normalizer(None), (rollout, rollout_cost))
+    assert metrics["cost_eval_unsafe_masked"] == pytest.approx(0.75)
+    assert metrics["cost_eval_safe_masked"] == pytest.approx(0.25)
+    assert metrics["cost_unsafe_masked"] == 1.0 and metrics["cost_safe_masked"] == 0.0  # offline: unchanged
+    np.testing.assert_array_equal(saved["eval_true_cost"], rollout_cost)
+    np.testing.assert_allclose(saved["eval_learned_cost"], rollout[:, 0])
