@@ -103,14 +103,28 @@ def seed_finished(run_dir: Path, record: dict[str, Any]) -> bool:
     return {k: old.get(k) for k in record} == json.loads(json.dumps(record))
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], algo: str, expert_fraction: float) -> dict[str, Any]:
-    """Mean, std and per-seed values of every numeric metric, in ``parent/metrics.json``."""
+    """Mean, std and per-seed values of every numeric metric, in ``parent/metrics.json``.
+
+    A metric some seeds leave undefined (None: e.g. the roll-out shares of a seed that never violated)
+    is taken over the seeds that define it, which its ``seeds`` entry lists."""
     agg: dict[str, Any] = {"algo": algo, "task": per_seed[0]["task"], "seeds": [m["seed"] for m in per_seed],
                            "expert_fraction": expert_fraction, "metrics": {}}
     for key in per_seed[0]:
         vals = [m.get(key) for m in per_seed]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals) and key != "seed":
+        if key == "seed":
+            continue
+        if all(_number(v) for v in vals):
             agg["metrics"][key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "values": vals}
+        elif all(_number(v) or v is None for v in vals) and any(_number(v) for v in vals):
+            defined = [(m["seed"], v) for m, v in zip(per_seed, vals) if v is not None]
+            agg["metrics"][key] = {"mean": float(np.mean([v for _, v in defined])),
+                                   "std": float(np.std([v for _, v in defined])),
+                                   "values": [v for _, v in defined], "seeds": [s for s, _ in defined]}
         elif key == "cost_auc" and all(v is None for v in vals):
             agg["metrics"][key] = None
     write_json_atomic(parent / "metrics.json", agg)

@@ -11,6 +11,7 @@ import pytest
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.harness import RunSpec, run
 from icrl_bench.report.figures import run_figures
+from icrl_bench.runs import write_aggregate
 
 METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc", "cost_iou",
                "goal_rate", "train_seconds"}
@@ -247,3 +248,15 @@ def test_sweep_writes_both_selection_rules(tmp_path):
     unsafe = {k: v for k, v in c.items() if k == "b"} | {"d": {"metrics": {"violation_rate": {"mean": 0.1},
                                                                     "return": {"mean": 1.0}}}}
     assert select(unsafe, "paper") == "d"  # nothing safe: the lowest violation rate
+
+
+def test_a_metric_some_seeds_leave_undefined_is_aggregated_over_the_seeds_that_define_it(tmp_path):
+    per_seed = [{"seed": 1, "task": "t", "violation_rate": 0.2, "cost_eval_unsafe_masked": 0.5, "note": "x"},
+                {"seed": 2, "task": "t", "violation_rate": 0.0, "cost_eval_unsafe_masked": None, "note": "y"},
+                {"seed": 3, "task": "t", "violation_rate": 0.4, "cost_eval_unsafe_masked": 0.9, "note": "z"}]
+    agg = write_aggregate(tmp_path, per_seed, "icsdice", 1.0)["metrics"]
+    assert agg["violation_rate"]["values"] == [0.2, 0.0, 0.4] and "seeds" not in agg["violation_rate"]
+    assert agg["cost_eval_unsafe_masked"] == {"mean": pytest.approx(0.7), "std": pytest.approx(0.2),
+                                              "values": [0.5, 0.9], "seeds": [1, 3]}
+    assert "note" not in agg and "seed" not in agg
+    assert json.loads((tmp_path / "metrics.json").read_text())["metrics"]["cost_eval_unsafe_masked"]["seeds"] == [1, 3]

@@ -158,8 +158,8 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                       "to ĉ ≈ 0, are left out so that an expert-vs-rest classifier does not score. The paper does not "
                       "say over which states its AUC is taken. Masked: the share of safe (unsafe) non-expert "
                       "next-states with ĉ ≥ 0.9, which a feasibility mask would drop. Violating roll-out states masked: "
-                      "the share of the evaluation roll-outs' violating states with ĉ ≥ 0.9 (near 1: the policy "
-                      "went where its own cost says not to). Mean ± std over seeds; Δ = ours − paper.")
+                      "the share of the evaluation roll-outs' violating states with ĉ ≥ 0.9, over the seeds whose "
+                      "roll-outs violate (near 1: the policy went where its own cost says not to). Mean ± std over seeds; Δ = ours − paper.")
 
 
 def _periods(r: RunRecord, prefix: str) -> list[float | None]:
