@@ -4,7 +4,8 @@
 the experiment layer as it stood before its redesign (git c6acc97), and the redesign reproduced it
 exactly. A change that is meant to move a number (a fidelity fix, a new default) regenerates the file
 in the same commit and says why; so far: the neural batches and initial-state term as the authors
-draw them (Table 1 and 3 rows of the neural methods on Hopper(Blocked)), and Table 4's new columns.
+draw them (Table 1 and 3 rows of the neural methods on Hopper(Blocked)), Table 4's new columns, and
+its roll-out mask column (empty on the grid worlds; every number unchanged).
 """
 
 import json
