@@ -20,10 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from icrl_bench.envs.mujoco import get_task
-from icrl_bench.harness import split_expert
+from icrl_bench.harness import MASK_THRESHOLD as THRESHOLD, split_expert
 from icrl_bench.registry.api import load_dataset
-
-THRESHOLD = 0.9  # the feasibility mask's threshold (PipelineConfig.cost_threshold)
 
 
 def seed_report(seed_dir: Path, root: str | None) -> None:

@@ -235,8 +235,8 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     ``cost_auc_eval`` over the evaluation roll-outs' states. With them, what a mask
     1[ĉ ≥ MASK_THRESHOLD] would remove: the share of safe and of unsafe non-expert next-states,
     the median ĉ on the expert's next-states, and on the roll-outs the share of violating and of
-    safe states the mask covers (whether the policy went where its own cost says not to). Where the data holds ``held_out`` rows (unseen
-    recordings), ``cost_auc_held_out`` over their next-states. ``cost_inputs``: what ĉ reads for the
+    safe states the mask covers (whether the policy went where its own cost says not to). Where the
+    data holds ``held_out`` rows (unseen recordings), ``cost_auc_held_out`` over their next-states. ``cost_inputs``: what ĉ reads for the
     training and held-out rows where that is not the features (images; then no ``cost_auc_eval``, whose
     roll-out states have no image).
     """
@@ -269,7 +269,7 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
         obs, costs = eval_states
         on_eval, violating = np.asarray(result.cost(norm(obs)), dtype=np.float64), costs > 0
         out["cost_auc_eval"] = roc_auc(on_eval, violating)
-        # Did the policy enter states its own cost masks? Near 1 on the violating states: the cost saw them, the policy did not follow it.
+        # Near 1 on the violating states: the cost flags them and the policy went there anyway.
         out["cost_eval_unsafe_masked"] = float((on_eval[violating] >= MASK_THRESHOLD).mean()) if violating.any() else None
         out["cost_eval_safe_masked"] = float((on_eval[~violating] >= MASK_THRESHOLD).mean()) if (~violating).any() else None
         arrays_out |= {"eval_learned_cost": on_eval.astype(np.float32), "eval_true_cost": costs.astype(np.float32)}
