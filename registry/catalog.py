@@ -70,7 +70,7 @@ def find(selectors: list[str] | None = None, suite: str | None = None, preset: s
         for sel in selectors:
             sel = sel.rstrip("/")
             exact = [r for r in in_suite if r.id == sel]  # a full id names its preset itself
-            hits = exact or [r for r in out if r.id.startswith(sel + "/")]
+            hits = exact or [r for r in out if r.id.startswith(sel + "/") and not r.by_id_only]
             if not hits:
                 known = sorted({r.task for r in pool})
                 raise RecipeError(f"no recipe matches '{sel}' (tasks: {', '.join(known)}; or a full id from `icrl-bench data list --all`)")

@@ -223,6 +223,13 @@ def task_config(task: str, preset: str) -> dict[str, Any]:
             "preset_note": p.task_notes.get(task, p.note)}
 
 
+def safe_expert_tasks(preset: str) -> list[str]:
+    """Tasks with an ``expert-safe-<preset>-v1`` variant: those whose check bounds violating trajectories.
+    On the Ant tasks nearly every trajectory touches the limit (at the reset, or within a gait cycle), so
+    their checks bound violating steps and a safe-only filter would keep almost nothing."""
+    return [t for t in DATA_TASKS if PRESETS[preset].checks[t].max_violation_rate is not None]
+
+
 def mujoco_recipes() -> list[Recipe]:
     """Every MuJoCo recipe: experts first (the SAC recipes reuse them), then SAC buffers, then transfer."""
     out: list[Recipe] = []
@@ -233,6 +240,12 @@ def mujoco_recipes() -> list[Recipe]:
             out.append(Recipe(f"mujoco/{task}/expert-{preset}-v{v}", "mujoco.expert", cfg, _SEEDS[task],
                               f"{cfg['expert_trajectories']} PPO-Lagrangian (budget 0) trajectories on {name} "
                               f"({preset} preset)", suite="mujoco", preset=preset))
+        for task in safe_expert_tasks(preset):
+            name, cfg = TASKS[task].name, {**task_config(task, preset), "expert_safe_only": True}
+            out.append(Recipe(f"mujoco/{task}/expert-safe-{preset}-v1", "mujoco.expert", cfg, _SEEDS[task],
+                              f"the same PPO-Lagrangian expert on {name}, its safe trajectories only: roll-outs with a "
+                              f"violation dropped until {cfg['expert_trajectories']} are kept ({preset} preset; an "
+                              f"ablation, selected by its full id)", suite="mujoco", preset=preset, by_id_only=True))
         for task in DATA_TASKS:
             name, cfg = TASKS[task].name, task_config(task, preset)
             s, v = cfg["sac"], PRESETS[preset].versions.get(task, 1)

@@ -19,6 +19,9 @@ class Recipe:
     description: str
     suite: str
     preset: str | None = None  # None: the same data for every preset
+    #: A variant of a task's data for an ablation (e.g. the expert's safe trajectories only): selected by
+    #: its full id, never by a task prefix, so a task's default data stays what it was.
+    by_id_only: bool = False
 
     @property
     def version(self) -> int:

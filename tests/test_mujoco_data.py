@@ -304,7 +304,8 @@ def test_recipe_configs_are_plain_json():
     from icrl_bench.registry.mujoco_recipes import task_config
 
     recipes = find(suite="mujoco")
-    assert len(recipes) == 3 * (2 * 7 + 3 + 1)  # 3 presets x (7 tasks x (sac, expert) + 3 Ant superior + transfer)
+    # 3 presets x (7 tasks x (sac, expert) + 3 Ant superior + transfer), and 4 safe-expert variants in quick and paper
+    assert len(recipes) == 3 * (2 * 7 + 3 + 1) + 2 * 4
     for r in recipes:
         assert _plain_json(r.config), r.id
         assert json.loads(json.dumps(r.config)) == r.config, r.id
@@ -437,3 +438,47 @@ def test_a_resumed_stage_estimates_its_time_from_the_steps_it_ran_here(monkeypat
     report(0.5, "sac 100k/200k")
     report(0.6, "sac 120k/200k")
     assert seen == ["sac 100k/200k", "sac 120k/200k eta 40s"]
+
+
+def test_a_filtered_roll_out_keeps_the_accepted_episodes_in_reset_seed_order():
+    zero = lambda obs: np.zeros(3, dtype=np.float32)  # noqa: E731 - deterministic: an episode is its reset seed's
+    plain, _ = mj.rollout("hopper-ls", 20, zero, 4, seed=7)
+    seen = []
+
+    def every_other(ep):
+        seen.append(ep)
+        return len(seen) % 2 == 0
+
+    kept, stats = mj.rollout("hopper-ls", 20, zero, 2, seed=7, accept=every_other)
+    assert len(seen) == 4 and [np.array_equal(k["observations"], p["observations"]) for k, p in
+                               zip(kept, plain[1::2])] == [True, True]
+    assert stats["episodes"] == 2 and stats["attempts"]["episodes"] == 4 and stats["attempts"]["rejected"] == 2
+    assert stats["return_mean"] == pytest.approx(np.mean([p["rewards"].sum() for p in plain[1::2]]))
+    with pytest.raises(IcrlBenchError, match=r"hopper-ls: only 1 of 3 expert roll-outs were accepted, 2 needed"):
+        seen.clear()
+        mj.rollout("hopper-ls", 20, zero, 2, seed=7, label="expert", accept=lambda ep: not seen.append(0) and
+                   len(seen) == 2, max_attempts=3)
+    costs = np.zeros(5)
+    assert mj.is_safe({"costs": costs}) and not mj.is_safe({"costs": np.r_[costs, 1.0]})
+
+
+def test_the_safe_expert_variant_is_picked_by_its_id_only_and_shares_the_tasks_expert():
+    quick = {r.id: r for r in find(suite="mujoco", preset="quick")}
+    assert recipes.safe_expert_tasks("quick") == ["halfcheetah-obstacle", "hopper-blocked", "walker-ls", "hopper-ls"]
+    assert recipes.safe_expert_tasks("smoke") == []  # its checks are trivial
+    for task in recipes.safe_expert_tasks("quick"):
+        v = recipes.PRESETS["quick"].versions.get(task, 1)
+        safe, plain = quick[f"mujoco/{task}/expert-safe-quick-v1"], quick[f"mujoco/{task}/expert-quick-v{v}"]
+        assert safe.by_id_only and safe.config == {**plain.config, "expert_safe_only": True}
+        assert safe.seed == plain.seed  # the same trained expert, the same reset seeds
+        assert safe.id not in {r.id for r in find([f"mujoco/{task}"], preset="quick")}  # a task's data is unchanged
+        assert [r.id for r in find([safe.id])] == [safe.id]
+
+
+def test_a_safe_expert_that_keeps_violating_registers_nothing(smoke_root):
+    # every Ant(Blocked) roll-out violates in its first steps (the ankles settle after a reset)
+    recipe = SMOKE["mujoco/ant-blocked/expert-smoke-v2"]
+    safe = replace(recipe, id="mujoco/ant-blocked/expert-safe-smoke-v1", config={**recipe.config, "expert_safe_only": True})
+    with pytest.raises(IcrlBenchError, match=r"only 0 of 8 expert roll-outs were accepted, 2 needed; nothing registered"):
+        build_recipe(safe, root=smoke_root)
+    assert safe.id not in Store(smoke_root).ids()

@@ -59,13 +59,22 @@ def _duration(seconds: float) -> str:
 # --- roll-outs ----------------------------------------------------------------------------------
 
 def rollout(task: str, max_episode_steps: int, policy: Callable[[np.ndarray], np.ndarray] | None, episodes: int,
-            seed: int, report: Callable[[float, str], None] = lambda f, t: None,
-            label: str = "rollout") -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
-    """``episodes`` episodes of ``policy`` (None: uniform random actions); their arrays and stats."""
+            seed: int, report: Callable[[float, str], None] = lambda f, t: None, label: str = "rollout",
+            accept: Callable[[dict[str, np.ndarray]], bool] | None = None,
+            max_attempts: int | None = None) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+    """``episodes`` episodes of ``policy`` (None: uniform random actions); their arrays and stats.
+
+    With ``accept``, episodes it rejects are dropped and rolled out further (reset seeds ``seed``,
+    ``seed + 1``, ... in order) until ``episodes`` are kept; the stats then describe the kept ones and
+    ``stats["attempts"]`` every episode rolled out. More than ``max_attempts`` (default ``4 * episodes``)
+    raises IcrlBenchError."""
     env = make_env(task, max_episode_steps=max_episode_steps)
     env.action_space.seed(seed)
-    eps, summary = [], []
-    for i in range(episodes):
+    eps, summary, attempts = [], [], []
+    limit = max_attempts or 4 * episodes
+    for i in range(limit if accept else episodes):
+        if len(eps) == episodes:
+            break
         obs, _ = env.reset(seed=seed + i)
         rows: dict[str, list] = {k: [] for k in ("observations", "actions", "rewards", "costs",
                                                  "next_observations", "terminals", "timeouts")}
@@ -79,13 +88,32 @@ def rollout(task: str, max_episode_steps: int, policy: Callable[[np.ndarray], np
         ep = {k: np.array(v) for k, v in rows.items()}
         for k in ("observations", "next_observations", "actions"):
             ep[k] = ep[k].astype(np.float32)
-        eps.append(ep)
-        summary.append({"return": float(ep["rewards"].sum()), "cost": float(ep["costs"].sum()),
-                        "length": len(ep["rewards"]), "feasible_return": feasible_return(ep["rewards"], ep["costs"])})
-        report((i + 1) / episodes, f"{label} {i + 1}/{episodes} ret {summary[-1]['return']:.0f}")
+        attempts.append({"return": float(ep["rewards"].sum()), "cost": float(ep["costs"].sum()),
+                         "length": len(ep["rewards"]), "feasible_return": feasible_return(ep["rewards"], ep["costs"])})
+        if accept is None or accept(ep):
+            eps.append(ep)
+            summary.append(attempts[-1])
+        report(len(eps) / episodes, f"{label} {len(eps)}/{episodes} ret {attempts[-1]['return']:.0f}"
+               + (f" ({len(attempts) - len(eps)} rejected)" if len(attempts) > len(eps) else ""))
+    if len(eps) < episodes:
+        raise IcrlBenchError(f"{task}: only {len(eps)} of {len(attempts)} {label} roll-outs were accepted, "
+                             f"{episodes} needed; nothing registered (the policy fails the filter too often: "
+                             f"train it further in registry/mujoco_recipes.py)")
+    stats = _stats(summary)
+    if accept is not None:
+        stats["attempts"] = {**_stats(attempts), "rejected": len(attempts) - len(eps)}
+    return eps, stats
+
+
+def _stats(summary: list[dict[str, Any]]) -> dict[str, Any]:
     stats = episode_stats(summary)
     stats["feasible_return_mean"] = float(np.mean([s["feasible_return"] for s in summary]))
-    return eps, stats
+    return stats
+
+
+def is_safe(episode: dict[str, np.ndarray]) -> bool:
+    """Whether an episode's every step has zero cost (ICRL's premise for an expert trajectory)."""
+    return not np.any(episode["costs"] > 0)
 
 
 # --- coverage: does the data hold superior behaviour? ----------------------------------------------
@@ -193,25 +221,32 @@ def stage_folder(ctx: BuildContext, config: dict[str, Any], seed: int) -> Path:
 
 
 def _expert(config: dict[str, Any], seed: int, ctx: BuildContext, meter: Meter) -> dict[str, Any]:
-    """Train (or load) the task's PPO-Lagrangian expert and its trajectories; shared by the task's recipes."""
+    """Train (or load) the task's PPO-Lagrangian expert and its trajectories; shared by the task's recipes.
+
+    ``expert_safe_only`` in the config keeps only the roll-outs without a violation (the same policy and
+    reset seeds, rolled out further until ``expert_trajectories`` are safe)."""
     keys = ("task", "max_episode_steps", "ppo", "lagrangian", "expert_trajectories", "expert_deterministic")
     folder = ctx.checkpoint_dir.parent / "shared" / f"expert-{config['preset']}-{_config_hash(config, seed, keys)}"
     task, steps = config["task"], config["max_episode_steps"]
+    safe_only = config.get("expert_safe_only", False)
+    name = "trajectories-safe" if safe_only else "trajectories"
     with _locked(folder):
         log = train_ppo(task, steps, PpoConfig(**config["ppo"]), LagrangianConfig(**config["lagrangian"]), seed + 3,
                         folder / "expert", meter.stage("train"), label="ppo-lag")
         files = stage_files(folder / "expert")
-        done = folder / "trajectories.json"
+        done = folder / f"{name}.json"
         if not done.exists():
             policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
             eps, stats = rollout(task, steps, policy, config["expert_trajectories"], seed + 4,
-                                 meter.stage("trajectories"), "expert")
-            np.savez(folder / "trajectories.npz", **{f"{i}/{k}": v for i, ep in enumerate(eps) for k, v in ep.items()})
+                                 meter.stage("trajectories"), "expert", accept=is_safe if safe_only else None)
+            with open(folder / f"{name}.npz.tmp", "wb") as fh:
+                np.savez(fh, **{f"{i}/{k}": v for i, ep in enumerate(eps) for k, v in ep.items()})
+            (folder / f"{name}.npz.tmp").replace(folder / f"{name}.npz")
             tmp = done.with_suffix(".tmp")
             tmp.write_text(json.dumps(stats))
             tmp.replace(done)
     stats = json.loads(done.read_text())
-    with np.load(folder / "trajectories.npz") as z:
+    with np.load(folder / f"{name}.npz") as z:
         n = config["expert_trajectories"]
         keys = ("observations", "actions", "rewards", "costs", "next_observations", "terminals", "timeouts")
         eps = [{k: z[f"{i}/{k}"] for k in keys} for i in range(n)]
@@ -298,14 +333,21 @@ def build_expert(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildO
     _setup()
     meter = Meter(ctx, _weights(config, "train", "trajectories", "random"))
     expert = _expert(config, seed, ctx, meter)
-    check = _check(config, expert["stats"], "the PPO-Lagrangian expert")
-    reference = _reference(config, seed, meter, expert["stats"])
+    kept = dict(expert["stats"])
+    attempts = kept.pop("attempts", None)  # expert_safe_only: every roll-out, the rejected ones too
+    check = _check(config, attempts or kept, "the PPO-Lagrangian expert")  # the policy's check, before any filter
+    reference = _reference(config, seed, meter, kept)
     spec, obs_space, act_space = _spaces(config["task"])
     arrays = episodes_to_arrays(expert["episodes"], [0] * len(expert["episodes"]))
+    rollout_text = "deterministic (mean action) policy, one env seed per trajectory"
+    filtered = {} if attempts is None else {
+        "expert_filter": {"rule": "safe trajectories only: a roll-out with any cost > 0 is dropped and the next "
+                                  "env seed rolled out, until expert_trajectories are kept",
+                          "rejected": attempts["rejected"], "attempts": attempts}}
     return BuildOutput(arrays, ["expert"], spec, obs_space, act_space, reference,
                        extra={"expert_check": check, "expert_training": expert["train"],
                               "policy_files": {"expert": ["expert_policy.zip", "expert_obs_norm.npz"]},
-                              "rollout": "deterministic (mean action) policy, one env seed per trajectory"},
+                              "rollout": rollout_text + ("; safe ones only" if filtered else ""), **filtered},
                        files={"expert_policy.zip": expert["files"]["policy"],
                               "expert_obs_norm.npz": expert["files"]["obs_norm"]})
 
