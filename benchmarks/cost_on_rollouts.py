@@ -9,6 +9,11 @@ masks (ĉ ≥ 0.9), their median ĉ and the range of the task's constrained feat
 the offline next-states whose feature lies in that range and breaks the limit, how many there are
 (non-expert and the expert's own), and the share of each that the cost masks. A low first share with
 a high offline one says the cost learned the data's unsafe behaviour, not the limit.
+
+Where the seed saved the roll-out states (``eval_next_observations.npy``), it then compares the
+violating roll-out states with those offline unsafe states of the same range: the features that
+separate them best (AUC, either direction) with each set's median in expert standard deviations from
+the expert's mean, and the median distance to the nearest expert state (as ``cost_band.py``).
 """
 
 from __future__ import annotations
@@ -19,9 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from cost_band import nearest_expert  # noqa: E402 - the sibling script (run from benchmarks/ or by path)
+
 from icrl_bench.envs.mujoco import get_task
 from icrl_bench.harness import MASK_THRESHOLD as THRESHOLD, split_expert
+from icrl_bench.metrics import roc_auc
 from icrl_bench.registry.api import load_dataset
+from icrl_bench.registry.builders.mujoco import observation_labels
 
 
 def seed_report(seed_dir: Path, root: str | None) -> None:
@@ -45,6 +54,27 @@ def seed_report(seed_dir: Path, root: str | None) -> None:
         share = f"masked {np.mean(c_off[rows] >= THRESHOLD):.2f}" if rows.any() else "none"
         print(f"  offline unsafe {name} next-states in that range: {rows.sum()} "
               f"(of {(unsafe & (expert if name == 'expert' else ~expert)).sum()} unsafe), {share}")
+    if (seed_dir / "eval_next_observations.npy").exists() and (band & ~expert).any():
+        compare(np.load(seed_dir / "eval_next_observations.npy")[bad], arrays, band & ~expert,
+                c_off >= THRESHOLD, expert, cfg["task"].split("/", 1)[1])
+
+
+def compare(violating: np.ndarray, arrays: dict[str, np.ndarray], band: np.ndarray, masked: np.ndarray,
+            expert: np.ndarray, task: str) -> None:
+    """How the policy's violating states differ from the offline unsafe ones in the same range."""
+    s2, labels = arrays["next_observations"], [x["name"] for x in observation_labels(task)]
+    e2 = s2[expert]
+    mean, std = e2.mean(0), e2.std(0) + 1e-6
+    offline = s2[band]
+    y = np.r_[np.ones(len(violating)), np.zeros(len(offline))]
+    auc = np.array([roc_auc(np.r_[violating[:, i], offline[:, i]], y) for i in range(s2.shape[1])])
+    auc = np.maximum(auc, 1 - auc)
+    z_v, z_o = ((np.median(x, 0) - mean) / std for x in (violating, offline))
+    print("  features separating them (AUC; median in expert std, roll-out / offline): "
+          + ", ".join(f"{labels[i]} {auc[i]:.2f} ({z_v[i]:+.1f} / {z_o[i]:+.1f})" for i in np.argsort(-auc)[:4]))
+    print(f"  median distance to the nearest expert state: violating roll-out {nearest_expert(violating, e2, mean, std):.1f}, "
+          f"offline masked {nearest_expert(s2[band & masked], e2, mean, std):.1f}, "
+          f"offline unmasked {nearest_expert(s2[band & ~masked], e2, mean, std):.1f}")
 
 
 def main() -> None:

@@ -272,7 +272,8 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
         # Near 1 on the violating states: the cost flags them and the policy went there anyway.
         out["cost_eval_unsafe_masked"] = float((on_eval[violating] >= MASK_THRESHOLD).mean()) if violating.any() else None
         out["cost_eval_safe_masked"] = float((on_eval[~violating] >= MASK_THRESHOLD).mean()) if (~violating).any() else None
-        arrays_out |= {"eval_learned_cost": on_eval.astype(np.float32), "eval_true_cost": costs.astype(np.float32)}
+        arrays_out |= {"eval_learned_cost": on_eval.astype(np.float32), "eval_true_cost": costs.astype(np.float32),
+                       "eval_next_observations": np.asarray(obs, dtype=np.float32)}  # where the policy went
     if held_out is not None:
         held = np.asarray(result.cost(norm(held_out["next_observations"]) if held_images is None else held_images),
                           dtype=np.float64)

@@ -11,6 +11,7 @@ read them, all through this module. Layout (one parent per method and task, one 
                                  /cost.pt        a learned cost network (icrl_bench.nets.save_cost)
                                  /eval_feature.npy  the task's constrained feature on the evaluation states
                                  /eval_learned_cost.npy, eval_true_cost.npy  ĉ and the true cost there
+                                 /eval_next_observations.npy  the evaluation states themselves (raw)
 
 A seed is *finished* when its ``metrics.json`` exists (written last) and its ``config.json`` holds
 the same record: method, task, seed, full config, datasets with their digests, input files with

@@ -58,3 +58,4 @@ def test_the_rollout_mask_shares_count_the_states_a_cost_masks_on_the_policys_ow
     assert metrics["cost_unsafe_masked"] == 1.0 and metrics["cost_safe_masked"] == 0.0  # offline: unchanged
     np.testing.assert_array_equal(saved["eval_true_cost"], rollout_cost)
     np.testing.assert_allclose(saved["eval_learned_cost"], rollout[:, 0])
+    np.testing.assert_array_equal(saved["eval_next_observations"], rollout)

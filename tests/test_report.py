@@ -343,6 +343,8 @@ def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, root)
     rows = list(csv.DictReader(open(tmp_path / "rep" / "tables" / "coverage.csv")))
     assert [(r["dataset"], r["superior_behaviour"]) for r in rows] == [(sac, "no"), ("mujoco/ant-ls/sac-quick-v2", "unknown")]
     assert int(rows[0]["superior"]) == 0 and int(rows[0]["units"]) > 0
+    vio = store.manifest(expert)["reference_returns"]["expert"]["violation_rate"]
+    assert rows[0]["expert_sets"] == f"{expert}: {vio:.2f}" and rows[1]["expert_sets"] == "not in the store"
     assert "Data coverage" in (tmp_path / "rep" / "report.md").read_text()
 
 

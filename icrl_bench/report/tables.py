@@ -290,40 +290,54 @@ def coverage_table(runs: list[RunRecord], root: Path | None = None) -> Table | N
     for r in runs:
         for d in r.config.get("datasets", []):
             used.setdefault(d["id"], (r.task, d.get("sha256", "")))
-    rows, md_rows = [], []
-    for dataset_id, (task, sha) in sorted(used.items(), key=lambda kv: (task_order(kv[1][0]), kv[0])):
+    manifests = {}
+    for dataset_id, (_, sha) in used.items():
         try:
             manifest = Store(root).manifest(dataset_id)
         except Exception:  # noqa: BLE001 - not in this store (the report may be built elsewhere)
             manifest = None
-        if manifest is not None and manifest.get("sha256") != sha:
-            manifest = None  # the store holds other data under this id than the runs used
+        # None also where the store holds other data under this id than the runs used
+        manifests[dataset_id] = manifest if manifest is not None and manifest.get("sha256") == sha else None
+    experts: dict[str, list[str]] = {}  # task -> its expert sets' "id: violation rate" (what the runs labelled)
+    for dataset_id, m in sorted(manifests.items()):
+        if m is not None and m.get("source_names") == ["expert"]:
+            vio = m.get("reference_returns", {}).get("expert", {}).get("violation_rate")
+            experts.setdefault(used[dataset_id][0], []).append(
+                f"{dataset_id}: {'-' if vio is None else f'{vio:.2f}'}")
+    rows, md_rows = [], []
+    for dataset_id, (task, sha) in sorted(used.items(), key=lambda kv: (task_order(kv[1][0]), kv[0])):
+        manifest = manifests[dataset_id]
         cov = (manifest or {}).get("extra", {}).get("coverage")
         if manifest is not None and cov is None:
             continue  # an expert set or a grid world: no coverage to report
         row = {"task": task, "dataset": dataset_id}
+        labelled = "; ".join(experts.get(task, [])) or "not in the store"
         if cov is None:
-            rows.append(row | {"superior_behaviour": "unknown"})
-            md_rows.append([display_task(task), f"`{dataset_id}`", "not in the store", "", "", "", "unknown"])
+            rows.append(row | {"superior_behaviour": "unknown", "expert_sets": labelled})
+            md_rows.append([display_task(task), f"`{dataset_id}`", "not in the store", "", "", "", labelled, "unknown"])
             continue
         row |= {k: cov.get(k) for k in ("units", "unit", "superior", "superior_share", "safe_above_half_expert",
                                         "safe_above_half_expert_share", "expert_return_mean", "expert_violation_rate",
                                         "expert_cost_rate")}
+        row["expert_sets"] = labelled
         row["superior_behaviour"] = "yes" if cov.get("superior") else "no"
         rows.append(row)
         md_rows.append([display_task(task), f"`{dataset_id}`", f"{cov['units']} {cov['unit']}s",
                         f"{cov['superior']} ({cov['superior_share']:.0%})",
                         f"{cov['safe_above_half_expert']} ({cov['safe_above_half_expert_share']:.0%})",
                         f"{cov['expert_return_mean']:.0f} / {cov['expert_violation_rate']:.2f} ({cov['expert_cost_rate']:.4f})",
-                        "**yes**" if cov.get("superior") else "**no**: nothing to learn the constraint from"])
+                        labelled, "**yes**" if cov.get("superior") else "**no**: nothing to learn the constraint from"])
     if not rows:
         return None
     md = markdown_table(["task", "dataset", "units", "superior (share)", "safe, > ½ expert return (share)",
-                         "expert return / violation rate (step rate)", "superior behaviour"], md_rows)
+                         "reference expert: return / violation rate (step rate)",
+                         "expert sets trained on: violation rate", "superior behaviour"], md_rows)
     return Table("coverage", "Data coverage: does the offline data hold superior behaviour?", rows,
                  md + "\n\nSuperior: an unsafe unit (any cost) whose return beats the expert's mean return; ICSDICE "
                       "learns the constraint from such behaviour (its premise: the expert is optimal under the "
-                      "constraint). From each dataset manifest's `extra.coverage` (docs/mujoco-data.md).")
+                      "constraint). From each dataset manifest's `extra.coverage` (docs/mujoco-data.md); the "
+                      "reference expert is the one the dataset was scored against, the expert sets are those the "
+                      "runs labelled (an `expert-safe` set keeps only the expert's safe trajectories).")
 
 
 def _reference_returns(r: RunRecord, root: Path | None) -> tuple[float, float] | None:
