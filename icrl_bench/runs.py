@@ -119,13 +119,11 @@ def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], algo: str, exp
         vals = [m.get(key) for m in per_seed]
         if key == "seed":
             continue
-        if all(_number(v) for v in vals):
-            agg["metrics"][key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "values": vals}
-        elif all(_number(v) or v is None for v in vals) and any(_number(v) for v in vals):
-            defined = [(m["seed"], v) for m, v in zip(per_seed, vals) if v is not None]
-            agg["metrics"][key] = {"mean": float(np.mean([v for _, v in defined])),
-                                   "std": float(np.std([v for _, v in defined])),
-                                   "values": [v for _, v in defined], "seeds": [s for s, _ in defined]}
+        if all(_number(v) or v is None for v in vals) and any(_number(v) for v in vals):
+            seeds, defined = zip(*[(m["seed"], v) for m, v in zip(per_seed, vals) if v is not None])
+            agg["metrics"][key] = {"mean": float(np.mean(defined)), "std": float(np.std(defined)), "values": list(defined)}
+            if len(defined) < len(vals):
+                agg["metrics"][key]["seeds"] = list(seeds)
         elif key == "cost_auc" and all(v is None for v in vals):
             agg["metrics"][key] = None
     write_json_atomic(parent / "metrics.json", agg)
