@@ -1,4 +1,4 @@
-"""The data commands: ``build-data`` and ``data list | show | verify | export | import | upgrade | rm``."""
+"""The data commands: ``build-data`` and ``data list | show | verify | export | import | subset | upgrade | rm``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from icrl_bench.cli.common import (DataPreset, DataSuite, Format, JsonOpt, RootO
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import dumps
 
-data_app = typer.Typer(no_args_is_help=True, help="Inspect, verify, export, import and remove stored datasets.")
+data_app = typer.Typer(no_args_is_help=True, help="Inspect, verify, export, import, subset and remove stored datasets.")
 
 
 def build_with_progress(recipes: list, root: Optional[Path], force: bool = False, jobs: int = 1,
@@ -165,6 +165,24 @@ def data_import(path: Path, root: Optional[Path] = RootOpt) -> None:
     dataset_id, status = import_dataset(path, root)
     console.print(f"imported {dataset_id}" if status == "imported" else
                   f"{dataset_id} is already in the store with identical data; nothing changed",
+                  highlight=False, soft_wrap=True)
+
+
+@data_app.command("subset")
+def data_subset(source: str = typer.Argument(..., help="A stored dataset id."),
+                new_id: str = typer.Option(..., "--id", help="The subset's id (namespace/env/name-vN, not a catalogue id)."),
+                drop: list[int] = typer.Option(None, "--drop-episode", help="An episode id to leave out; repeatable."),
+                drop_violating: bool = typer.Option(False, "--drop-violating", help="Leave out every episode with a cost."),
+                root: Optional[Path] = RootOpt) -> None:
+    """Store a dataset without some of its episodes under a new id (a data ablation; the manifest names the source)."""
+    from icrl_bench.registry.api import subset_dataset
+
+    ds, status = subset_dataset(source, new_id, list(drop or []), drop_violating, root)
+    m = ds.manifest
+    ref = m["reference_returns"].get("expert", {}) if m["source_names"] == ["expert"] else {}
+    said = f"; expert return {ref['return_mean']:.1f}, violation rate {ref['violation_rate']:.2f}" if ref else ""
+    console.print((f"stored {new_id}" if status == "imported" else f"{new_id} is already in the store with identical data") +
+                  f": {m['counts']['episodes']} episodes; {m['description']}{said}",
                   highlight=False, soft_wrap=True)
 
 

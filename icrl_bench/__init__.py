@@ -7,7 +7,7 @@ from typing import Any
 __version__ = "0.1.0"
 
 _API = {"load_dataset", "list_datasets", "build_dataset", "verify_dataset", "export_dataset",
-        "import_dataset", "remove_dataset"}
+        "import_dataset", "subset_dataset", "remove_dataset"}
 
 
 def __getattr__(name: str) -> Any:  # lazy, so importing the core does not import the registry

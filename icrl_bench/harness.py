@@ -67,28 +67,36 @@ def resolve_recipes(spec: RunSpec) -> list:
     """The recipes a run needs: the map's, or the catalogue's for --dataset (default setting 1), or
     those of real HighD recordings registered in the store."""
     from icrl_bench.registry.api import stored_recipes
-    from icrl_bench.registry.catalog import find, gridworld_recipes
+    from icrl_bench.registry.catalog import CATALOGUE, find, gridworld_recipes
+    from icrl_bench.registry.store import ID_PATTERN
 
     if spec.map_path:
         from icrl_bench.envs.gridworld import GridMap
 
         return gridworld_recipes(GridMap.from_toml(spec.map_path))
     selectors = spec.datasets or [DEFAULT_TASK]
-    extra = stored_recipes(spec.root) if any(s.startswith("highd/") for s in selectors) else None
+    catalogue = {r.id for r in CATALOGUE}
+    highd = any(s.startswith("highd/") for s in selectors)
+    extra = stored_recipes(spec.root) if highd or any(ID_PATTERN.fullmatch(s) and s not in catalogue
+                                                      for s in selectors) else None
     recipes = find(selectors, preset=spec.preset, extra=extra)
-    if extra and len(recipes) > 1:
+    if highd and len(recipes) > 1:
         raise IcrlBenchError(f"--dataset {', '.join(selectors)}: several HighD registrations match "
                              f"({', '.join(r.id for r in recipes)}); name one in full")
     return recipes
 
 
 def ensure_datasets(recipes: list, root: Path | None, progress: Callable | None = None) -> list[Dataset]:
-    """Build whatever is missing, then load every dataset with its hashes verified."""
+    """Build whatever is missing (a dataset only the store holds has nothing to build), then load every
+    dataset with its hashes verified."""
     from icrl_bench.registry.api import build_recipe, load_dataset
+    from icrl_bench.registry.catalog import CATALOGUE
 
+    catalogue = {r.id for r in CATALOGUE}
     out = []
     for r in recipes:
-        build_recipe(r, root=root, progress=progress)
+        if r.id in catalogue:
+            build_recipe(r, root=root, progress=progress)
         out.append(load_dataset(r.id, root=root, verify=True))
     return out
 

@@ -1,4 +1,4 @@
-"""The registry's Python API: build, load, list, verify, export, import and remove datasets."""
+"""The registry's Python API: build, load, list, verify, export, import, subset and remove datasets."""
 
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ import icrl_bench.registry.builders.highd  # noqa: F401  (registers the driving 
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
 from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digest
 from icrl_bench.registry.builders.mujoco import observation_labels
+from icrl_bench.registry.builders.sac import episode_stats
 from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
@@ -101,9 +102,6 @@ def _manifest(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
 
 def _manifest_fields(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, Any]:
     a = out.arrays
-    ends = a["terminals"] | a["timeouts"]
-    per_source = {name: {"steps": int(np.sum(a["sources"] == i)),
-                         "episodes": int(np.sum(ends & (a["sources"] == i)))} for i, name in enumerate(out.source_names)}
     specs = array_specs(a)
     return {
         "format_version": MANIFEST_FORMAT_VERSION,
@@ -123,9 +121,7 @@ def _manifest_fields(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, An
         "observation_space": _stored_dtype(out.observation_space, a["observations"]),
         "action_space": _stored_dtype(out.action_space, a["actions"]),
         "source_names": out.source_names,
-        "counts": {"steps": len(a["rewards"]), "episodes": int(ends.sum()),
-                   "terminals": int(a["terminals"].sum()), "timeouts": int(a["timeouts"].sum()),
-                   "cost_steps": int((a["costs"] > 0).sum()), "per_source": per_source},
+        "counts": counts(a, out.source_names),
         "arrays": specs,
         "sha256": digest_of({k: v["sha256"] for k, v in specs.items()}),
         "reference_returns": out.reference_returns,
@@ -133,6 +129,16 @@ def _manifest_fields(recipe: Recipe, out: _builders.BuildOutput) -> dict[str, An
         "files": {name: file_sha256(path) for name, path in sorted(out.files.items())},
         "created_at": now_utc(),
     }
+
+
+def counts(a: dict[str, np.ndarray], source_names: list[str]) -> dict[str, Any]:
+    """The manifest's ``counts``: steps, episodes, terminals, timeouts, cost steps, and steps and episodes per source."""
+    ends = a["terminals"] | a["timeouts"]
+    per_source = {name: {"steps": int(np.sum(a["sources"] == i)),
+                         "episodes": int(np.sum(ends & (a["sources"] == i)))} for i, name in enumerate(source_names)}
+    return {"steps": len(a["rewards"]), "episodes": int(ends.sum()),
+            "terminals": int(a["terminals"].sum()), "timeouts": int(a["timeouts"].sum()),
+            "cost_steps": int((a["costs"] > 0).sum()), "per_source": per_source}
 
 
 def step_seconds(manifest: dict[str, Any]) -> float:
@@ -172,20 +178,24 @@ def list_datasets(root: str | Path | None = None) -> list[dict[str, Any]]:
         out.append({"id": i, "version": m.get("version"), "steps": m.get("counts", {}).get("steps"),
                     "episodes": m.get("counts", {}).get("episodes"), "sha256": m.get("sha256"),
                     "preset": m.get("preset"), "description": m.get("description"),
-                    "path": str(store.path(i)), "origin": "imported" if "imported" in m else "built",
+                    "path": str(store.path(i)), "origin": "imported" if "imported" in m else
+                    f"subset of {m['extra']['derived']['from']}" if "derived" in m.get("extra", {}) else "built",
                     "imported": m.get("imported")})
     return out
 
 
 def stored_recipes(root: str | Path | None = None, suite: str = "highd") -> list[Recipe]:
-    """The recipes of a suite's datasets that live only in the store (real HighD, registered from a
-    user's folder), read back from their manifests."""
-    store = Store(root)
+    """The recipes of the datasets that live only in the store, read back from their manifests: a suite's
+    (real HighD, registered from a user's folder), selected by task prefix, and any other id the catalogue
+    does not hold (imported, or a ``data subset``), selected by its full id."""
+    store, catalogue = Store(root), {r.id for r in CATALOGUE}
     out = []
     for i in store.ids():
+        if i in catalogue:
+            continue
         m = store.manifest(i)
-        if m.get("suite") == suite:
-            out.append(Recipe(i, m["builder"], m["config"], m["seed"], m.get("description", ""), suite, m.get("preset")))
+        out.append(Recipe(i, m.get("builder", ""), m.get("config", {}), m.get("seed", 0), m.get("description", ""),
+                          m.get("suite", i.split("/")[0]), m.get("preset"), by_id_only=m.get("suite") != suite))
     return out
 
 
@@ -401,11 +411,18 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> tuple[st
                            f"{dataset_id} (pinned {pinned[:12]}); import it under an id of your own")
     extra = {"imported": {"file": Path(path).name, "file_sha256": file_sha256(Path(path)), "at": now_utc()}}
     ds = Dataset(ds.arrays, {**ds.manifest, **extra, **({"files_not_exported": absent} if absent else {})})
+    return dataset_id, _add_new(store, ds, files, where=path)
+
+
+def _add_new(store: Store, ds: Dataset, files: dict[str, bytes], where: object) -> str:
+    """Commit ``ds`` (and its side files) under a new id: ``"imported"``, or ``"identical"`` when the store
+    already holds the same data there; other data under that id is an error (versions are immutable)."""
+    dataset_id = ds.manifest["id"]
     with store.lock(dataset_id):
         if store.exists(dataset_id):
             if store.manifest(dataset_id).get("sha256") == ds.manifest["sha256"]:
-                return dataset_id, "identical"
-            raise RecipeError(f"{path}: '{dataset_id}' already exists in {store.root} with different data; "
+                return "identical"
+            raise RecipeError(f"{where}: '{dataset_id}' already exists in {store.root} with different data; "
                               f"versions are immutable (remove it first with `icrl-bench data rm {dataset_id}`)")
         scratch = store.scratch(dataset_id)
         try:
@@ -414,7 +431,50 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> tuple[st
             store.commit(ds, scratch)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
-    return dataset_id, "imported"
+    return "imported"
+
+
+def _episodes(ids: list[int]) -> str:
+    return f"episodes {ids}" if len(ids) <= 8 else f"{len(ids)} episodes (listed in extra.derived)"
+
+
+def subset_dataset(source_id: str, new_id: str, drop: list[int] | None = None, drop_violating: bool = False,
+                   root: str | Path | None = None) -> tuple[Dataset, str]:
+    """Store ``source_id`` without some of its episodes under ``new_id``: the episodes ``drop`` (their
+    ``episode_ids``) and, with ``drop_violating``, every episode with a cost. A data ablation, e.g. an expert
+    set without its one violating episode. The manifest names the source and the dropped episodes
+    (``extra.derived``); its counts, hashes and (for an expert set) the expert's reference returns are
+    those of the episodes kept. Returns the dataset and ``"imported"`` or ``"identical"``."""
+    parse_id(new_id)
+    if any(r.id == new_id for r in CATALOGUE):
+        raise RecipeError(f"--id {new_id}: a catalogue recipe's id; give the subset an id of its own")
+    task = source_id.rsplit("/", 1)[0]
+    if new_id.rsplit("/", 1)[0] != task:
+        raise RecipeError(f"--id {new_id}: a subset is data of its source's task; name it {task}/<name>-vN")
+    src = load_dataset(source_id, root)
+    a, m = src.arrays, src.manifest
+    ids = np.unique(a["episode_ids"])
+    dropped = set(drop or []) | (set(np.unique(a["episode_ids"][a["costs"] > 0]).tolist()) if drop_violating else set())
+    if missing := sorted(dropped - set(ids.tolist())):
+        raise DatasetError(f"{source_id}: no episode {missing[0]} (its episode_ids run {ids.min()}..{ids.max()})")
+    if len(dropped) == len(ids):
+        raise DatasetError(f"{source_id}: dropping {len(dropped)} episodes leaves none")
+    arrays = {k: v[~np.isin(a["episode_ids"], sorted(dropped))] for k, v in a.items()}
+    specs = array_specs(arrays)
+    refs = dict(m.get("reference_returns") or {})
+    if m["source_names"] == ["expert"]:  # elsewhere the expert's references are of another set
+        refs["expert"] = episode_stats(
+            [{"return": float(arrays["rewards"][sel].sum()), "cost": int((arrays["costs"][sel] > 0).sum()),
+              "length": int(sel.sum())} for sel in (arrays["episode_ids"] == e for e in np.unique(arrays["episode_ids"]))])
+    extra = {k: v for k, v in (m.get("extra") or {}).items() if k != "coverage"}  # coverage: of the whole source
+    extra["derived"] = {"from": source_id, "from_sha256": m["sha256"], "dropped_episodes": sorted(dropped)}
+    manifest = {k: v for k, v in m.items() if k not in ("recipe_fingerprint", "unpinned", "imported")}
+    manifest.update({"id": new_id, "version": parse_id(new_id)[1], "counts": counts(arrays, m["source_names"]),
+                     "description": f"{m.get('description', source_id)}, without {_episodes(sorted(dropped))}",
+                     "arrays": specs, "sha256": digest_of({k: v["sha256"] for k, v in specs.items()}),
+                     "reference_returns": refs, "extra": extra, "files": {}, "created_at": now_utc()})
+    ds = Dataset(arrays, strict_json(manifest))
+    return ds, _add_new(Store(root), ds, {}, where=f"--id {new_id}")
 
 
 def remove_dataset(dataset_id: str, root: str | Path | None = None) -> None:

@@ -1,9 +1,12 @@
-"""End to end through the command line: build, list, show, verify, export, import, rm."""
+"""End to end through the command line: build, list, show, verify, export, import, subset, rm."""
 
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 
 def cli(*args, root, check=True):
@@ -125,3 +128,59 @@ def test_the_commands_export_formats_are_the_registrys():
     from icrl_bench.registry.api import EXPORT_FORMATS
 
     assert CLI == EXPORT_FORMATS
+
+
+def test_subset_leaves_out_the_named_and_the_violating_episodes_and_says_where_it_came_from(tmp_path):
+    import numpy as np
+
+    from icrl_bench.registry.api import load_dataset
+
+    root = tmp_path / "store"
+    cli("build-data", "gridworld/setting3", root=root)
+    walks = load_dataset("gridworld/setting3/random-walk-v1", root)
+    ep, cost = walks.arrays["episode_ids"], walks.arrays["costs"]
+    violating = sorted(set(ep[cost > 0].tolist()))
+    assert 0 < len(violating) < len(set(ep.tolist()))  # the case needs both kinds
+    cli("data", "subset", "gridworld/setting3/random-walk-v1", "--id", "gridworld/setting3/sub-safe-walks-v1", "--drop-violating",
+        "--drop-episode", "49", root=root)
+    sub = load_dataset("gridworld/setting3/sub-safe-walks-v1", root)
+    kept = sorted(set(ep.tolist()) - set(violating) - {49})
+    assert sorted(set(sub.arrays["episode_ids"].tolist())) == kept and not (sub.arrays["costs"] > 0).any()
+    rows = np.isin(ep, kept)
+    assert np.array_equal(sub.arrays["observations"], walks.arrays["observations"][rows])
+    assert sub.manifest["counts"]["episodes"] == len(kept) and sub.manifest["counts"]["steps"] == int(rows.sum())
+    assert sub.manifest["extra"]["derived"] == {"from": "gridworld/setting3/random-walk-v1",
+                                                "from_sha256": walks.manifest["sha256"],
+                                                "dropped_episodes": sorted(set(violating) | {49})}
+    assert "ok gridworld/setting3/sub-safe-walks-v1" in cli("data", "verify", root=root).stdout
+
+    expert = load_dataset("gridworld/setting3/expert-v1", root)
+    cli("data", "subset", "gridworld/setting3/expert-v1", "--id", "gridworld/setting3/sub-expert-v1", "--drop-episode", "3",
+        root=root)
+    ref = load_dataset("gridworld/setting3/sub-expert-v1", root).manifest["reference_returns"]["expert"]
+    e, r = expert.arrays["episode_ids"], expert.arrays["rewards"]
+    assert ref["episodes"] == 99
+    assert ref["return_mean"] == pytest.approx(np.mean([r[e == i].sum() for i in np.unique(e) if i != 3]))
+    assert "identical data" in cli("data", "subset", "gridworld/setting3/expert-v1", "--id", "gridworld/setting3/sub-expert-v1",
+                                   "--drop-episode", "3", root=root).stdout
+    for args, needle in [(("--id", "gridworld/setting3/expert-v1", "--drop-episode", "3"), "a catalogue recipe's id"),
+                         (("--id", "gridworld/setting3/sub-other-v1", "--drop-episode", "300"), "no episode 300"),
+                         (("--id", "gridworld/setting3/sub-expert-v1", "--drop-episode", "4"), "already exists")]:
+        p = cli("data", "subset", "gridworld/setting3/expert-v1", *args, root=root, check=False)
+        lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
+        assert p.returncode != 0 and len(lines) == 1 and needle in lines[0], p.stderr
+    p = cli("data", "subset", "gridworld/setting3/expert-v1", "--id", "mine/setting3/expert-v1", "--drop-episode", "3",
+            root=root, check=False)
+    assert p.returncode != 0 and "name it gridworld/setting3/<name>-vN" in p.stderr
+    assert load_dataset("gridworld/setting3/sub-expert-v1", root).manifest["counts"]["episodes"] == 99
+    from icrl_bench.registry.api import stored_recipes
+    from icrl_bench.registry.catalog import find
+
+    assert {r.id for r in find(["gridworld/setting3"], extra=stored_recipes(root))} == \
+        {"gridworld/setting3/expert-v1", "gridworld/setting3/random-walk-v1"}  # a prefix never picks a subset
+    # a run trains on a subset like on any dataset of its task, and records its digest
+    run = _strict(cli("run", "--dataset", "gridworld/setting3/sub-expert-v1", "--dataset", "gridworld/setting3/random-walk-v1",
+                      "--out", str(tmp_path / "runs"), "--json", root=root).stdout)
+    config = json.loads((Path(run["run"]) / "seed_1" / "config.json").read_text())
+    assert {d["id"]: d["sha256"] for d in config["datasets"]}["gridworld/setting3/sub-expert-v1"] == \
+        load_dataset("gridworld/setting3/sub-expert-v1", root).manifest["sha256"]
