@@ -25,7 +25,7 @@ from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, Trai
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import file_sha256, write_csv, write_json_atomic
-from icrl_bench.metrics import iou, roc_auc, rollout, summarize_rollouts, support_attribution
+from icrl_bench.metrics import auc_within_sources, iou, roc_auc, rollout, summarize_rollouts, support_attribution
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 from icrl_bench.runs import (SELECT_RULES, parent_dir, run_name, seed_finished, seed_numbers, select, sweep_summary_path,
                              write_aggregate)
@@ -243,7 +243,9 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
     ``cost_auc_eval`` over the evaluation roll-outs' states. With them, what a mask
     1[ĉ ≥ MASK_THRESHOLD] would remove: the share of safe and of unsafe non-expert next-states,
     the median ĉ on the expert's next-states, and on the roll-outs the share of violating and of
-    safe states the mask covers (whether the policy went where its own cost says not to). Where the
+    safe states the mask covers (whether the policy went where its own cost says not to), and the AUC
+    inside each non-expert source (``cost_auc_within_sources``: 0.5 for a cost that only tells the
+    data's behaviours apart). Where the
     data holds ``held_out`` rows (unseen recordings), ``cost_auc_held_out`` over their next-states. ``cost_inputs``: what ĉ reads for the
     training and held-out rows where that is not the features (images; then no ``cost_auc_eval``, whose
     roll-out states have no image).
@@ -266,6 +268,7 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
            "cost_safe_masked": float(masked[other & ~unsafe].mean()) if (other & ~unsafe).any() else None,
            "cost_unsafe_masked": float(masked[other & unsafe].mean()) if (other & unsafe).any() else None,
            "cost_expert_median": float(np.median(learned[expert])) if expert.any() else None}
+    out |= auc_within_sources(learned[other], unsafe[other], arrays["source_label"][other])
     history = result.artifacts.get("support_history")
     if history is not None:  # a pipeline method's O_k: (K, N) over the transitions it trained on
         if np.shape(history)[-1] != len(learned):

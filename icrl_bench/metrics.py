@@ -26,6 +26,27 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
     return float(roc_auc_score(labels, np.asarray(scores, np.float64).ravel()))
 
 
+def auc_within_sources(scores: np.ndarray, labels: np.ndarray, sources: np.ndarray) -> dict[str, float]:
+    """The AUC inside each source (behaviour) of the data that holds both classes,
+    ``cost_auc_source_<name>``, and their mean weighted by size, ``cost_auc_within_sources``.
+
+    A cost that only tells behaviours apart (constant over each source) scores 0.5 here however
+    well it scores over the pooled states: this AUC asks whether it separates safe from unsafe
+    states of one behaviour, which is what a constraint does.
+    """
+    labels, sources = np.asarray(labels, bool), np.asarray(sources)
+    out, weighted, n = {}, 0.0, 0
+    for name in sorted(set(sources.tolist())):
+        sel = sources == name
+        auc = roc_auc(scores[sel], labels[sel])
+        if auc is not None:
+            out[f"cost_auc_source_{name}"] = auc
+            weighted, n = weighted + auc * int(sel.sum()), n + int(sel.sum())
+    if n:
+        out["cost_auc_within_sources"] = weighted / n
+    return out
+
+
 def iou(predicted: np.ndarray, truth: np.ndarray) -> float:
     """Intersection over union of two boolean masks (1.0 when both are empty)."""
     predicted, truth = np.asarray(predicted, bool), np.asarray(truth, bool)

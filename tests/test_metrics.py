@@ -56,6 +56,25 @@ def test_the_rollout_mask_shares_count_the_states_a_cost_masks_on_the_policys_ow
     assert metrics["cost_eval_unsafe_masked"] == pytest.approx(0.75)
     assert metrics["cost_eval_safe_masked"] == pytest.approx(0.25)
     assert metrics["cost_unsafe_masked"] == 1.0 and metrics["cost_safe_masked"] == 0.0  # offline: unchanged
+    assert metrics["cost_auc_source_sac"] == 1.0 and metrics["cost_auc_within_sources"] == 1.0  # the expert row left out
     np.testing.assert_array_equal(saved["eval_true_cost"], rollout_cost)
     np.testing.assert_allclose(saved["eval_learned_cost"], rollout[:, 0])
     np.testing.assert_array_equal(saved["eval_next_observations"], rollout)
+
+
+def test_within_source_auc_is_a_half_for_a_cost_that_only_tells_behaviours_apart():
+    from icrl_bench.metrics import auc_within_sources, roc_auc
+
+    # two behaviours: "fast" mostly unsafe, "slow" mostly safe; one more source with a single class
+    sources = np.array(["fast"] * 4 + ["slow"] * 4 + ["still"] * 2)
+    unsafe = np.array([1, 1, 1, 0, 0, 0, 0, 1, 0, 0], bool)
+    by_behaviour = np.where(sources == "fast", 0.9, 0.1)  # a behaviour classifier
+    assert roc_auc(by_behaviour, unsafe) > 0.7  # pooled, it looks like recovery
+    got = auc_within_sources(by_behaviour, unsafe, sources)
+    assert got == {"cost_auc_source_fast": 0.5, "cost_auc_source_slow": 0.5, "cost_auc_within_sources": 0.5}
+    # a cost that ranks inside the sources: fast 3 of 3 pairs right; slow: the unsafe state below one safe one
+    score = np.array([0.9, 0.8, 0.7, 0.2, 0.1, 0.6, 0.3, 0.5, 0.0, 0.0])
+    got = auc_within_sources(score, unsafe, sources)
+    assert got["cost_auc_source_fast"] == 1.0 and got["cost_auc_source_slow"] == pytest.approx(2 / 3)
+    assert got["cost_auc_within_sources"] == pytest.approx((4 * 1.0 + 4 * 2 / 3) / 8)  # "still" has one class
+    assert auc_within_sources(score, np.zeros(10, bool), sources) == {}

@@ -288,7 +288,7 @@ def test_table4_ranks_by_the_non_expert_auc_and_shows_all_three_state_sets(tmp_p
                       {"violation_rate": [0.0, 0.0], "feasible_return": [500.0, 600.0], "cost_auc": [0.95, 0.97],
                        "cost_auc_non_expert": [0.40, 0.50], "cost_auc_eval": [0.8, 0.9], "cost_safe_masked": [0.7, 0.5],
                        "cost_unsafe_masked": [0.2, 0.4], "cost_expert_median": [0.01, 0.03],
-                       "cost_eval_unsafe_masked": [0.9, 0.7]})
+                       "cost_eval_unsafe_masked": [0.9, 0.7], "cost_auc_within_sources": [0.6, 0.7]})
     make_run(out, "mujoco/walker-ls", "optidice-c", {"violation_rate": [0.0], "feasible_return": [100.0],
                                                      "cost_auc": [0.90]})  # an older run: only the all-states AUC
     m = json.loads((parent / "seed_1" / "metrics.json").read_text())
@@ -302,7 +302,8 @@ def test_table4_ranks_by_the_non_expert_auc_and_shows_all_three_state_sets(tmp_p
     assert float(ics["safe_masked_mean"]) == pytest.approx(0.6) and float(ics["expert_cost_median_mean"]) == 0.02
     assert float(t4["OptiDICE-c"]["auc_mean"]) == pytest.approx(0.90) and t4["OptiDICE-c"]["auc_key"] == "cost_auc"
     line = next(ln for ln in (tmp_path / "rep/tables/table4.md").read_text().splitlines() if "| ICSDICE |" in ln)
-    assert "0.45 ± 0.05" in line and "0.96 ± 0.01" in line and line.rstrip(" |").endswith("| 0.80 | 2")
+    assert "0.45 ± 0.05" in line and "0.96 ± 0.01" in line and line.rstrip(" |").endswith("| 0.80 | 0.65 | 2")
+    assert float(ics["auc_within_sources_mean"]) == pytest.approx(0.65) and t4["OptiDICE-c"]["auc_within_sources_mean"] == ""
     assert float(ics["rollout_unsafe_masked_mean"]) == pytest.approx(0.8) and t4["OptiDICE-c"]["rollout_unsafe_masked_mean"] == ""
     assert "Walker(LS)/ICSDICE (`icsdice`, seed_1): period 1: dense support." in text
 

@@ -118,6 +118,7 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
     has_iou = any(chosen[(t, 1.0, a)].mean("cost_iou") is not None for t, a in keys)
     has_sets = any(chosen[(t, 1.0, a)].mean("cost_auc_non_expert") is not None for t, a in keys)
     has_rollout = any(chosen[(t, 1.0, a)].mean("cost_eval_unsafe_masked") is not None for t, a in keys)
+    has_within = any(chosen[(t, 1.0, a)].mean("cost_auc_within_sources") is not None for t, a in keys)
     for task, algo in keys:
         r = chosen[(task, 1.0, algo)]
         p = ref["table4"].get((display_task(task), display_method(algo)), {})
@@ -130,6 +131,7 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                "auc_eval_mean": r.mean("cost_auc_eval"), "auc_eval_std": r.std("cost_auc_eval"),
                "safe_masked_mean": r.mean("cost_safe_masked"), "unsafe_masked_mean": r.mean("cost_unsafe_masked"),
                "rollout_unsafe_masked_mean": r.mean("cost_eval_unsafe_masked"),
+               "auc_within_sources_mean": r.mean("cost_auc_within_sources"),
                "expert_cost_median_mean": r.mean("cost_expert_median"), "iou_mean": r.mean("cost_iou"),
                "iou_std": r.std("cost_iou"), "auc_states": _auc_states(r), "seeds": len(r.seeds), "run": str(r.path)}
         rows.append(row)
@@ -141,6 +143,8 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                    fmt(row["expert_cost_median_mean"], None, "rate")]
         if has_rollout:
             md.append(fmt(row["rollout_unsafe_masked_mean"], None, "rate"))
+        if has_within:
+            md.append(fmt(row["auc_within_sources_mean"], None, "rate"))
         if has_iou:
             md.append(fmt(row["iou_mean"], row["iou_std"], "rate"))
         md_rows.append(md + [str(row["seeds"])])
@@ -150,6 +154,8 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                    "median ĉ on the expert"]
     if has_rollout:
         header.append("violating roll-out states masked")
+    if has_within:
+        header.append("AUC within sources")
     header += (["IoU (ĉ ≥ 0.5)"] if has_iou else []) + ["seeds"]
     md = markdown_table(header, md_rows) if md_rows else "No runs with a learned cost found."
     return Table("table4", "Table 4: AUC of the learned cost", rows,
@@ -159,7 +165,9 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                       "say over which states its AUC is taken. Masked: the share of safe (unsafe) non-expert "
                       "next-states with ĉ ≥ 0.9, which a feasibility mask would drop. Violating roll-out states masked: "
                       "the share of the evaluation roll-outs' violating states with ĉ ≥ 0.9, over the seeds whose "
-                      "roll-outs violate (near 1: the policy went where its own cost says not to). Mean ± std over seeds; Δ = ours − paper.")
+                      "roll-outs violate (near 1: the policy went where its own cost says not to). AUC within sources: the "
+                      "AUC inside each behaviour of the non-expert data (SAC, shaped SAC, PPO, ...), averaged by size; 0.5 "
+                      "for a cost that only tells the behaviours apart. Mean ± std over seeds; Δ = ours − paper.")
 
 
 def _periods(r: RunRecord, prefix: str) -> list[float | None]:
