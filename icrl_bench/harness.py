@@ -64,41 +64,15 @@ class RunSpec:
 # --- data ---------------------------------------------------------------------------------------
 
 def resolve_recipes(spec: RunSpec) -> list:
-    """The recipes a run needs: the map's, or the catalogue's for --dataset (default setting 1), or
-    those of real HighD recordings registered in the store."""
-    from icrl_bench.registry.api import stored_recipes
-    from icrl_bench.registry.catalog import CATALOGUE, find, gridworld_recipes
-    from icrl_bench.registry.store import ID_PATTERN
+    """The recipes a run needs: the map's, or those ``--dataset`` names (default setting 1)."""
+    from icrl_bench.registry.api import select_recipes
 
     if spec.map_path:
         from icrl_bench.envs.gridworld import GridMap
+        from icrl_bench.registry.catalog import gridworld_recipes
 
         return gridworld_recipes(GridMap.from_toml(spec.map_path))
-    selectors = spec.datasets or [DEFAULT_TASK]
-    catalogue = {r.id for r in CATALOGUE}
-    highd = any(s.startswith("highd/") for s in selectors)
-    extra = stored_recipes(spec.root) if highd or any(ID_PATTERN.fullmatch(s) and s not in catalogue
-                                                      for s in selectors) else None
-    recipes = find(selectors, preset=spec.preset, extra=extra)
-    if highd and len(recipes) > 1:
-        raise IcrlBenchError(f"--dataset {', '.join(selectors)}: several HighD registrations match "
-                             f"({', '.join(r.id for r in recipes)}); name one in full")
-    return recipes
-
-
-def ensure_datasets(recipes: list, root: Path | None, progress: Callable | None = None) -> list[Dataset]:
-    """Build whatever is missing (a dataset only the store holds has nothing to build), then load every
-    dataset with its hashes verified."""
-    from icrl_bench.registry.api import build_recipe, load_dataset
-    from icrl_bench.registry.catalog import CATALOGUE
-
-    catalogue = {r.id for r in CATALOGUE}
-    out = []
-    for r in recipes:
-        if r.id in catalogue:
-            build_recipe(r, root=root, progress=progress)
-        out.append(load_dataset(r.id, root=root, verify=True))
-    return out
+    return select_recipes(spec.datasets or [DEFAULT_TASK], spec.preset, spec.root)
 
 
 def _make_gym(gym_id: str, kwargs: dict[str, Any]) -> Any:
@@ -434,7 +408,9 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     for sub in subs:  # a bad --set or --name fails before any data is built
         method.config(kind, recipes[0].task, sub.overrides)
         spec_run_name(sub)
-    datasets = ensure_datasets(recipes, spec.root, on_data)
+    from icrl_bench.registry.api import build_and_load
+
+    datasets = build_and_load(recipes, spec.root, on_data)
     task = recipes[0].task
     env = env_spec_of(datasets[0], task)
     groups = []

@@ -28,7 +28,7 @@ from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
-from icrl_bench.registry.store import Store, parse_id
+from icrl_bench.registry.store import ID_PATTERN, Store, parse_id
 
 Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
 
@@ -196,6 +196,33 @@ def stored_recipes(root: str | Path | None = None, suite: str = "highd") -> list
         m = store.manifest(i)
         out.append(Recipe(i, m.get("builder", ""), m.get("config", {}), m.get("seed", 0), m.get("description", ""),
                           m.get("suite", i.split("/")[0]), m.get("preset"), by_id_only=m.get("suite") != suite))
+    return out
+
+
+def select_recipes(selectors: list[str], preset: str | None = None, root: str | Path | None = None) -> list[Recipe]:
+    """The recipes ``--dataset`` selectors name: catalogue ids and task prefixes, the HighD
+    registrations of the store (by prefix; one at a time) and any other stored id (by its full id)."""
+    catalogue = {r.id for r in CATALOGUE}
+    highd = any(s.startswith("highd/") for s in selectors)
+    extra = stored_recipes(root) if highd or any(ID_PATTERN.fullmatch(s) and s not in catalogue
+                                                 for s in selectors) else None
+    recipes = find(selectors, preset=preset, extra=extra)
+    if highd and len(recipes) > 1:
+        raise RecipeError(f"--dataset {', '.join(selectors)}: several HighD registrations match "
+                          f"({', '.join(r.id for r in recipes)}); name one in full")
+    return recipes
+
+
+def build_and_load(recipes: list[Recipe], root: str | Path | None = None,
+                   progress: Progress | None = None) -> list[Dataset]:
+    """Build whatever is missing, then load every dataset with its hashes verified. A dataset only the
+    store holds (an import, a subset) is never rebuilt: its recipe is its source's."""
+    catalogue, store = {r.id for r in CATALOGUE}, Store(root)
+    out = []
+    for r in recipes:
+        if r.id in catalogue or not store.exists(r.id):  # catalogue ids, and a user map's new recipes
+            build_recipe(r, root=root, progress=progress)
+        out.append(load_dataset(r.id, root=root, verify=True))
     return out
 
 
