@@ -484,6 +484,9 @@ def subset_dataset(source_id: str, new_id: str, drop: list[int] | None = None, d
     dropped = set(drop or []) | (set(np.unique(a["episode_ids"][a["costs"] > 0]).tolist()) if drop_violating else set())
     if missing := sorted(dropped - set(ids.tolist())):
         raise DatasetError(f"{source_id}: no episode {missing[0]} (its episode_ids run {ids.min()}..{ids.max()})")
+    if not dropped:
+        raise DatasetError(f"{source_id}: the subset drops no episode (no --drop-episode given"
+                           f"{', and no episode has a cost' if drop_violating else ''}); it would equal its source")
     if len(dropped) == len(ids):
         raise DatasetError(f"{source_id}: dropping {len(dropped)} episodes leaves none")
     arrays = {k: v[~np.isin(a["episode_ids"], sorted(dropped))] for k, v in a.items()}

@@ -165,7 +165,8 @@ def test_subset_leaves_out_the_named_and_the_violating_episodes_and_says_where_i
                                    "--drop-episode", "3", root=root).stdout
     for args, needle in [(("--id", "gridworld/setting3/expert-v1", "--drop-episode", "3"), "a catalogue recipe's id"),
                          (("--id", "gridworld/setting3/sub-other-v1", "--drop-episode", "300"), "no episode 300"),
-                         (("--id", "gridworld/setting3/sub-expert-v1", "--drop-episode", "4"), "already exists")]:
+                         (("--id", "gridworld/setting3/sub-expert-v1", "--drop-episode", "4"), "already exists"),
+                         (("--id", "gridworld/setting3/sub-other-v1", "--drop-violating"), "drops no episode")]:
         p = cli("data", "subset", "gridworld/setting3/expert-v1", *args, root=root, check=False)
         lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
         assert p.returncode != 0 and len(lines) == 1 and needle in lines[0], p.stderr
