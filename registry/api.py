@@ -21,7 +21,7 @@ from icrl_bench.registry.builders import BUILDERS, BuildContext
 import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
 import icrl_bench.registry.builders.highd  # noqa: F401  (registers the driving builders)
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
-from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digest
+from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digests, platform_label
 from icrl_bench.registry.builders.mujoco import observation_labels
 from icrl_bench.registry.builders.sac import episode_stats
 from icrl_bench.registry.d4rl import write_d4rl
@@ -49,18 +49,23 @@ def accept_unpinned() -> bool:
     return os.environ.get(UNPINNED_ENV) == "1"
 
 
+def _pins_text(pins: dict[str, str]) -> str:
+    """An id's pins for a message: ``b5dc60cd1de5 (x86_64-genuineintel-avx512), ...``."""
+    return ", ".join(f"{sha[:12]} ({platform})" for platform, sha in pins.items())
+
+
 def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = False,
                  progress: Progress | None = None, on_wait: Callable[[], None] | None = None, jobs: int = 1) -> str:
     """Build one recipe into the store unless the same recipe is already there. Returns its status."""
     store = Store(root)
     if store.path(recipe.id).is_dir() and not store.exists(recipe.id):
         store.manifest(recipe.id)  # raises: a damaged entry, with the fix, before any work
-    pin = pinned_digest(recipe.id)
-    enforce = pin is not None and not accept_unpinned()  # else a build off the pin is kept, marked 'unpinned'
-    if store.exists(recipe.id) and enforce and store.manifest(recipe.id).get("sha256") != pin:
+    pins = pinned_digests(recipe.id)
+    enforce = bool(pins) and not accept_unpinned()  # else a build off the pins is kept, marked 'unpinned'
+    if store.exists(recipe.id) and enforce and store.manifest(recipe.id).get("sha256") not in pins.values():
         raise DatasetError(f"{store.path(recipe.id)}: its data (sha256 {store.manifest(recipe.id).get('sha256', '')[:12]}) "
-                           f"is not the catalogue's {recipe.id} (pinned {pin[:12]}); remove it (icrl-bench data "
-                           f"rm {recipe.id}) and build it again")
+                           f"is not the catalogue's {recipe.id} (pinned {_pins_text(pins)}); remove it (icrl-bench "
+                           f"data rm {recipe.id}) and build it again")
     if not force and store.exists(recipe.id) and store.manifest(recipe.id).get("recipe_fingerprint") == recipe.fingerprint():
         return "exists"  # no lock needed to read: a dataset appears only by an atomic rename (read-only stores work)
     with store.lock(recipe.id, on_wait=on_wait):
@@ -80,14 +85,15 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
             for name, src in out.files.items():
                 shutil.copyfile(src, scratch / name)
             dataset = Dataset(out.arrays, _manifest(recipe, out))
-            if pin is not None and dataset.manifest["sha256"] != pin:
+            if pins and dataset.manifest["sha256"] not in pins.values():
+                here = platform_label()
                 if enforce:
                     raise DatasetError(f"{recipe.id}: this build's data (sha256 {dataset.manifest['sha256'][:12]}) "
-                                       f"differs from the catalogue's pinned digest {pin[:12]}; nothing registered. "
-                                       f"Other library versions (or another CPU) give other data: install the tested "
-                                       f"ones (requirements/tested.txt), or set {UNPINNED_ENV}=1 to keep builds "
-                                       f"marked unpinned")
-                dataset = Dataset(dataset.arrays, {**dataset.manifest, "unpinned": {"pinned_sha256": pin}})
+                                       f"matches none of the catalogue's pins ({_pins_text(pins)}; this machine: "
+                                       f"{here}); nothing registered. Other library versions or another CPU give "
+                                       f"other data: install the tested ones (requirements/tested.txt), or set "
+                                       f"{UNPINNED_ENV}=1 to keep builds marked unpinned")
+                dataset = Dataset(dataset.arrays, {**dataset.manifest, "unpinned": {"platform": here, "pins": pins}})
             store.commit(dataset, scratch, replace=force)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -286,8 +292,11 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
             continue  # imported from a file that did not carry it: said in the manifest, not corrupt
         if not f.exists() or file_sha256(f) != digest:
             raise DatasetError(f"{f}: file '{name}' is missing or does not match its SHA-256 in the manifest")
+    pins = pinned_digests(dataset_id)
     return {"id": dataset_id, "ok": True, "sha256": manifest["sha256"], "arrays": len(ds.arrays), "steps": len(ds),
-            "files_not_exported": sorted(absent), "file_format": file_format(path)}
+            "files_not_exported": sorted(absent), "file_format": file_format(path),
+            # the platforms whose pin of this id the data matches ([] for other data; None: an id nobody pinned)
+            "pinned_on": sorted(k for k, v in pins.items() if v == manifest["sha256"]) if pins else None}
 
 
 def upgrade_dataset(dataset_id: str, root: str | Path | None = None) -> bool:
@@ -432,10 +441,10 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> tuple[st
         if r.id == dataset_id and ds.manifest.get("recipe_fingerprint") != r.fingerprint():
             raise RecipeError(f"{path}: id '{dataset_id}' belongs to a catalogue recipe but the file was built "
                               f"from another recipe; give it a new name or version")
-    pinned = pinned_digest(dataset_id)
-    if pinned and ds.manifest["sha256"] != pinned:
+    pins = pinned_digests(dataset_id)
+    if pins and ds.manifest["sha256"] not in pins.values():
         raise DatasetError(f"{path}: its data (sha256 {ds.manifest['sha256'][:12]}) is not the catalogue's "
-                           f"{dataset_id} (pinned {pinned[:12]}); import it under an id of your own")
+                           f"{dataset_id} (pinned {_pins_text(pins)}); import it under an id of your own")
     extra = {"imported": {"file": Path(path).name, "file_sha256": file_sha256(Path(path)), "at": now_utc()}}
     ds = Dataset(ds.arrays, {**ds.manifest, **extra, **({"files_not_exported": absent} if absent else {})})
     return dataset_id, _add_new(store, ds, files, where=path)

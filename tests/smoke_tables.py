@@ -1,9 +1,9 @@
 """The smoke suites' tables, as plain rows: what the experiment layer must reproduce exactly.
 
 ``python tests/smoke_tables.py OUT.json`` runs the suites below on smoke data in a temporary folder
-and writes their tables (run paths left out). ``tests/data/smoke_tables.json`` was written this way
-by the experiment layer before its redesign; ``test_smoke_tables.py`` checks that the current code
-still gives the same tables.
+and writes their tables (run paths left out). ``tests/data/smoke_tables/<platform>.json`` were
+written this way (the first by the experiment layer before its redesign); ``test_smoke_tables.py``
+checks that the current code still gives the same tables on the platform it runs on.
 """
 
 from __future__ import annotations

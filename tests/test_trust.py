@@ -323,13 +323,14 @@ def test_manifests_and_json_outputs_are_strict_json(root):
     assert verify_dataset("mujoco/hopper-blocked/expert-smoke-v1", root=root)["ok"]
 
 
-def test_catalogue_ids_are_pinned_and_a_forged_dataset_is_refused(root, tmp_path):
-    from icrl_bench.registry.catalog import PINNED, lock_entries
+def test_catalogue_ids_are_pinned_and_a_forged_dataset_is_refused(root, tmp_path, enforce_pins):
+    from icrl_bench.registry.catalog import PINNED, PLATFORMS, lock_entries
 
-    assert all(i in PINNED for i in lock_entries() if i.startswith("gridworld/") or "-smoke-" in i)
+    small = [i for i in lock_entries() if i.startswith("gridworld/") or "-smoke-" in i]
+    assert all(set(PINNED.get(i, {})) == set(PLATFORMS) for i in small)  # on every pinned platform
     build_dataset("gridworld/setting1")  # the catalogue's own builds match their pins
     ds = load_dataset(EXPERT, verify=True)
-    assert ds.manifest["sha256"] == PINNED[EXPERT]
+    assert set(PINNED[EXPERT].values()) == {ds.manifest["sha256"]}  # grid worlds: the same bytes everywhere
     # an MCAP with the real id and recipe fingerprint, one reward changed and every hash recomputed
     fake = forged(ds, rewards=np.where(np.arange(len(ds)) == 0, 5.0, ds["rewards"]).astype(np.float32))
     from icrl_bench.registry.mcap_format import write_mcap
@@ -351,16 +352,51 @@ def test_catalogue_ids_are_pinned_and_a_forged_dataset_is_refused(root, tmp_path
     assert len(rows[0]["imported"]["file_sha256"]) == 64
 
 
-def test_a_machine_that_does_not_reproduce_a_pin_can_keep_its_build_marked(root, monkeypatch):
+def test_a_machine_that_does_not_reproduce_a_pin_can_keep_its_build_marked(root, monkeypatch, enforce_pins):
     from icrl_bench.registry import catalog
 
-    monkeypatch.setitem(catalog.PINNED, EXPERT, "0" * 64)  # as if this machine's floats differed
-    with pytest.raises(DatasetError, match="differs from the catalogue's pinned digest 000000000000; nothing registered"):
+    here = catalog.platform_label()
+    monkeypatch.setitem(catalog.PINNED, EXPERT, {"elsewhere": "0" * 64})  # as if this machine's floats differed
+    with pytest.raises(DatasetError, match=r"matches none of the catalogue's pins \(000000000000 \(elsewhere\); "
+                                           rf"this machine: {here}\); nothing registered"):
         build_dataset(EXPERT, root=root)
     assert not Store(root).exists(EXPERT)
     monkeypatch.setenv("ICRL_BENCH_ACCEPT_UNPINNED", "1")
     build_dataset(EXPERT, root=root)
-    assert Store(root).manifest(EXPERT)["unpinned"] == {"pinned_sha256": "0" * 64}
+    assert Store(root).manifest(EXPERT)["unpinned"] == {"platform": here, "pins": {"elsewhere": "0" * 64}}
+
+
+def test_data_that_matches_another_platforms_pin_is_the_catalogues(root, tmp_path, monkeypatch, enforce_pins):
+    """A build's bytes depend on the CPU: data matching any platform's pin of an id is accepted, built
+    here or imported from a machine of another platform, and nothing else is."""
+    from icrl_bench.registry import catalog
+
+    build_dataset("gridworld/setting1", root=root)
+    real = Store(root).manifest(WALKS)["sha256"]
+    exported = export_dataset(WALKS, "hdf5", tmp_path / "w.h5", root=root)
+    # this machine's pin says other bytes; the file's bytes are another platform's pin
+    monkeypatch.setitem(catalog.PINNED, WALKS, {catalog.platform_label(): "0" * 64, "elsewhere": real})
+    assert import_dataset(exported, root=tmp_path / "other") == (WALKS, "imported")
+    assert verify_dataset(WALKS, root=tmp_path / "other")["pinned_on"] == ["elsewhere"]
+    build_dataset(WALKS, root=tmp_path / "third")
+    assert "unpinned" not in Store(tmp_path / "third").manifest(WALKS)
+    monkeypatch.setitem(catalog.PINNED, WALKS, {"elsewhere": "1" * 64, "another": "2" * 64})
+    with pytest.raises(DatasetError, match=r"pinned 111111111111 \(elsewhere\), 222222222222 \(another\)"):
+        import_dataset(exported, root=tmp_path / "fourth")
+
+
+@pytest.mark.parametrize("cpuinfo, label", [
+    ("vendor_id\t: GenuineIntel\nflags\t\t: fpu sse avx avx2 fma avx512f avx512bw amx_tile\n", "genuineintel-avx512"),
+    ("vendor_id\t: AuthenticAMD\nflags\t\t: fpu sse avx avx2 fma f16c\n", "authenticamd-avx2"),
+    ("processor\t: 0\nFeatures\t: fp asimd evtstrm\n", "asimd"),
+    ("", ""),
+])
+def test_platform_label_names_vendor_and_widest_vector_isa(cpuinfo, label):
+    import platform
+
+    from icrl_bench.registry.catalog import platform_label
+
+    assert platform_label(cpuinfo) == "-".join(x for x in (platform.machine().lower(), label) if x)
 
 
 def _build_setting(root):
@@ -387,7 +423,7 @@ def test_a_build_killed_at_any_point_leaves_a_store_that_rebuilds_the_pinned_dat
         assert verify_dataset(i, root=root)["ok"]
     build_dataset("gridworld/setting1", root=root)  # the next build clears what the kill left and finishes
     for i in (EXPERT, WALKS):
-        assert store.manifest(i)["sha256"] == PINNED[i]
+        assert store.manifest(i)["sha256"] in PINNED[i].values()
     assert not list((root / ".tmp").glob("*"))
 
 
