@@ -94,6 +94,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--cpu", type=int, default=None, help="pin both sides to this core")
+    ap.add_argument("--precisions", default="fp32,bf16",
+                    help="ours in these (fp32 alone on a CPU without bf16 instructions, where bf16 is emulated)")
     args = ap.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, {args.cpu})
@@ -105,17 +107,16 @@ def main() -> None:
                                    "--scan", str(args.steps)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   text=True, env=env)
         print("authors' side:", theirs.stdout.readline().strip(), flush=True)
-    models = {p: our_model(p) for p in ("fp32", "bf16")}
-    compiled = {p: our_model(p, compile=True) for p in ("fp32", "bf16")}
+    precisions = args.precisions.split(",")
+    models = {p: our_model(p) for p in precisions}
+    compiled = {p: our_model(p, compile=True) for p in precisions}
     for p, m in [*models.items(), *compiled.items()]:
         t0 = time.perf_counter()
         time_ours(m, 50)  # warm-up (and, for the compiled ones, the compilation)
         time_ours(m, 20, equal_work=True)
         print(f"warm-up {p}{' compiled' if m.cfg.compile else ''}: {time.perf_counter() - t0:.1f} s", flush=True)
-    times: dict[str, list[float]] = {"ours fp32": [], "ours bf16": [], "ours fp32, compiled": [],
-                                     "ours bf16, compiled": [], "ours fp32, equal work": [],
-                                     "ours bf16, equal work": [], "ours fp32, compiled, equal work": [],
-                                     "ours bf16, compiled, equal work": [], "theirs fp32": []}
+    kinds = ("", ", compiled", ", equal work", ", compiled, equal work")
+    times: dict[str, list[float]] = {**{f"ours {p}{k}": [] for k in kinds for p in precisions}, "theirs fp32": []}
     for r in range(args.rounds):
         for p, m in models.items():
             times[f"ours {p}"].append(time_ours(m, args.steps))

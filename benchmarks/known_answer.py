@@ -3,6 +3,7 @@ schedules: per period the support of d*_k (share of unlabelled and of expert tra
 cost AUC over the non-expert states, the safe non-expert states masked and the expert's median ĉ.
 
     python benchmarks/known_answer.py "2x5000/1000" "5x600/200" ...   (periods x steps per period / cost steps)
+    python benchmarks/known_answer.py "2x10000/1000" seeds=1,2,3,4    (several seeds as one batched model)
 
 Prints one row per schedule; the figures decide the quick and reference schedules of the suites.
 """
@@ -55,15 +56,19 @@ def parse(schedule: str, **extra) -> NeuralConfig:
 if __name__ == "__main__":
     torch.set_num_threads(1)
     args = sys.argv[1:] or ["5x600/200", "2x5000/1000"]
-    extra = {}
+    extra, seeds = {}, (1,)
     for a in [a for a in args if "=" in a]:
         k, v = a.split("=")
+        if k == "seeds":  # seeds=1,2,3,4: one batched model, a row per seed
+            seeds = tuple(int(x) for x in v.split(","))
+            continue
         extra[k] = {"true": True, "false": False}.get(v, v)
-    print("schedule | support (unlabelled) per period | AUC non-expert | AUC all | safe masked | unsafe masked | "
+    print("schedule | seed | support (unlabelled) per period | AUC non-expert | AUC all | safe masked | unsafe masked | "
           "expert median ĉ | seconds")
     for sched in (a for a in args if "=" not in a):
         t0 = time.perf_counter()
-        m = recovery(parse(sched, **extra))[0]
-        print(f"{sched} {extra or ''} | {' '.join(f'{s:.2f}' for s in m['support_unlabelled'])} | "
-              f"{m['cost_auc_non_expert']:.3f} | {m['cost_auc']:.3f} | {m['cost_safe_masked']:.2f} | "
-              f"{m['cost_unsafe_masked']:.2f} | {m['cost_expert_median']:.3f} | {time.perf_counter() - t0:.0f}", flush=True)
+        for seed, m in zip(seeds, recovery(parse(sched, **extra), seeds=seeds)):
+            print(f"{sched} {extra or ''} | {seed} | {' '.join(f'{s:.3f}' for s in m['support_unlabelled'])} | "
+                  f"{m['cost_auc_non_expert']:.3f} | {m['cost_auc']:.3f} | {m['cost_safe_masked']:.2f} | "
+                  f"{m['cost_unsafe_masked']:.2f} | {m['cost_expert_median']:.3f} | {time.perf_counter() - t0:.0f}",
+                  flush=True)

@@ -460,6 +460,11 @@ def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[s
         return
     for p in todo:
         p.setup()
+        if getattr(p.config, "precision", "fp32") == "bf16":
+            from icrl_bench.nets import emulated_bf16
+
+            if note := emulated_bf16(p.config.precision, p.config.device):
+                p.ctx.warn(note)
     if batched and method.train_batched is not None and env.kind == "continuous" and len(todo) > 1:
         t0 = time.perf_counter()
         kwargs = {"member_overrides": [{k: getattr(p.config, k) for k in varying} for p in todo]} if varying else {}

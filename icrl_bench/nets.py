@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from icrl_bench.machine import bf16_instructions
+
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # authors' code
 
 Device = Literal["auto", "cpu", "cuda"]  # the ``device`` field of every neural config
@@ -410,6 +412,14 @@ def optimizer(params, lr: float, weight_decay: float = 0.0, decoupled: bool = Fa
         return cls(params, lr=lr, weight_decay=weight_decay, fused=True)
     except (RuntimeError, TypeError):  # pragma: no cover - builds without fused CPU kernels
         return cls(params, lr=lr, weight_decay=weight_decay, foreach=True)
+
+
+def emulated_bf16(mode: "Precision", device: str) -> str | None:
+    """The warning for ``precision=bf16`` training on a CPU with no bf16 instructions, else None."""
+    if mode != "bf16" or resolve_device(device).type != "cpu" or bf16_instructions():
+        return None
+    return ("precision=bf16 on a CPU without bf16 instructions (AVX-512 BF16 or AMX): torch emulates it, 15-21x "
+            "slower than fp32 on an AVX2 machine (README, Speed); --set precision=fp32 runs at full speed here")
 
 
 @contextlib.contextmanager

@@ -21,7 +21,8 @@ from icrl_bench.registry.builders import BUILDERS, BuildContext
 import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
 import icrl_bench.registry.builders.highd  # noqa: F401  (registers the driving builders)
 import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
-from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digests, platform_label
+from icrl_bench.machine import platform_label
+from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digests
 from icrl_bench.registry.builders.mujoco import observation_labels
 from icrl_bench.registry.builders.sac import episode_stats
 from icrl_bench.registry.d4rl import write_d4rl

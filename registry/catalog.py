@@ -8,7 +8,6 @@ To add or bump a recipe, edit this file (grid worlds), ``mujoco_recipes.py`` or 
 from __future__ import annotations
 
 import json
-import platform
 import re
 from pathlib import Path
 
@@ -89,7 +88,7 @@ def lock_entries(recipes: list[Recipe] | None = None) -> dict[str, str]:
 #: id with other content is refused, so nothing can pass off other data as a catalogue dataset. Ids of
 #: earlier versions stay pinned, as they stay in the recipe lock. A build's bytes depend on the CPU as
 #: well as on the library versions (torch, numpy and MKL pick their float kernels by vendor and vector
-#: width), so each pin names the platform (:func:`platform_label`) whose builds gave it, and data
+#: width), so each pin names the platform (:func:`icrl_bench.machine.platform_label`) whose builds gave it, and data
 #: matching any of an id's pins is that id's data: a file built on one platform imports on another.
 #: Pins come from builds on the tested library versions (``python -m icrl_bench.registry.pin STORE``
 #: adds this machine's); ids not pinned yet (paper preset builds nobody has run here) are checked by
@@ -98,25 +97,6 @@ DIGESTS_FILE = Path(__file__).resolve().parent / "digests.lock.json"
 _LOCK: dict = json.loads(DIGESTS_FILE.read_text()) if DIGESTS_FILE.exists() else {"platforms": {}, "digests": {}}
 PLATFORMS: dict[str, str] = _LOCK["platforms"]  # label -> the machine its pins were made on
 PINNED: dict[str, dict[str, str]] = _LOCK["digests"]  # id -> {platform label: digest}
-
-
-def platform_label(cpuinfo: str | None = None) -> str:
-    """This machine's platform, as pins name it: architecture, CPU vendor and widest vector ISA
-    (``x86_64-authenticamd-avx2``), read from ``cpuinfo`` (default: /proc/cpuinfo, where there is one)."""
-    if cpuinfo is None:
-        try:
-            cpuinfo = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            cpuinfo = ""
-    vendor, flags = "", set()
-    for line in cpuinfo.splitlines():
-        key, _, value = line.partition(":")
-        if key.strip() == "vendor_id" and not vendor:
-            vendor = value.strip().lower()
-        elif key.strip() in ("flags", "Features") and not flags:
-            flags = set(value.split())
-    isa = next((f for f in ("avx512f", "avx2", "avx", "neon", "asimd") if f in flags), "")
-    return "-".join(x for x in (platform.machine().lower(), vendor, isa.replace("avx512f", "avx512")) if x)
 
 
 def pinned_digests(dataset_id: str) -> dict[str, str]:

@@ -1,6 +1,6 @@
 """Pin a store's catalogue builds: ``python -m icrl_bench.registry.pin [STORE]`` adds the digests of the
 datasets built there from the current recipes to ``registry/digests.lock.json``, under this machine's
-platform (:func:`~icrl_bench.registry.catalog.platform_label`). It refuses any that differ from a digest
+platform (:func:`icrl_bench.machine.platform_label`). It refuses any that differ from a digest
 this platform already pinned: that machine does not reproduce its own platform's data (library versions?).
 Builds a machine kept with ``ICRL_BENCH_ACCEPT_UNPINNED=1`` are what a new platform pins."""
 
@@ -11,7 +11,8 @@ import os
 import sys
 from pathlib import Path
 
-from icrl_bench.registry.catalog import DIGESTS_FILE, PINNED, PLATFORMS, lock_entries, platform_label
+from icrl_bench.machine import platform_label
+from icrl_bench.registry.catalog import DIGESTS_FILE, PINNED, PLATFORMS, lock_entries
 from icrl_bench.registry.store import Store
 
 

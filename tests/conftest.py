@@ -2,7 +2,8 @@ import os
 
 import pytest
 
-from icrl_bench.registry.catalog import PLATFORMS, platform_label
+from icrl_bench.machine import platform_label
+from icrl_bench.registry.catalog import PLATFORMS
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from smoke_tables import smoke_tables
 
-from icrl_bench.registry.catalog import platform_label
+from icrl_bench.machine import platform_label
 
 GOLDEN = Path(__file__).parent / "data" / "smoke_tables"
 

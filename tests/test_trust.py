@@ -16,6 +16,7 @@ from icrl_bench import build_dataset, export_dataset, import_dataset, load_datas
 from icrl_bench.dataset import Dataset, array_specs, digest_of
 from icrl_bench.errors import DatasetError
 from icrl_bench.harness import RunSpec, run
+from icrl_bench.machine import bf16_instructions, platform_label
 from icrl_bench.registry.api import build_recipe
 from icrl_bench.registry.builders import BUILDERS, builder
 from icrl_bench.registry.catalog import find
@@ -355,7 +356,7 @@ def test_catalogue_ids_are_pinned_and_a_forged_dataset_is_refused(root, tmp_path
 def test_a_machine_that_does_not_reproduce_a_pin_can_keep_its_build_marked(root, monkeypatch, enforce_pins):
     from icrl_bench.registry import catalog
 
-    here = catalog.platform_label()
+    here = platform_label()
     monkeypatch.setitem(catalog.PINNED, EXPERT, {"elsewhere": "0" * 64})  # as if this machine's floats differed
     with pytest.raises(DatasetError, match=r"matches none of the catalogue's pins \(000000000000 \(elsewhere\); "
                                            rf"this machine: {here}\); nothing registered"):
@@ -375,7 +376,7 @@ def test_data_that_matches_another_platforms_pin_is_the_catalogues(root, tmp_pat
     real = Store(root).manifest(WALKS)["sha256"]
     exported = export_dataset(WALKS, "hdf5", tmp_path / "w.h5", root=root)
     # this machine's pin says other bytes; the file's bytes are another platform's pin
-    monkeypatch.setitem(catalog.PINNED, WALKS, {catalog.platform_label(): "0" * 64, "elsewhere": real})
+    monkeypatch.setitem(catalog.PINNED, WALKS, {platform_label(): "0" * 64, "elsewhere": real})
     assert import_dataset(exported, root=tmp_path / "other") == (WALKS, "imported")
     assert verify_dataset(WALKS, root=tmp_path / "other")["pinned_on"] == ["elsewhere"]
     build_dataset(WALKS, root=tmp_path / "third")
@@ -385,18 +386,19 @@ def test_data_that_matches_another_platforms_pin_is_the_catalogues(root, tmp_pat
         import_dataset(exported, root=tmp_path / "fourth")
 
 
-@pytest.mark.parametrize("cpuinfo, label", [
-    ("vendor_id\t: GenuineIntel\nflags\t\t: fpu sse avx avx2 fma avx512f avx512bw amx_tile\n", "genuineintel-avx512"),
-    ("vendor_id\t: AuthenticAMD\nflags\t\t: fpu sse avx avx2 fma f16c\n", "authenticamd-avx2"),
-    ("processor\t: 0\nFeatures\t: fp asimd evtstrm\n", "asimd"),
-    ("", ""),
+@pytest.mark.parametrize("cpuinfo, label, bf16", [
+    ("vendor_id\t: GenuineIntel\nflags\t\t: fpu sse avx avx2 fma avx512f avx512bw amx_bf16 amx_tile\n",
+     "genuineintel-avx512", True),
+    ("vendor_id\t: GenuineIntel\nflags\t\t: fpu sse avx avx2 fma avx512f avx512bw\n", "genuineintel-avx512", False),
+    ("vendor_id\t: AuthenticAMD\nflags\t\t: fpu sse avx avx2 fma f16c\n", "authenticamd-avx2", False),
+    ("processor\t: 0\nFeatures\t: fp asimd evtstrm bf16\n", "asimd", True),
+    ("", "", False),
 ])
-def test_platform_label_names_vendor_and_widest_vector_isa(cpuinfo, label):
+def test_platform_label_names_vendor_and_widest_vector_isa(cpuinfo, label, bf16):
     import platform
 
-    from icrl_bench.registry.catalog import platform_label
-
     assert platform_label(cpuinfo) == "-".join(x for x in (platform.machine().lower(), label) if x)
+    assert bf16_instructions(cpuinfo) is bf16
 
 
 def _build_setting(root):
