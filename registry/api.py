@@ -92,7 +92,8 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
                     raise DatasetError(f"{recipe.id}: this build's data (sha256 {dataset.manifest['sha256'][:12]}) "
                                        f"matches none of the catalogue's pins ({_pins_text(pins)}; this machine: "
                                        f"{here}); nothing registered. Other library versions or another CPU give "
-                                       f"other data: install the tested ones (requirements/tested.txt), or set "
+                                       f"other data: install the tested ones (requirements/tested.txt), import the "
+                                       f"file built on a pinned platform (icrl-bench data import FILE), or set "
                                        f"{UNPINNED_ENV}=1 to keep builds marked unpinned")
                 dataset = Dataset(dataset.arrays, {**dataset.manifest, "unpinned": {"platform": here, "pins": pins}})
             store.commit(dataset, scratch, replace=force)

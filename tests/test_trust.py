@@ -474,3 +474,20 @@ def test_the_command_prints_its_version_and_offers_completion():
     p = cli("--version")
     assert p.returncode == 0 and p.stdout.strip() == f"icrl-bench {__version__}"
     assert "--install-completion" in cli("--help").stdout
+
+
+def test_a_new_platform_pins_smoke_ids_and_matching_data_but_a_results_id_keeps_one_dataset():
+    from icrl_bench.registry.pin import merge_pins
+
+    pinned = {"mujoco/t/expert-smoke-v1": {"intel": "a"}, "mujoco/t/expert-quick-v1": {"intel": "b"},
+              "gridworld/s/expert-v1": {"intel": "c"}}
+    new = {"mujoco/t/expert-smoke-v1": "x", "mujoco/t/expert-quick-v1": "y", "gridworld/s/expert-v1": "c",
+           "mujoco/t/sac-quick-v1": "z"}
+    digests, left_out = merge_pins(pinned, new, "amd")
+    assert digests == {"mujoco/t/expert-smoke-v1": {"intel": "a", "amd": "x"},  # test data: each platform's own
+                       "mujoco/t/expert-quick-v1": {"intel": "b"},  # results data: the first platform's bytes
+                       "gridworld/s/expert-v1": {"intel": "c", "amd": "c"},  # the same bytes here
+                       "mujoco/t/sac-quick-v1": {"amd": "z"}}  # nobody pinned it before
+    assert left_out == ["mujoco/t/expert-quick-v1"]
+    with pytest.raises(ValueError, match="does not reproduce its platform's data"):
+        merge_pins(digests, {"mujoco/t/expert-smoke-v1": "w"}, "amd")
