@@ -86,10 +86,11 @@ def lock_entries(recipes: list[Recipe] | None = None) -> dict[str, str]:
 #: The digests (manifest ``sha256``, over the arrays) a catalogue id's build may have, beside the
 #: recipe lock: the recipe pins what goes in, this what comes out. A build or an import under a pinned
 #: id with other content is refused, so nothing can pass off other data as a catalogue dataset. Ids of
-#: earlier versions stay pinned, as they stay in the recipe lock. A build's bytes depend on the CPU as
-#: well as on the library versions (torch, numpy and MKL pick their float kernels by vendor and vector
-#: width), so each pin names the platform (:func:`icrl_bench.machine.platform_label`) whose builds gave it, and data
+#: earlier versions stay pinned, as they stay in the recipe lock. A MuJoCo build's bytes depend on the
+#: CPU as well as on the library versions (measured: Intel AVX-512 and AMD AVX2 differ), so each pin
+#: names the platform (:func:`icrl_bench.machine.platform_label`) whose builds gave it, and data
 #: matching any of an id's pins is that id's data: a file built on one platform imports on another.
+#: Only smoke ids carry a pin per platform (registry/pin.py); an id used for results keeps one dataset.
 #: Pins come from builds on the tested library versions (``python -m icrl_bench.registry.pin STORE``
 #: adds this machine's); ids not pinned yet (paper preset builds nobody has run here) are checked by
 #: their recipe alone.

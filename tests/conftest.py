@@ -9,7 +9,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 #: Whether the catalogue holds pins made on this machine's platform. Where it does not, MuJoCo builds
 #: give bytes nobody pinned: the suite keeps them (marked unpinned, as a user would with the same
-#: variable; subprocesses inherit it) and the tests that check builds against this platform's pins skip.
+#: variable; subprocesses inherit it), and the comparison with recorded smoke tables skips.
 PINNED_PLATFORM = platform_label() in PLATFORMS
 if not PINNED_PLATFORM:
     os.environ["ICRL_BENCH_ACCEPT_UNPINNED"] = "1"

@@ -1,11 +1,11 @@
 """No change moves a result unnoticed: the smoke suites give the tables recorded in tests/data.
 
 ``tests/data/smoke_tables/<platform>.json`` is written by ``tests/smoke_tables.py``, one file per
-platform (registry.catalog.platform_label): the MuJoCo smoke data and the networks trained on it
-differ in their last bits from one CPU to another, so each platform's tables are its own. The first
-file (Intel) was written with the experiment layer as it stood before its redesign (git c6acc97), and
-the redesign reproduced it exactly; the AMD file was written on the code of its commit. A change that is meant to move a number (a fidelity fix, a new default) regenerates the file
-in the same commit and says why; so far: the neural batches and initial-state term as the authors
+platform (icrl_bench.machine.platform_label): the MuJoCo smoke data and the networks trained on it
+differ from one CPU to another, so each platform's tables are its own. The first file (Intel) was
+written with the experiment layer as it stood before its redesign (git c6acc97), and the redesign
+reproduced it exactly; the AMD file was written on the code of its commit. A change that is meant to
+move a number (a fidelity fix, a new default) regenerates the files in the same commit and says why; so far: the neural batches and initial-state term as the authors
 draw them (Table 1 and 3 rows of the neural methods on Hopper(Blocked)), Table 4's new columns, and
 its roll-out mask column (empty on the grid worlds; every number unchanged).
 """
