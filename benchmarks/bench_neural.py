@@ -53,6 +53,8 @@ def main() -> None:
     ap.add_argument("--methods", default="icsdice,bc,ls-iq,smodice,smodice-c,optidice-c")
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--members", type=int, default=5)
+    ap.add_argument("--precisions", default="fp32,bf16",
+                    help="fp32 alone on a CPU without bf16 instructions, where bf16 is emulated")
     args = ap.parse_args()
     torch.set_num_threads(1)
     data = synthetic()
@@ -72,7 +74,7 @@ def main() -> None:
         if name == "icsdice":
             variants.append(("authors' sizes (512)", {"value_hidden": (512, 512), "cost_hidden": (512, 512)}))
         for label, sizes in variants:
-            for prec in ("fp32", "bf16"):
+            for prec in args.precisions.split(","):
                 cfg = dataclasses.replace(base, steps=args.steps, precision=prec, **extra, **sizes)
                 one = steps_per_second(method, cfg, data, env, 1, args.steps)
                 many = steps_per_second(method, cfg, data, env, args.members, args.steps)
@@ -81,7 +83,9 @@ def main() -> None:
                 print(f"{name:<12} {label:<22} {prec:<5} 1 member {one:7.1f} steps/s | {args.members} batched "
                       f"{many:7.1f} steps/s = {many * args.members:7.1f} member-steps/s | x{many * args.members / one:4.2f} "
                       f"vs {args.members} sequential | full run ({base.steps:,} steps) {full_h:5.1f} h/seed", flush=True)
-    print("\n| method | sizes | precision | 1 member steps/s | 5 batched steps/s | batched vs 5 sequential | full run, h/seed |")
+    m = args.members
+    print(f"\n| method | sizes | precision | 1 member steps/s | {m} batched steps/s | batched vs {m} sequential | "
+          f"full run, h/seed |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.2f}x | {r[6]:.1f} |")

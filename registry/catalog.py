@@ -90,7 +90,8 @@ def lock_entries(recipes: list[Recipe] | None = None) -> dict[str, str]:
 #: CPU as well as on the library versions (measured: Intel AVX-512 and AMD AVX2 differ), so each pin
 #: names the platform (:func:`icrl_bench.machine.platform_label`) whose builds gave it, and data
 #: matching any of an id's pins is that id's data: a file built on one platform imports on another.
-#: Only smoke ids carry a pin per platform (registry/pin.py); an id used for results keeps one dataset.
+#: Only smoke ids may pin other bytes on another platform (registry/pin.py): an id used for results
+#: keeps one dataset.
 #: Pins come from builds on the tested library versions (``python -m icrl_bench.registry.pin STORE``
 #: adds this machine's); ids not pinned yet (paper preset builds nobody has run here) are checked by
 #: their recipe alone.
