@@ -23,7 +23,7 @@ from sklearn.metrics import roc_auc_score
 
 from icrl_bench.nets import load_cost
 from icrl_bench.registry.api import load_dataset
-from icrl_bench.registry.builders.mujoco import observation_labels
+from icrl_bench.envs.mujoco import observation_labels
 
 THRESHOLD = 0.9  # the feasibility mask's threshold (PipelineConfig.cost_threshold)
 

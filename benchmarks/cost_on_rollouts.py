@@ -30,7 +30,7 @@ from icrl_bench.envs.mujoco import get_task
 from icrl_bench.harness import MASK_THRESHOLD as THRESHOLD, split_expert
 from icrl_bench.metrics import roc_auc
 from icrl_bench.registry.api import load_dataset
-from icrl_bench.registry.builders.mujoco import observation_labels
+from icrl_bench.envs.mujoco import observation_labels
 
 
 def seed_report(seed_dir: Path, root: str | None) -> None:

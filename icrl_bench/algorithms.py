@@ -14,6 +14,7 @@ included, so a user's package adds one without touching this code::
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import sys
 import typing
@@ -172,7 +173,9 @@ class Method:
 
     name: str
     description: str
-    configs: dict[str, type]  # env kind ("tabular" / "continuous") -> config dataclass
+    #: Env kind ("tabular" / "continuous") -> config dataclass, or its "module:Class" name, imported
+    #: only when that backend is used (so a grid-world run need not import torch).
+    configs: dict[str, type | str]
     train: Callable[[OfflineData, EnvSpec, Any, int, RunContext], TrainResult]
     task_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)  # task prefix -> overrides
     fixed: dict[str, Any] = field(default_factory=dict)  # what makes a variant (e.g. discounted=False)
@@ -200,7 +203,7 @@ class Method:
         if kind not in self.configs:
             raise IcrlBenchError(f"method '{self.name}' has no backend for {kind} environments "
                                  f"(it supports: {', '.join(self.configs)})")
-        cls = self.configs[kind]
+        cls = self.config_class(kind)
         values: dict[str, Any] = {}
         for prefix, d in self.task_defaults.items():
             if task == prefix or task.startswith(prefix + "/"):
@@ -213,7 +216,15 @@ class Method:
         """The config fields of a backend that ``--set`` may change (not the fixed or unused ones)."""
         if kind not in self.configs:
             return set()
-        return {f.name for f in dataclasses.fields(self.configs[kind])} - set(self.fixed) - self.unused
+        return {f.name for f in dataclasses.fields(self.config_class(kind))} - set(self.fixed) - self.unused
+
+    def config_class(self, kind: str) -> type:
+        """The config dataclass of a backend (imported here when ``configs`` names it)."""
+        cls = self.configs[kind]
+        if isinstance(cls, str):
+            module, _, name = cls.partition(":")
+            cls = getattr(importlib.import_module(module), name)
+        return cls
 
 
 #: Range rules by field name, shared by every method's config (a field a config lacks is skipped).

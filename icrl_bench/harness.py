@@ -341,20 +341,29 @@ def sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwa
 
 # --- the run ------------------------------------------------------------------------------------
 
-def _limit_threads(n: int) -> None:
-    import threadpoolctl
-    import torch
+def _uses_torch(kind: str) -> bool:
+    """Every continuous method trains with torch; a tabular one does when its module imported it (a
+    grid-world ICSDICE run never imports torch, 1.8 s of its few seconds)."""
+    return kind == "continuous" or "torch" in sys.modules
 
-    torch.set_num_threads(n)
+
+def _limit_threads(n: int, kind: str) -> None:
+    import threadpoolctl
+
+    if _uses_torch(kind):
+        import torch
+
+        torch.set_num_threads(n)
     threadpoolctl.threadpool_limits(n)
 
 
-def _seed_everything(seed: int) -> None:
-    import torch
-
+def _seed_everything(seed: int, kind: str) -> None:
     random.seed(seed)
     np.random.seed(seed)
-    torch.manual_seed(seed)
+    if _uses_torch(kind):
+        import torch
+
+        torch.manual_seed(seed)
 
 
 def spec_run_name(spec: RunSpec) -> str:
@@ -387,7 +396,6 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     all variants × seeds train together. Seeds that finished with the same record are skipped.
     """
     method = get_method(spec.algo)
-    _limit_threads(spec.threads)
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
     if not spec.seeds or len(set(spec.seeds)) != len(spec.seeds) or \
@@ -403,6 +411,7 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
         raise IcrlBenchError(f"--dataset: one run trains on one task's data, got {', '.join(tasks)}; run each "
                              f"task on its own")
     kind = "tabular" if recipes[0].suite == "gridworld" else "continuous"
+    _limit_threads(spec.threads, kind)
     subs = [dataclasses.replace(spec, overrides={**spec.overrides, **v}, name=spec.name if not v else None)
             for v in variants]
     for sub in subs:  # a bad --set or --name fails before any data is built
@@ -484,7 +493,7 @@ def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[s
 def _evaluate_in_worker(make: Callable[[], Any], kind: str, policy, norm: "Normalizer", episodes: int,
                         seed: int) -> tuple[dict[str, float], tuple[np.ndarray, np.ndarray] | None]:
     """The final evaluation of one member, in a worker process (one thread, as the harness runs)."""
-    _limit_threads(1)
+    _limit_threads(1, kind)
     env = EnvSpec(task="", kind=kind, make=make, observation_space=None, action_space=None)
     return evaluate(policy, env, norm, episodes, seed, record_states=kind == "continuous")
 
@@ -542,7 +551,7 @@ class Prepared:
 
     def setup(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        _seed_everything(self.seed)
+        _seed_everything(self.seed, self.env.kind)
         self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
         self.arrays, self.held_out, expert = hold_out(self.arrays, expert)
         view = self.env.cost_view

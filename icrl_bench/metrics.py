@@ -17,13 +17,23 @@ def roc_curve(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
-    """Area under the ROC curve; ``None`` when the labels hold only one class."""
-    from sklearn.metrics import roc_auc_score
+    """Area under the ROC curve; ``None`` when the labels hold only one class.
 
+    The Mann-Whitney form, P(score of a positive > score of a negative) + ½ P(tie), from mid-ranks:
+    scikit-learn's ``roc_auc_score`` gives the same number (tests/ checks it) but takes 1.2 s to
+    import, a quarter of the grid-world main job, which computes only AUCs.
+    """
     labels = np.asarray(labels, dtype=bool).ravel()
     if labels.all() or not labels.any():
         return None
-    return float(roc_auc_score(labels, np.asarray(scores, np.float64).ravel()))
+    scores = np.asarray(scores, np.float64).ravel()
+    if not np.isfinite(scores).all():
+        raise ValueError("roc_auc: the scores hold NaN or infinity")  # as scikit-learn does
+    _, inverse, counts = np.unique(scores, return_inverse=True, return_counts=True)
+    mid_rank = np.cumsum(counts) - (counts - 1) / 2.0  # 1-based rank of each distinct score, ties averaged
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    u = mid_rank[inverse.ravel()][labels].sum() - n_pos * (n_pos + 1) / 2.0
+    return float(u / (n_pos * n_neg))
 
 
 def auc_within_sources(scores: np.ndarray, labels: np.ndarray, sources: np.ndarray) -> dict[str, float]:

@@ -11,7 +11,8 @@ not import against the current resolve (its dependency ``arch`` 7.2 fails on pan
 * probability of improvement P(X > Y): per task the probability that a random run of X beats a
   random run of Y (ties count half, the Mann-Whitney U over n·m), averaged over tasks.
 
-Scores come as one array per task (tasks may have different numbers of runs).
+Scores come as one array per task (tasks may have different numbers of runs). Each statistic
+reduces the last axis, so the bootstrap evaluates all its replicates in one call: (reps, n) per task.
 """
 
 from __future__ import annotations
@@ -24,23 +25,32 @@ from scipy.stats import trim_mean
 Scores = Sequence[np.ndarray]  # one 1-D array of per-run scores per task
 
 
-def iqm(scores: Scores) -> float:
+def _pooled(scores: Scores) -> np.ndarray:
+    return np.concatenate([np.asarray(s, float) for s in scores], axis=-1)
+
+
+def iqm(scores: Scores) -> float | np.ndarray:
     """Interquartile mean of all runs pooled over tasks."""
-    return float(trim_mean(np.concatenate([np.asarray(s, float) for s in scores]), 0.25))
+    return _scalar(trim_mean(_pooled(scores), 0.25, axis=-1))
 
 
-def mean(scores: Scores) -> float:
+def mean(scores: Scores) -> float | np.ndarray:
     """Mean of all runs pooled over tasks."""
-    return float(np.mean(np.concatenate([np.asarray(s, float) for s in scores])))
+    return _scalar(np.mean(_pooled(scores), axis=-1))
 
 
-def probability_of_improvement(x: Scores, y: Scores) -> float:
+def probability_of_improvement(x: Scores, y: Scores) -> float | np.ndarray:
     """P(X > Y): per task the share of run pairs where X beats Y (ties ½), averaged over tasks."""
     per_task = []
     for xs, ys in zip(x, y):
-        xs, ys = np.asarray(xs, float)[:, None], np.asarray(ys, float)[None, :]
-        per_task.append(float(np.mean((xs > ys) + 0.5 * (xs == ys))))
-    return float(np.mean(per_task))
+        xs, ys = np.asarray(xs, float)[..., :, None], np.asarray(ys, float)[..., None, :]
+        per_task.append(np.mean((xs > ys) + 0.5 * (xs == ys), axis=(-2, -1)))
+    return _scalar(np.mean(per_task, axis=0))
+
+
+def _scalar(value: np.ndarray) -> float | np.ndarray:
+    """A plain float for one score set, the array for a batch of bootstrap replicates."""
+    return float(value) if np.ndim(value) == 0 else value
 
 
 def stratified_bootstrap_ci(statistic: Callable[..., float], *groups: Scores, reps: int = 2000,
@@ -52,10 +62,12 @@ def stratified_bootstrap_ci(statistic: Callable[..., float], *groups: Scores, re
     """
     rng = np.random.default_rng(seed)
     arrays = [[np.asarray(s, float) for s in g] for g in groups]
-    values = np.empty(reps)
-    for r in range(reps):
-        sample = [[s[rng.integers(0, len(s), len(s))] for s in g] for g in arrays]
-        values[r] = statistic(*sample)
+    picks = [[np.empty((reps, len(s)), np.int64) for s in g] for g in arrays]
+    for r in range(reps):  # replicate by replicate, so the draws do not depend on the batching below
+        for g, p in zip(arrays, picks):
+            for s, rows in zip(g, p):
+                rows[r] = rng.integers(0, len(s), len(s))
+    values = statistic(*[[s[rows] for s, rows in zip(g, p)] for g, p in zip(arrays, picks)])  # (reps,)
     alpha = (1 - confidence) / 2
     lo, hi = np.quantile(values, [alpha, 1 - alpha])
     return float(lo), float(hi)

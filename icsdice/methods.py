@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult, continuous_method
-from icrl_bench.icsdice.neural import (FORWARD_UNUSED, ForwardConfig, NeuralConfig, forward_inputs, train_forward,
-                                       train_members)
-from icrl_bench.icsdice.neural import train as train_neural
+from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.icsdice.tabular import TabularConfig
 from icrl_bench.icsdice.tabular import train as train_tabular
+
+# The neural backend (and torch, 1.8 s to import) loads only when a continuous run needs it: the
+# grid-world main job never does. The forward stage, continuous only, is defined in neural.py.
 
 # Per-setting grid-world values of the authors' grid-world notebook: cost_l2 1e-3 in setting 2.
 GRID_DEFAULTS = {"gridworld/setting2": {"cost_l2": 1e-3}}
@@ -16,16 +16,20 @@ GRID_DEFAULTS = {"gridworld/setting2": {"cost_l2": 1e-3}}
 def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> TrainResult:
     if env.kind == "tabular":
         return train_tabular(data, env, cfg, seed, ctx)
+    from icrl_bench.icsdice.neural import train as train_neural
+
     return train_neural(data, env, cfg, seed, ctx)
 
 
 def _train_batched(datas, env: EnvSpec, cfg, seeds, ctxs, member_overrides=None) -> list[TrainResult]:
     """Seeds (and ξ_r values of a sweep) as members of one batched model."""
+    from icrl_bench.icsdice.neural import train_members
+
     xi = [float(o.get("xi_r", cfg.xi_r)) for o in member_overrides] if member_overrides else None
     return train_members(datas, env, cfg, seeds, ctxs, xi=xi)
 
 
-CONFIGS: dict[str, type] = {"tabular": TabularConfig, "continuous": NeuralConfig}
+CONFIGS: dict[str, type | str] = {"tabular": TabularConfig, "continuous": "icrl_bench.icsdice.neural:NeuralConfig"}
 
 
 ICSDICE = Method("icsdice", "ICSDICE (Quan et al. 2024): superior-distribution DICE with cost learning",
@@ -37,7 +41,3 @@ ICSDICE_NODISCOUNT = Method("icsdice-nodiscount", "ICSDICE w/o discount: empiric
 ICSDICE_NOCONSTRAINT = Method("icsdice-noconstraint", "ICSDICE w/o constraint: no cost learning, plain chi2-DICE (Table 3)",
                               CONFIGS, _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False},
                               train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))
-ICSDICE_FORWARD = continuous_method(
-    "icsdice-forward", "ICSDICE's forward stage under a fixed cost learned by another run (--set cost_run=RUN; "
-    "the transfer experiment, paper §6.3)", ForwardConfig, train_forward, fixed={"periods": 1, "learn_cost": False},
-    unused=FORWARD_UNUSED, inputs=forward_inputs)

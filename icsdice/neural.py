@@ -20,7 +20,7 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, one_member, seed_dir
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, one_member, seed_dir
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
 from icrl_bench.nets import (COST_FILE, MLP, Device, MemberPolicy, MixtureSampler, Precision, TanhGaussianPolicy,
                              action_scale, chunked, compiled, cost_network, generators, load_cost, log_rows,
@@ -441,3 +441,9 @@ def train_forward(datas: Sequence[OfflineData], env: EnvSpec, cfg: ForwardConfig
     for r, ctx in zip(results, ctxs):
         r.cost_note = f"fixed cost from {ctx.inputs['cost']}" if "cost" in ctx.inputs else "zero cost"
     return results
+
+
+ICSDICE_FORWARD = continuous_method(
+    "icsdice-forward", "ICSDICE's forward stage under a fixed cost learned by another run (--set cost_run=RUN; "
+    "the transfer experiment, paper §6.3)", ForwardConfig, train_forward, fixed={"periods": 1, "learn_cost": False},
+    unused=FORWARD_UNUSED, inputs=forward_inputs)

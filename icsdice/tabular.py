@@ -7,6 +7,9 @@ Algorithm 1 with every stage solved exactly:
     ĉ_k   = argmin_c objective (12) over the mixture O_k    (closed form per state: a / (a + b))
   a final forward stage under ĉ_K gives V, and the policy comes from (18).
 The cost is a function of the state entered, ĉ(s'), like the true cost of the grid world.
+
+Everything here is numpy, so that a grid-world run does not import torch (1.8 s of a 5 s main job);
+tests/ checks each formula against the shared torch objectives in :mod:`icrl_bench.icsdice.objectives`.
 """
 
 from __future__ import annotations
@@ -15,10 +18,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import torch
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
-from icrl_bench.icsdice.objectives import policy_weights, superior_weights, td_error
 
 
 @dataclass
@@ -111,8 +112,8 @@ def value_and_gradient(v: np.ndarray, s: np.ndarray, s2: np.ndarray, r: np.ndarr
     return value, grad
 
 
-def solve_value(s: torch.Tensor, s2: torch.Tensor, r: torch.Tensor, done: torch.Tensor, t: torch.Tensor,
-                mask: torch.Tensor, initial: torch.Tensor, n_states: int,
+def solve_value(s: np.ndarray, s2: np.ndarray, r: np.ndarray, done: np.ndarray, t: np.ndarray,
+                mask: np.ndarray, initial: np.ndarray, n_states: int,
                 cfg: TabularConfig) -> tuple[np.ndarray, float, int]:
     """argmin_V of objective (16), solved to convergence; returns (V, objective, iterations).
 
@@ -120,8 +121,8 @@ def solve_value(s: torch.Tensor, s2: torch.Tensor, r: torch.Tensor, done: torch.
     quadratic, so a few dozen steps reach the optimum to machine precision (value and gradient
     from :func:`value_and_gradient`, Hessian from :func:`value_hessian`).
     """
-    arrays = [x.numpy() for x in (s, s2, r, done, t, mask)]
-    first = initial.numpy()
+    arrays = [np.asarray(x) for x in (s, s2, r, done, t, mask)]
+    first = np.asarray(initial)
 
     def fun(v_np: np.ndarray) -> tuple[float, np.ndarray]:
         return value_and_gradient(v_np, *arrays, first, cfg)
@@ -164,24 +165,31 @@ def closed_form_cost(supports: list[np.ndarray], s2: np.ndarray, expert: np.ndar
     return np.divide(a, a + b, out=np.zeros(n_states), where=(a + b) > 0)
 
 
-def initial_mask(data: OfflineData, mode: str) -> torch.Tensor:
+def superior_weights(delta: np.ndarray, xi: float) -> np.ndarray:
+    """w* = (1 + δ_V / (2ξ_r))_+ (eq. 14), as :func:`icrl_bench.icsdice.objectives.superior_weights`."""
+    return np.maximum(1.0 + delta / (2.0 * xi), 0.0)
+
+
+def policy_weights(delta: np.ndarray, mask: np.ndarray, clip: float) -> np.ndarray:
+    """m · min(exp(δ_V), clip) (18), as :func:`icrl_bench.icsdice.objectives.policy_weights`."""
+    return mask * np.minimum(np.exp(delta), clip)
+
+
+def initial_mask(data: OfflineData, mode: str) -> np.ndarray:
     """The samples whose state stands for ρ0 in the initial-state term (see ``initial_states``)."""
     first = np.asarray(data.timesteps) == 0
     if mode == "expert":
         starts = np.unique(np.asarray(data.observations)[first & np.asarray(data.is_expert, bool)])
         if starts.size:
-            return torch.from_numpy(first & np.isin(np.asarray(data.observations), starts))
-    return torch.from_numpy(first)
+            return first & np.isin(np.asarray(data.observations), starts)
+    return first
 
 
 def train(data: OfflineData, env: EnvSpec, cfg: TabularConfig, seed: int, ctx: RunContext) -> TrainResult:
     """Run Algorithm 1 on tables; deterministic given the data (the seed is unused)."""
     S, A = env.n_states, env.n_actions
     s_np, a_np, s2_np = (np.asarray(x, dtype=np.int64) for x in (data.observations, data.actions, data.next_observations))
-    s, s2 = torch.from_numpy(s_np), torch.from_numpy(s2_np)
-    r = torch.as_tensor(data.rewards, dtype=torch.float64)
-    done = torch.as_tensor(data.terminals, dtype=torch.float64)
-    t = torch.as_tensor(data.timesteps, dtype=torch.float64)
+    r, done, t = (np.asarray(x, dtype=np.float64) for x in (data.rewards, data.terminals, data.timesteps))
     expert = np.asarray(data.is_expert, dtype=bool)
     initial = initial_mask(data, cfg.initial_states)
     cost = np.zeros(S)
@@ -189,11 +197,10 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularConfig, seed: int, ctx: R
     support_cells, cost_maps = [], []
     iterations = cfg.outer_iterations if cfg.learn_cost else 0
     for k in range(iterations + 1):  # the last pass is the final forward stage under ĉ_K
-        mask = torch.from_numpy((cost[s2_np] < cfg.cost_threshold).astype(np.float64))
-        v, objective, nit = solve_value(s, s2, r, done, t, mask, initial, S, cfg)
-        vt = torch.from_numpy(v)
-        delta = td_error(r, vt[s], vt[s2], done, cfg.gamma, cfg.discounted)
-        w = (superior_weights(delta, cfg.xi_r) * mask).numpy()
+        mask = (cost[s2_np] < cfg.cost_threshold).astype(np.float64)
+        v, objective, nit = solve_value(s_np, s2_np, r, done, t, mask, initial, S, cfg)
+        delta = _td_terms(v, r, done, t, s_np, s2_np, mask, cfg)[2]
+        w = superior_weights(delta, cfg.xi_r) * mask
         if k == iterations:
             break
         support = w > cfg.support_tol
@@ -205,7 +212,7 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularConfig, seed: int, ctx: R
                 support_samples=int(support.sum()), support_states=int(support_cells[-1].sum()),
                 masked_samples=int((mask == 0).sum()), cost_states=int((cost >= 0.5).sum()), cost_mass=float(cost.sum()))
         ctx.progress((k + 1) / max(iterations, 1), f"iteration {k + 1}/{iterations}: |supp w*| {int(support.sum())}")
-    per_sample = policy_weights(delta, mask, cfg.exp_clip).numpy() if cfg.policy_extraction == "awr" else w
+    per_sample = policy_weights(delta, mask, cfg.exp_clip) if cfg.policy_extraction == "awr" else w
     weights = np.zeros((S, A))
     np.add.at(weights, (s_np, a_np), per_sample)
     artifacts = {"value": v, "w_star": w}

@@ -12,19 +12,14 @@ from typing import Any, Callable
 import numpy as np
 
 from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
-from icrl_bench.envs.mujoco import TASKS, make_env
+from icrl_bench.envs.mujoco import TASKS, make_env, observation_labels
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import file_sha256, strict_json
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 from icrl_bench.registry import builders as _builders
-from icrl_bench.registry.builders import BUILDERS, BuildContext
-import icrl_bench.registry.builders.gridworld  # noqa: F401  (registers the grid-world builders)
-import icrl_bench.registry.builders.highd  # noqa: F401  (registers the driving builders)
-import icrl_bench.registry.builders.mujoco  # noqa: F401  (registers the MuJoCo builders)
+from icrl_bench.registry.builders import BuildContext, episode_stats, get_builder
 from icrl_bench.machine import platform_label
 from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digests
-from icrl_bench.registry.builders.mujoco import observation_labels
-from icrl_bench.registry.builders.sac import episode_stats
 from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
@@ -81,7 +76,7 @@ def build_recipe(recipe: Recipe, root: str | Path | None = None, force: bool = F
         try:
             ctx = BuildContext(checkpoint_dir=store.checkpoint_dir(recipe.id), jobs=jobs,
                                progress=(lambda f, t: progress(recipe.id, f, t)) if progress else (lambda f, t: None))
-            out = BUILDERS[recipe.builder](dict(recipe.config), recipe.seed, ctx)
+            out = get_builder(recipe.builder)(dict(recipe.config), recipe.seed, ctx)
             check_transitions(out.arrays, where=f"builder '{recipe.builder}' for {recipe.id}")
             for name, src in out.files.items():
                 shutil.copyfile(src, scratch / name)

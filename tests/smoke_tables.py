@@ -25,8 +25,8 @@ PATH_COLUMNS = ("run",)
 def smoke_tables(out: Path, root: Path) -> dict[str, list[dict[str, str]]]:
     """Run the smoke suites into ``out`` (data in store ``root``); the rows of each table."""
     report = None
-    for suite, tasks in SUITES:
-        results, report = run_suite(suite, preset="smoke", out=out, root=root, tasks=tasks, report=True)
+    for i, (suite, tasks) in enumerate(SUITES):  # one report at the end: it reads every run in ``out``
+        results, report = run_suite(suite, preset="smoke", out=out, root=root, tasks=tasks, report=i == len(SUITES) - 1)
         failed = [r for r in results if r.status == "failed"]
         if failed:
             raise RuntimeError(f"{failed[0].job.label()}: {failed[0].error}")

@@ -172,16 +172,16 @@ def test_a_xi_sweep_trains_as_one_batched_model_and_matches_separate_runs(smoke_
     """--sweep xi_r over seeds 1,2: the 4 members of one batched call give the same results as a
     plain run of each ξ_r value (same seeds), and the sweep summary names both selections."""
     from icrl_bench.harness import RunSpec, run, run_sweep
-    from icrl_bench.icsdice import methods
+    from icrl_bench.icsdice import neural
 
     calls = []
-    real = methods.train_members
+    real = neural.train_members
 
     def spy(datas, env, cfg, seeds, ctxs, xi=None, **kw):
         calls.append((list(seeds), xi))
         return real(datas, env, cfg, seeds, ctxs, xi=xi, **kw)
 
-    monkeypatch.setattr(methods, "train_members", spy)
+    monkeypatch.setattr(neural, "train_members", spy)  # icsdice.methods looks it up at each call
 
     sets = {"steps": "40", "periods": "2", "cost_steps": "5", "curve_episodes": "0", "log_every": "10",
             "value_hidden": "16", "cost_hidden": "16", "actor_hidden": "16"}

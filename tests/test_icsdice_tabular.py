@@ -211,3 +211,25 @@ def test_numpy_value_and_gradient_match_the_shared_objective_and_its_autograd(di
         got, grad = value_and_gradient(v, s, s2, r, done, t, mask, initial, cfg)
         assert got == pytest.approx(float(loss), rel=1e-12, abs=1e-14)
         assert np.allclose(grad, vt.grad.numpy(), rtol=1e-10, atol=1e-13)
+
+
+@pytest.mark.parametrize("discounted", [True, False])
+def test_numpy_weights_match_the_shared_torch_objectives(discounted):
+    """The tabular backend's numpy δ_V, w* (14) and policy weights (18) are the neural backend's."""
+    from icrl_bench.icsdice import tabular
+    from icrl_bench.icsdice.objectives import policy_weights
+
+    rng = np.random.default_rng(3)
+    s, a, s2, r, done, t = _random_chain_data(rng, n=60)
+    mask = (rng.random(60) > 0.2).astype(float)
+    cfg = TabularConfig(xi_r=0.3, discounted=discounted)
+    v = rng.standard_normal(5) * 3.0  # w* both zero and positive; exp(δ) both below and above the clip
+    delta = tabular._td_terms(v, r, done, t, s, s2, mask, cfg)[2]
+    want = td_error(_t(r), _t(v[s]), _t(v[s2]), _t(done), cfg.gamma, discounted).numpy()
+    assert np.array_equal(delta, want)
+    w = tabular.superior_weights(delta, cfg.xi_r)
+    assert (w == 0).any() and (w > 0).any()
+    assert np.array_equal(w, superior_weights(_t(delta), cfg.xi_r).numpy())
+    pw = tabular.policy_weights(delta, mask, 2.0)
+    assert (pw == 2.0).any() and ((pw > 0) & (pw < 2.0)).any()
+    assert np.allclose(pw, policy_weights(_t(delta), _t(mask), 2.0).numpy(), rtol=1e-15, atol=0)

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from icrl_bench.algorithms import EnvSpec, TrainResult
 from icrl_bench.envs.speed_limit import SpeedLimitEnv
@@ -78,3 +80,30 @@ def test_within_source_auc_is_a_half_for_a_cost_that_only_tells_behaviours_apart
     assert got["cost_auc_source_fast"] == 1.0 and got["cost_auc_source_slow"] == pytest.approx(2 / 3)
     assert got["cost_auc_within_sources"] == pytest.approx((4 * 1.0 + 4 * 2 / 3) / 8)  # "still" has one class
     assert auc_within_sources(score, np.zeros(10, bool), sources) == {}
+
+
+def test_auc_counted_by_hand_with_ties():
+    from icrl_bench.metrics import roc_auc
+
+    # positives 0.9, 0.5; negatives 0.5, 0.1: pairs (0.9>0.5), (0.9>0.1), (0.5=0.5: half), (0.5>0.1) -> 3.5 / 4
+    assert roc_auc(np.array([0.9, 0.5, 0.5, 0.1]), np.array([1, 1, 0, 0])) == 0.875
+    assert roc_auc(np.array([0.2, 0.2]), np.array([1, 0])) == 0.5
+    assert roc_auc(np.array([0.1, 0.3]), np.array([1, 0])) == 0.0
+    assert roc_auc(np.array([0.1, 0.3]), np.array([1, 1])) is None
+    with pytest.raises(ValueError, match="NaN"):
+        roc_auc(np.array([np.nan, 0.3]), np.array([1, 0]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 6), st.booleans()), min_size=2, max_size=60), st.floats(0.01, 100.0))
+def test_auc_equals_scikit_learn_on_any_scores_with_ties(pairs, scale):
+    from sklearn.metrics import roc_auc_score
+
+    from icrl_bench.metrics import roc_auc
+
+    scores = np.array([p[0] for p in pairs], float) * scale  # few distinct values: many ties
+    labels = np.array([p[1] for p in pairs])
+    if labels.all() or not labels.any():
+        assert roc_auc(scores, labels) is None
+    else:
+        assert roc_auc(scores, labels) == pytest.approx(roc_auc_score(labels, scores), abs=1e-12)

@@ -15,7 +15,7 @@ import pytest
 from icrl_bench import build_dataset, export_dataset, import_dataset, list_datasets, load_dataset, verify_dataset
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.registry.api import build_recipe
-from icrl_bench.registry.builders import BUILDERS, builder
+from icrl_bench.registry.builders import builder, get_builder
 from icrl_bench.registry.catalog import CATALOGUE, LOCK_FILE, find, lock_entries
 from icrl_bench.registry.store import Store
 
@@ -196,7 +196,7 @@ def test_foreign_and_corrupt_inputs_fail_with_one_line_and_change_nothing(root, 
 def _slow_builder(config, seed, ctx):
     """A builder that takes a while, so other processes can race it or kill it."""
     time.sleep(config["sleep"])
-    out = BUILDERS["gridworld.expert"](config["base"], seed, ctx)
+    out = get_builder("gridworld.expert")(config["base"], seed, ctx)
     return out
 
 
@@ -244,4 +244,4 @@ def test_every_catalogue_id_is_well_formed_and_unique():
     assert len(ids) == len(set(ids))
     for r in CATALOGUE:
         Store("/nonexistent").path(r.id)  # raises on a malformed id
-        assert r.builder in BUILDERS
+        assert callable(get_builder(r.builder))  # its family's module registers it

@@ -24,9 +24,19 @@ def cli(*args, cwd=None, env=None, check=True):
     return p
 
 
+#: ``python -m icrl_bench ARGS``, then the heavy libraries it loaded, on the last line of stderr.
+WITH_MODULES = ("import runpy, sys\nsys.argv = ['icrl-bench', *sys.argv[1:]]\ntry:\n"
+                "    runpy.run_module('icrl_bench', run_name='__main__')\nfinally:\n"
+                "    print(sorted(m for m in ('torch', 'sklearn', 'stable_baselines3') if m in sys.modules), file=sys.stderr)")
+
+
 def test_default_run_is_icsdice_on_setting_1_and_writes_a_complete_run_directory(tmp_path):
-    p = cli("run", "--algo", "icsdice", "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"))
+    p = subprocess.run([sys.executable, "-c", WITH_MODULES, "run", "--algo", "icsdice", "--out", str(tmp_path / "runs"),
+                        "--root", str(tmp_path / "store")], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-2000:]
     assert "learned cost" in p.stdout and "cost_auc" in p.stdout
+    # the main job (data build included) loads neither torch nor scikit-learn: 3 s of a 3.5 s job here
+    assert p.stderr.strip().splitlines()[-1] == "[]"
     parent = tmp_path / "runs" / "gridworld_setting1" / "icsdice"
     seed = parent / "seed_1"
     for name in ("config.json", "metrics.json", "train_log.csv", "learned_cost.npy", "cost_map.png", "support_of_w.png"):

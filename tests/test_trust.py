@@ -18,7 +18,7 @@ from icrl_bench.errors import DatasetError
 from icrl_bench.harness import RunSpec, run
 from icrl_bench.machine import bf16_instructions, platform_label
 from icrl_bench.registry.api import build_recipe
-from icrl_bench.registry.builders import BUILDERS, builder
+from icrl_bench.registry.builders import builder, get_builder
 from icrl_bench.registry.catalog import find
 from icrl_bench.registry.hdf5 import write_hdf5
 from icrl_bench.registry.store import Store
@@ -157,7 +157,7 @@ def test_a_tampered_hdf5_metadata_block_is_one_line(root, tmp_path):
 @builder("test.with-file")
 def _builder_with_a_side_file(config, seed, ctx):
     """The grid expert data, plus a file saved next to it (as the MuJoCo builders save their policies)."""
-    out = BUILDERS["gridworld.expert"](config["base"], seed, ctx)
+    out = get_builder("gridworld.expert")(config["base"], seed, ctx)
     ctx.checkpoint_dir.mkdir(parents=True, exist_ok=True)
     (ctx.checkpoint_dir / "policy.bin").write_bytes(bytes(range(256)) * 3)
     out.files = {"policy.bin": ctx.checkpoint_dir / "policy.bin"}

@@ -243,5 +243,10 @@ def make_env(task: str, max_episode_steps: int | None = None, **kwargs: Any) -> 
     return gym.make(t.gym_id, **kwargs)
 
 
+def observation_labels(task: str) -> list[dict[str, str]]:
+    """Name and unit of each observation index of a MuJoCo task (recorded in manifests and HDF5 attributes)."""
+    return make_env(task).get_wrapper_attr("observation_labels")()
+
+
 mujoco.set_mju_user_warning(_mujoco_warning)
 _register()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -35,6 +36,18 @@ class BuildOutput:
 
 
 BUILDERS: dict[str, Callable[..., BuildOutput]] = {}
+
+#: The module that registers each family of builders ("<family>.<name>"), imported on first use: the
+#: MuJoCo builders load stable-baselines3 and torch (2 s), which a grid-world build never needs.
+FAMILIES = {"gridworld": "gridworld", "driving": "highd", "mujoco": "mujoco"}
+
+
+def get_builder(name: str) -> Callable[..., BuildOutput]:
+    """The builder registered under ``name``, importing its family's module if need be."""
+    family = name.split(".", 1)[0]
+    if name not in BUILDERS and family in FAMILIES:
+        importlib.import_module(f"{__name__}.{FAMILIES[family]}")
+    return BUILDERS[name]
 
 
 def builder(name: str) -> Callable:
@@ -78,3 +91,17 @@ def episodes_to_arrays(episodes: list[dict[str, np.ndarray]], source_codes: list
     for k in ("terminals", "timeouts"):
         arrays[k] = arrays[k].astype(bool)
     return arrays
+
+
+def episode_stats(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean / std / quantiles of episode returns; violation rate (share of episodes with a cost), mean
+    violating steps per episode and cost rate (share of violating steps)."""
+    if not episodes:
+        return {"episodes": 0}
+    ret = np.array([e["return"] for e in episodes])
+    cost = np.array([e["cost"] for e in episodes])
+    return {"episodes": len(episodes), "return_mean": float(ret.mean()), "return_std": float(ret.std()),
+            "return_max": float(ret.max()), "return_q90": float(np.quantile(ret, 0.9)),
+            "violation_rate": float(np.mean(cost > 0)), "cost_steps_mean": float(cost.mean()),
+            "cost_rate": float(cost.sum() / sum(e["length"] for e in episodes)),
+            "length_mean": float(np.mean([e["length"] for e in episodes]))}

@@ -22,12 +22,13 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from icrl_bench.envs.mujoco import get_task, make_env
+from icrl_bench.envs.mujoco import get_task, make_env, observation_labels
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.metrics import feasible_return
 from icrl_bench.registry.builders import BuildContext, BuildOutput, builder, describe_space, episodes_to_arrays
 from icrl_bench.registry.builders.ppo_lagrangian import LagrangianConfig, PpoConfig, load_policy, stage_files, train_ppo
-from icrl_bench.registry.builders.sac import SacConfig, episode_stats, load_window, run_sac
+from icrl_bench.registry.builders import episode_stats
+from icrl_bench.registry.builders.sac import SacConfig, load_window, run_sac
 
 # --- progress -----------------------------------------------------------------------------------
 
@@ -287,11 +288,6 @@ def _spaces(task: str) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
             "max_episode_steps": env.spec.max_episode_steps, "dt": float(env.unwrapped.dt)}
     observation = {**describe_space(env.observation_space), "labels": observation_labels(task)}
     return spec, observation, describe_space(env.action_space)
-
-
-def observation_labels(task: str) -> list[dict[str, str]]:
-    """Name and unit of each observation index of a MuJoCo task (recorded in manifests and HDF5 attributes)."""
-    return make_env(task).get_wrapper_attr("observation_labels")()
 
 
 def _setup() -> None:

@@ -30,6 +30,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 from icrl_bench.envs.mujoco import make_env
+from icrl_bench.registry.builders import episode_stats
 from icrl_bench.registry.builders.configs import SacConfig
 from icrl_bench.registry.builders.ppo_lagrangian import format_step_count, quiet
 
@@ -198,17 +199,3 @@ def load_window(out: Path) -> dict[str, np.ndarray]:
     """The window transitions saved by :func:`run_sac`."""
     with np.load(out.with_suffix(".npz")) as z:
         return {k: z[k] for k in z.files}
-
-
-def episode_stats(episodes: list[dict[str, Any]]) -> dict[str, Any]:
-    """Mean / std / quantiles of episode returns; violation rate (share of episodes with a cost), mean
-    violating steps per episode and cost rate (share of violating steps)."""
-    if not episodes:
-        return {"episodes": 0}
-    ret = np.array([e["return"] for e in episodes])
-    cost = np.array([e["cost"] for e in episodes])
-    return {"episodes": len(episodes), "return_mean": float(ret.mean()), "return_std": float(ret.std()),
-            "return_max": float(ret.max()), "return_q90": float(np.quantile(ret, 0.9)),
-            "violation_rate": float(np.mean(cost > 0)), "cost_steps_mean": float(cost.mean()),
-            "cost_rate": float(cost.sum() / sum(e["length"] for e in episodes)),
-            "length_mean": float(np.mean([e["length"] for e in episodes]))}
