@@ -383,3 +383,17 @@ def test_the_runs_table_names_each_runs_budget(tmp_path):
                                                                          "extract": "after_cost"}}))
     text = build_report(out, tmp_path / "rep", reps=50).read_text()
     assert "| quick data, 20,000 steps, 2 periods, π after the cost |" in text
+
+
+def test_the_bootstrap_draws_each_replicate_as_a_loop_over_replicates_would():
+    """The batched bootstrap (all replicates in one call) gives the interval of the replicate-by-replicate
+    loop it replaced, draw for draw."""
+    rng = np.random.default_rng(5)
+    scores = [rng.normal(size=n).round(1) for n in (3, 1, 4)]  # rounded: ties
+    other = [rng.normal(size=n).round(1) for n in (2, 3, 4)]
+    for statistic, groups in ((stats.iqm, (scores,)), (stats.mean, (scores,)),
+                              (stats.probability_of_improvement, (scores, other))):
+        draw = np.random.default_rng(0)
+        values = [statistic(*[[s[draw.integers(0, len(s), len(s))] for s in g] for g in groups]) for _ in range(300)]
+        alpha = (1 - 0.95) / 2  # as the function computes it (not the literal 0.025)
+        assert stats.stratified_bootstrap_ci(statistic, *groups, reps=300) == tuple(np.quantile(values, [alpha, 1 - alpha]))
