@@ -35,9 +35,22 @@ def root(tmp_path, monkeypatch):
     return r
 
 
+#: The order in which xdist hands out whole test files (seconds of test time each, measured on the AMD
+#: EPYC machine with 2 workers, 2026-12-19: 975 s in all). It gives a worker its next file before the
+#: current one ends: the first file goes to worker 1, the second to worker 2, the third waits behind
+#: the first on worker 1, so it is a short one; then the long files, the short unlisted ones filling the
+#: tail. With the old order (alphabetical after the known-answer file, the 131 s test_suites near the
+#: end) the suite took 11 min 0 s; see README for this one. A stale list costs time, never a result.
+FILE_ORDER = ("test_known_answer.py",  # 300 s, marked long
+              "test_suites.py",  # 131 s
+              "test_registry.py",  # 4 s: waits behind the known-answer file
+              "test_baselines.py", "test_smoke_tables.py", "test_driving.py", "test_mujoco_data.py",  # 82, 78, 77, 64
+              "test_run_gridworld.py", "test_trust.py", "test_known_answer_old_schedule.py",  # 59, 58, 48
+              "test_cli_data.py")  # 41
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Test files marked ``long`` first (a stable sort): xdist hands out whole files in collection
-    order, the first few to the first worker, so the longest file (the known-answer test, about a
-    third of the suite's time in one process) starts at once and the workers finish together. Mark one
-    file at most: two long files at the front would go to the same worker."""
-    items.sort(key=lambda item: item.get_closest_marker("long") is None)
+    """Test files marked ``long`` first, then FILE_ORDER's, then the rest as collected (a stable sort).
+    The first file goes to the first worker alone: mark one file at most."""
+    rank = {name: i for i, name in enumerate(FILE_ORDER)}
+    items.sort(key=lambda item: (item.get_closest_marker("long") is None, rank.get(item.path.name, len(FILE_ORDER))))

@@ -175,15 +175,21 @@ def test_value_loss_batch_form_equals_the_written_sum():
     assert got == pytest.approx(want, rel=1e-12)
 
 
+def _masked_chain(seed: int, n: int):
+    """The generator (for further draws) and a random chain's (s, s', r, done, t) with a mask that
+    drops about a fifth of the samples."""
+    rng = np.random.default_rng(seed)
+    s, _, s2, r, done, t = _random_chain_data(rng, n=n)
+    return rng, (s, s2, r, done, t, (rng.random(n) > 0.2).astype(float))
+
+
 @pytest.mark.parametrize("discounted", [True, False])
 def test_explicit_hessian_matches_autograd_of_the_shared_objective(discounted):
     from torch.func import hessian
 
     from icrl_bench.icsdice.tabular import value_hessian
 
-    rng = np.random.default_rng(1)
-    s, a, s2, r, done, t = _random_chain_data(rng, n=40)
-    mask = (rng.random(40) > 0.2).astype(float)
+    rng, (s, s2, r, done, t, mask) = _masked_chain(seed=1, n=40)
     cfg = TabularConfig(xi_r=0.7, discounted=discounted)
     v = rng.standard_normal(5) * 2
     S = torch.from_numpy
@@ -219,9 +225,7 @@ def test_numpy_weights_match_the_shared_torch_objectives(discounted):
     from icrl_bench.icsdice import tabular
     from icrl_bench.icsdice.objectives import policy_weights
 
-    rng = np.random.default_rng(3)
-    s, a, s2, r, done, t = _random_chain_data(rng, n=60)
-    mask = (rng.random(60) > 0.2).astype(float)
+    rng, (s, s2, r, done, t, mask) = _masked_chain(seed=3, n=60)
     cfg = TabularConfig(xi_r=0.3, discounted=discounted)
     v = rng.standard_normal(5) * 3.0  # w* both zero and positive; exp(δ) both below and above the clip
     delta = tabular._td_terms(v, r, done, t, s, s2, mask, cfg)[2]

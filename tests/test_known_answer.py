@@ -53,12 +53,3 @@ def test_icsdice_recovers_the_speed_limit_at_the_quick_schedule():
     # the first superior distribution is mostly the fast, unsafe behaviour (≥ 0.9 on Intel, 0.898 on AMD;
     # the old schedule's dense one is half safe, < 0.7, below)
     assert metrics["support_unsafe_1"] >= 0.8
-
-
-def test_the_old_quick_schedule_learns_expert_versus_rest_and_says_so():
-    """5 periods of 600 steps: the first support covers the data, the cost masks the safe slow states too."""
-    metrics, _ = recover({"steps": "3000", "periods": "5", "cost_steps": "200", "curve_episodes": "0"})
-    assert metrics["warnings"] and "covers" in metrics["warnings"][0]
-    assert metrics["cost_auc_non_expert"] < 0.7 and metrics["cost_safe_masked"] > 0.5
-    # the dense first support is what put the slow states into O_k: it held them, half of it safe
-    assert metrics["cost_safe_masked_period_1"] >= 0.9 and metrics["support_unsafe_1"] < 0.7
