@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from icrl_bench.cli.common import (DataPreset, DeviceName, DeviceOpt, EvalWorkersOpt, Executor, JsonOpt, RootOpt,
+from icrl_bench.cli.common import (DataPreset, DeviceName, DeviceOpt, EvalEpisodesOpt, EvalWorkersOpt, Executor, JsonOpt, RootOpt,
                                    SelectRule, SuiteName, SuitePresetName, console, err, progress, value)
 from icrl_bench.cli.data import build_data, data_app
 from icrl_bench.errors import IcrlBenchError
@@ -74,6 +74,7 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             sweep: Optional[str] = typer.Option(None, "--sweep", help="One run per value, e.g. xi_r=1e-2,1e-3,1e-4,1e-5."),
             select: SelectRule = typer.Option("paper", "--select", help="Rule that picks a sweep's run."),
             device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
+            eval_episodes: int = EvalEpisodesOpt,
             root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
     """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
     from icrl_bench.harness import RunSpec, run, run_sweep
@@ -83,7 +84,7 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
     spec = RunSpec(algo=algo, datasets=list(dataset or []), map_path=str(map_path) if map_path else None,
                    seeds=_parse_seeds(seed, seeds), overrides=_parse_sets(sets), expert_fraction=expert_fraction,
                    preset=value(preset), out=out, root=root, name=name, force=force,
-                   device=value(device) if device else None, eval_workers=eval_workers)
+                   device=value(device) if device else None, eval_workers=eval_workers, eval_episodes=eval_episodes)
     with progress() as prog:
         tasks: dict = {}
 
@@ -231,6 +232,7 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
                   force: bool = typer.Option(False, "--force", help="Re-run runs that already finished."),
                   device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
+                  eval_episodes: int = EvalEpisodesOpt,
                   xi_sweep: Optional[bool] = typer.Option(None, "--xi-sweep/--no-xi-sweep", help="Sweep ξ_r over "
                                                           "1e-2..1e-5 for ICSDICE and its variants, the paper's rule "
                                                           "choosing (appendix A.5; default: only the paper preset)."),
@@ -260,7 +262,7 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                                 executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
                                 tasks=list(task or []) or None, on_result=on_result,
                                 device=value(device) if device else None, eval_workers=eval_workers,
-                                xi_sweep=xi_sweep)
+                                eval_episodes=eval_episodes, xi_sweep=xi_sweep)
     counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
     console.print(f"{counts['done']} run, {counts['skipped']} already finished, {counts['failed']} failed"
                   + (f"; report: {report}" if report else ""))

@@ -29,7 +29,7 @@ from icrl_bench.algorithms import get_method
 from icrl_bench.envs.mujoco import TASKS
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
-from icrl_bench.harness import RunSpec, run_variants, sweep
+from icrl_bench.harness import EVAL_EPISODES, RunSpec, run_variants, sweep
 from icrl_bench.runs import (FORWARD_METHOD, TRANSFER_COSTS, TRANSFER_SOURCE_TASK, TRANSFER_TASK, forward_run_name,
                              parent_dir, run_name, sweep_choice, sweep_summary_path)
 
@@ -137,6 +137,7 @@ class Job:
     stage: int = 0  # jobs of a later stage read what earlier stages wrote (the transfer's forward runs)
     device: str | None = None  # auto | cpu | cuda for the neural methods (RunSpec.device)
     eval_workers: int | None = None  # processes for a batched run's final roll-outs (RunSpec.eval_workers)
+    eval_episodes: int = EVAL_EPISODES  # roll-outs of the final evaluation (RunSpec.eval_episodes)
     #: ξ_r values swept as one batched model (harness.sweep), the paper's rule choosing (appendix A.5)
     sweep: tuple[str, ...] = ()
     #: A forward job's cost source that is a sweep: its summary file; the chosen run's cost (and ξ_r)
@@ -151,7 +152,7 @@ class Job:
         return RunSpec(algo=self.algo, datasets=[self.task], seeds=list(self.seeds), overrides=dict(self.overrides),
                        expert_fraction=self.expert_fraction, preset=SUITE_PRESETS[self.preset].data_preset,
                        out=Path(self.out), root=Path(self.root) if self.root else None, name=self.name, force=force,
-                       device=self.device, eval_workers=self.eval_workers)
+                       device=self.device, eval_workers=self.eval_workers, eval_episodes=self.eval_episodes)
 
     @property
     def parent(self) -> Path:
@@ -173,7 +174,8 @@ class Job:
 def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
                steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
                root: Path | None = None, tasks: list[str] | None = None, device: str | None = None,
-               eval_workers: int | None = None, xi_sweep: bool | None = None) -> list[Job]:
+               eval_workers: int | None = None, xi_sweep: bool | None = None,
+               eval_episodes: int = EVAL_EPISODES) -> list[Job]:
     """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default.
     Either way the preset's schedule (periods, cost steps, ...) applies: ``steps`` changes steps only.
     ``xi_sweep``: sweep ξ_r for the ICSDICE family (appendix A.5) or not; None: as the preset does.
@@ -206,7 +208,7 @@ def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None
                     not task.startswith("gridworld")
                 jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(sets.items())), preset, str(Path(out).resolve()),
                                 str(root) if root else None, device=device, eval_workers=eval_workers,
-                                sweep=XI_SWEEP if swept else ()))
+                                eval_episodes=eval_episodes, sweep=XI_SWEEP if swept else ()))
     if suite == "transfer":
         jobs += transfer_jobs(jobs, algos)
     return jobs
@@ -340,10 +342,11 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
               force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
               on_result: Callable[[JobResult, int, int], None] | None = None,
               device: str | None = None, eval_workers: int | None = None,
-              xi_sweep: bool | None = None) -> tuple[list[JobResult], Path | None]:
+              xi_sweep: bool | None = None, eval_episodes: int = EVAL_EPISODES) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
     with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
-    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device, eval_workers, xi_sweep)
+    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device, eval_workers, xi_sweep,
+                      eval_episodes)
     validate(jobs)
     ended: dict[Job, JobResult] = {}
 

@@ -53,6 +53,15 @@ def test_default_run_is_icsdice_on_setting_1_and_writes_a_complete_run_directory
     assert agg["metrics"]["return"]["values"] == [metrics["return"]]
 
 
+def test_eval_episodes_is_part_of_a_runs_record(tmp_path):
+    args = ("run", "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"))
+    cli(*args, "--eval-episodes", "3")
+    metrics = tmp_path / "runs" / "gridworld_setting1" / "icsdice" / "seed_1" / "metrics.json"
+    assert json.loads(metrics.read_text())["eval_episodes"] == 3
+    cli(*args)  # the paper's 10 roll-outs: another record, so the finished seed runs again
+    assert json.loads(metrics.read_text())["eval_episodes"] == 10
+
+
 @pytest.mark.parametrize("setting", [1, 2, 3, 4])
 def test_icsdice_recovers_the_constraint_and_its_policy_is_safe(tmp_path, setting):
     parent = run(RunSpec(algo="icsdice", datasets=[f"gridworld/setting{setting}"], out=tmp_path / "runs",

@@ -88,18 +88,23 @@ def test_gridworld_suite_end_to_end_then_resumes(tmp_path, root):
     assert (out / "gridworld_setting1/icsdice/seed_1/metrics.json").stat().st_mtime == mtime
 
 
+#: Final roll-outs of the transfer tests' runs: 10 full Ant episodes a run were most of their time.
+EPISODES = 2
+
+
 def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
     """Costs learned on the Ant under v_x < 1, then the forward stage on the unlabelled −45° data under each cost."""
     import numpy as np
 
     out = tmp_path / "runs"
-    results, report = run_suite("transfer", preset="smoke", out=out, root=root)
+    results, report = run_suite("transfer", preset="smoke", out=out, root=root, eval_episodes=EPISODES)
     assert [(r.job.name or r.job.algo, r.status) for r in results] == \
         [("icsdice", "done"), ("optidice-c", "done"), ("forward_icsdice", "done"), ("forward_optidice-c", "done"),
          ("forward_zero", "done")]
     for cost in ("icsdice", "optidice-c", "zero"):
         seed_dir = out / "mujoco_ant-transfer" / f"forward_{cost}" / "seed_1"
         metrics = json.loads((seed_dir / "metrics.json").read_text())
+        assert metrics["eval_episodes"] == EPISODES
         assert len(np.load(seed_dir / "eval_feature.npy")) == round(metrics["eval_episodes"] * metrics["episode_length"])
         assert 0.0 <= metrics["violation_rate"] <= 1.0
     rows = (report.parent / "tables/transfer.csv").read_text().splitlines()
@@ -109,11 +114,11 @@ def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
     source = next(r.job.parent for r in results if r.job.algo == "icsdice") / "seed_1" / "cost.pt"
     assert record["inputs"]["cost"]["path"] == str(source) and record["config"]["periods"] == 1
     assert json.loads((out / "mujoco_ant-transfer/forward_zero/seed_1/config.json").read_text())["inputs"] == {}
-    again, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
+    again, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False, eval_episodes=EPISODES)
     assert {r.status for r in again} == {"skipped"}
     # a re-trained source (another cost file) makes the forward stage that reads it stale, and only that one
     source.write_bytes(source.read_bytes() + b"\0")
-    third, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False)
+    third, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False, eval_episodes=EPISODES)
     assert [r.job.name for r in third if r.status == "done"] == ["forward_icsdice"]
     assert json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text()
                       )["inputs"]["cost"]["sha256"] != record["inputs"]["cost"]["sha256"]
@@ -143,7 +148,8 @@ def test_a_swept_transfer_source_hands_the_forward_stage_the_run_its_sweep_chose
     monkeypatch.setattr(suites, "XI_SWEEP", ("1e-2", "1e-4"))
     monkeypatch.setitem(suites.SUITE_PRESETS, "smoke", dataclasses.replace(SUITE_PRESETS["smoke"], xi_sweep=True))
     out = tmp_path / "runs"
-    results, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False)
+    results, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False,
+                           eval_episodes=EPISODES)
     assert [(r.job.name or r.job.algo, bool(r.job.sweep), r.status) for r in results] == \
         [("icsdice", True, "done"), ("forward_icsdice", False, "done"), ("forward_zero", False, "done")]
     summary = json.loads(results[0].job.summary.read_text())
@@ -152,5 +158,6 @@ def test_a_swept_transfer_source_hands_the_forward_stage_the_run_its_sweep_chose
     record = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
     assert record["inputs"]["cost"]["path"] == str(chosen / "seed_1" / "cost.pt")
     assert record["config"]["xi_r"] == float(summary["candidates"][summary["chosen"]]["value"])
-    again, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False)
+    again, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False,
+                           eval_episodes=EPISODES)
     assert {r.status for r in again} == {"skipped"}

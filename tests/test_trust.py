@@ -85,7 +85,8 @@ def test_nonsense_values_fail_before_anything_runs(tmp_path, sets, needle):
     (("--seed", "-1"), "seeds are integers ≥ 0"), (("--seeds", ","), "expected distinct integers"),
     (("--dataset", "gridworld/setting1", "--dataset", "gridworld/setting2"), "one run trains on one task's data"),
     (("--dataset", "gridworld/setting1", "--dataset", "mujoco/ant-ls", "--preset", "smoke"), "one task's data"),
-    (("--name", "../../../x"), "a run name is one folder name")])
+    (("--name", "../../../x"), "a run name is one folder name"),
+    (("--eval-episodes", "0"), "'--eval-episodes': Input should be greater than or equal to 1")])
 def test_bad_run_arguments_are_one_line(tmp_path, args, needle):
     p = cli("run", *args, "--out", str(tmp_path / "runs"), "--root", str(tmp_path / "store"))
     one_error_line(p, needle)
