@@ -12,6 +12,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from icrl_bench.algorithms import DEVICES
+from icrl_bench.harness import EVAL_EPISODES
 from icrl_bench.registry.catalog import DATA_PRESETS, DATA_SUITES
 from icrl_bench.runs import SELECT_RULES
 from icrl_bench.suites import EXECUTORS, SUITE_PRESETS, SUITES
@@ -44,8 +45,8 @@ RootOpt = typer.Option(None, "--root", help="Dataset store (default: $ICRL_BENCH
 JsonOpt = typer.Option(False, "--json", help="Machine-readable output (stable, see README).")
 EvalWorkersOpt = typer.Option(None, "--eval-workers", min=1, help="Processes for the final roll-outs of a run's "
                               "seeds (default: one per seed, up to the CPUs; 1: in the training process).")
-EvalEpisodesOpt = typer.Option(10, "--eval-episodes", min=1, help="Roll-outs of the final evaluation of each seed "
-                               "(default 10, the paper's; fewer for a quick check: the number is part of a run's record).")
+EvalEpisodesOpt = typer.Option(EVAL_EPISODES, "--eval-episodes", min=1, help="Roll-outs of the final evaluation of "
+                               "each seed (default the paper's 10; fewer for a quick check; part of a run's record).")
 DeviceOpt = typer.Option(None, "--device", help="Where neural methods train: auto (CUDA when there is one), cpu or "
                          "cuda; evaluation runs on the CPU. Default: each config's (auto).")
 
