@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from icrl_bench.machine import platform_label
-from icrl_bench.registry.catalog import DIGESTS_FILE, PINNED, PLATFORMS, lock_entries
+from icrl_bench.registry.catalog import CATALOGUE, DIGESTS_FILE, PINNED, PLATFORMS, lock_entries
 from icrl_bench.registry.store import Store
 
 
@@ -36,19 +36,19 @@ def machine_description() -> str:
     return f"{model}, {os.cpu_count()} vCPUs"
 
 
-def merge_pins(pinned: dict[str, dict[str, str]], new: dict[str, str],
-               here: str) -> tuple[dict[str, dict[str, str]], list[str]]:
+def merge_pins(pinned: dict[str, dict[str, str]], new: dict[str, str], here: str,
+               test_ids: set[str]) -> tuple[dict[str, dict[str, str]], list[str]]:
     """The lock's digests with ``new`` (this platform's builds) added, and the ids left out.
 
     An id names one dataset: a platform whose build differs from the pins of others adds its own pin
-    only for smoke ids (test data every CI platform must build); for the rest the first platform's
-    bytes stay the catalogue's, and other machines import them (icrl-bench data import FILE). A build
-    that differs from this platform's own pin is an error: this machine does not reproduce it."""
+    only for ``test_ids`` (the smoke preset's: test data every CI platform must build); for the rest
+    the first platform's bytes stay the catalogue's, and other machines import them (icrl-bench data
+    import FILE). A build that differs from this platform's own pin is an error: this machine does not reproduce it."""
     clash = [i for i in new if pinned.get(i, {}).get(here, new[i]) != new[i]]
     if clash:
         raise ValueError(f"{clash[0]}: built with digest {new[clash[0]]}, pinned {pinned[clash[0]][here]} for "
                          f"{here}: this machine does not reproduce its platform's data (library versions?)")
-    kept = {i: sha for i, sha in new.items() if not pinned.get(i) or sha in pinned[i].values() or "-smoke-" in i}
+    kept = {i: sha for i, sha in new.items() if not pinned.get(i) or sha in pinned[i].values() or i in test_ids}
     digests = {i: dict(pinned.get(i, {})) for i in sorted({*pinned, *kept})}
     for i, sha in kept.items():
         digests[i][here] = sha
@@ -58,7 +58,7 @@ def merge_pins(pinned: dict[str, dict[str, str]], new: dict[str, str],
 if __name__ == "__main__":
     here, new = platform_label(), pin_store(Path(sys.argv[1]) if len(sys.argv) > 1 else None)
     try:
-        digests, left_out = merge_pins(PINNED, new, here)
+        digests, left_out = merge_pins(PINNED, new, here, {r.id for r in CATALOGUE if r.preset == "smoke"})
     except ValueError as e:
         raise SystemExit(str(e))
     for i in left_out:

@@ -484,11 +484,12 @@ def test_a_new_platform_pins_smoke_ids_and_matching_data_but_a_results_id_keeps_
               "gridworld/s/expert-v1": {"intel": "c"}}
     new = {"mujoco/t/expert-smoke-v1": "x", "mujoco/t/expert-quick-v1": "y", "gridworld/s/expert-v1": "c",
            "mujoco/t/sac-quick-v1": "z"}
-    digests, left_out = merge_pins(pinned, new, "amd")
+    smoke = {"mujoco/t/expert-smoke-v1"}
+    digests, left_out = merge_pins(pinned, new, "amd", smoke)
     assert digests == {"mujoco/t/expert-smoke-v1": {"intel": "a", "amd": "x"},  # test data: each platform's own
                        "mujoco/t/expert-quick-v1": {"intel": "b"},  # results data: the first platform's bytes
                        "gridworld/s/expert-v1": {"intel": "c", "amd": "c"},  # the same bytes here
                        "mujoco/t/sac-quick-v1": {"amd": "z"}}  # nobody pinned it before
     assert left_out == ["mujoco/t/expert-quick-v1"]
     with pytest.raises(ValueError, match="does not reproduce its platform's data"):
-        merge_pins(digests, {"mujoco/t/expert-smoke-v1": "w"}, "amd")
+        merge_pins(digests, {"mujoco/t/expert-smoke-v1": "w"}, "amd", smoke)
