@@ -15,10 +15,10 @@ from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, a
 from icrl_bench.envs.mujoco import TASKS, make_env, observation_labels
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import file_sha256, strict_json
+from icrl_bench.machine import platform_label
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
 from icrl_bench.registry import builders as _builders
 from icrl_bench.registry.builders import BuildContext, episode_stats, get_builder
-from icrl_bench.machine import platform_label
 from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digests
 from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
