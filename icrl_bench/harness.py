@@ -341,26 +341,26 @@ def sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwa
 
 # --- the run ------------------------------------------------------------------------------------
 
-def _uses_torch(kind: str) -> bool:
-    """Every continuous method trains with torch; a tabular one does when its module imported it (a
-    grid-world ICSDICE run never imports torch, 1.8 s of its few seconds)."""
-    return kind == "continuous" or "torch" in sys.modules
+def uses_torch(method: Method, kind: str) -> bool:
+    """Whether ``method``'s runs on ``kind`` environments use torch (so torch is seeded and limited to
+    the run's threads): every backend but those the method declares ``torch_free``."""
+    return kind not in method.torch_free
 
 
-def _limit_threads(n: int, kind: str) -> None:
+def _limit_threads(n: int, torch_too: bool) -> None:
     import threadpoolctl
 
-    if _uses_torch(kind):
+    if torch_too:
         import torch
 
         torch.set_num_threads(n)
     threadpoolctl.threadpool_limits(n)
 
 
-def _seed_everything(seed: int, kind: str) -> None:
+def _seed_everything(seed: int, torch_too: bool) -> None:
     random.seed(seed)
     np.random.seed(seed)
-    if _uses_torch(kind):
+    if torch_too:
         import torch
 
         torch.manual_seed(seed)
@@ -411,7 +411,7 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
         raise IcrlBenchError(f"--dataset: one run trains on one task's data, got {', '.join(tasks)}; run each "
                              f"task on its own")
     kind = "tabular" if recipes[0].suite == "gridworld" else "continuous"
-    _limit_threads(spec.threads, kind)
+    _limit_threads(spec.threads, uses_torch(method, kind))
     subs = [dataclasses.replace(spec, overrides={**spec.overrides, **v}, name=spec.name if not v else None)
             for v in variants]
     for sub in subs:  # a bad --set or --name fails before any data is built
@@ -493,7 +493,7 @@ def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[s
 def _evaluate_in_worker(make: Callable[[], Any], kind: str, policy, norm: "Normalizer", episodes: int,
                         seed: int) -> tuple[dict[str, float], tuple[np.ndarray, np.ndarray] | None]:
     """The final evaluation of one member, in a worker process (one thread, as the harness runs)."""
-    _limit_threads(1, kind)
+    _limit_threads(1, "torch" in sys.modules)  # the policy's unpickling imported it, if it is one
     env = EnvSpec(task="", kind=kind, make=make, observation_space=None, action_space=None)
     return evaluate(policy, env, norm, episodes, seed, record_states=kind == "continuous")
 
@@ -551,7 +551,7 @@ class Prepared:
 
     def setup(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        _seed_everything(self.seed, self.env.kind)
+        _seed_everything(self.seed, uses_torch(self.method, self.env.kind))
         self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
         self.arrays, self.held_out, expert = hold_out(self.arrays, expert)
         view = self.env.cost_view

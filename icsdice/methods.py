@@ -29,15 +29,16 @@ def _train_batched(datas, env: EnvSpec, cfg, seeds, ctxs, member_overrides=None)
     return train_members(datas, env, cfg, seeds, ctxs, xi=xi)
 
 
+TORCH_FREE = frozenset({"tabular"})  # the numpy backend
 CONFIGS: dict[str, type | str] = {"tabular": TabularConfig, "continuous": "icrl_bench.icsdice.neural:NeuralConfig"}
 
 
 ICSDICE = Method("icsdice", "ICSDICE (Quan et al. 2024): superior-distribution DICE with cost learning",
                  CONFIGS, _train, task_defaults=GRID_DEFAULTS,
-                 train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))
+                 train_batched=_train_batched, member_sweep=frozenset({"xi_r"}), torch_free=TORCH_FREE)
 ICSDICE_NODISCOUNT = Method("icsdice-nodiscount", "ICSDICE w/o discount: empirical instead of discounted d^O (Tables 3-4)",
                             CONFIGS, _train, task_defaults=GRID_DEFAULTS, fixed={"discounted": False},
-                            train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))
+                            train_batched=_train_batched, member_sweep=frozenset({"xi_r"}), torch_free=TORCH_FREE)
 ICSDICE_NOCONSTRAINT = Method("icsdice-noconstraint", "ICSDICE w/o constraint: no cost learning, plain chi2-DICE (Table 3)",
                               CONFIGS, _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False},
-                              train_batched=_train_batched, member_sweep=frozenset({"xi_r"}))
+                              train_batched=_train_batched, member_sweep=frozenset({"xi_r"}), torch_free=TORCH_FREE)

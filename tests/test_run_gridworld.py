@@ -279,3 +279,13 @@ def test_a_metric_some_seeds_leave_undefined_is_aggregated_over_the_seeds_that_d
                                               "values": [0.5, 0.9], "seeds": [1, 3]}
     assert "note" not in agg and "seed" not in agg
     assert json.loads((tmp_path / "metrics.json").read_text())["metrics"]["cost_eval_unsafe_masked"]["seeds"] == [1, 3]
+
+
+def test_only_a_backend_declared_torch_free_skips_seeding_torch():
+    """A plug-in's torch (imported inside its train, say) is seeded unless it says it never uses torch."""
+    from icrl_bench.algorithms import Method, get_method
+    from icrl_bench.harness import uses_torch
+
+    plug_in = Method("plug-in", "", {"tabular": dict}, lambda *a: None)
+    assert uses_torch(plug_in, "tabular") and uses_torch(get_method("offline-il"), "tabular")
+    assert not uses_torch(get_method("icsdice"), "tabular") and uses_torch(get_method("icsdice"), "continuous")
