@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 import pytest
 
@@ -27,6 +28,16 @@ def _private_store(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("ICRL_BENCH_HOME", str(tmp_path_factory.getbasetemp() / "default-store"))
 
 
+@pytest.fixture(scope="session")
+def smoke_store(tmp_path_factory) -> Path:
+    """One dataset store for the whole run, shared by every xdist worker (their temporary folders sit in
+    one per run): a smoke dataset that several test files read is built once, by whichever test needs
+    it first; the registry's per-dataset lock keeps concurrent builds apart, and a dataset appears only
+    by an atomic rename. Only tests that leave a store's files as they are use it."""
+    base = tmp_path_factory.getbasetemp()
+    return (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared-smoke-store"
+
+
 @pytest.fixture
 def root(tmp_path, monkeypatch):
     """An empty dataset store, also set as $ICRL_BENCH_HOME for code that reads the default."""
@@ -35,7 +46,7 @@ def root(tmp_path, monkeypatch):
     return r
 
 
-#: The order in which xdist hands out whole test files (seconds of test time each, measured on the AMD
+#: The order in which xdist hands out whole test files, given --no-loadscope-reorder (seconds of test time each, measured on the AMD
 #: EPYC machine with 2 workers, 2026-12-19: 975 s in all). It gives a worker its next file before the
 #: current one ends: the first file goes to worker 1, the second to worker 2, the third waits behind
 #: the first on worker 1, so it is a short one; then the long files, the short unlisted ones filling the
@@ -47,6 +58,14 @@ FILE_ORDER = ("test_known_answer.py",  # 300 s, marked long
               "test_baselines.py", "test_smoke_tables.py", "test_driving.py", "test_mujoco_data.py",  # 82, 78, 77, 64
               "test_run_gridworld.py", "test_trust.py", "test_known_answer_old_schedule.py",  # 59, 58, 48
               "test_cli_data.py")  # 41
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """FILE_ORDER is the schedule only if xdist keeps the collection order (pyproject.toml's addopts)."""
+    if getattr(config.option, "dist", "no") == "loadfile" and getattr(config.option, "loadscopereorder", False):
+        config.issue_config_time_warning(pytest.PytestConfigWarning(
+            "xdist re-sorts the test files by their number of tests, so the long one-test files run last: "
+            "add --no-loadscope-reorder (tests/conftest.py, FILE_ORDER)"), stacklevel=2)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
