@@ -144,10 +144,9 @@ def _cli(*args):
 
 
 @pytest.fixture(scope="module")
-def smoke_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("store")
-    _cli("build-data", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(root))
-    return root
+def smoke_root(smoke_store):
+    _cli("build-data", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(smoke_store))
+    return smoke_store
 
 
 @pytest.mark.parametrize("algo", list(TINY_SETS))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -25,20 +26,23 @@ SMOKE = {r.id: r for r in find(suite="mujoco", preset="smoke")}
 
 
 @pytest.fixture(scope="module")
-def smoke_root(tmp_path_factory) -> Path:
-    """Every smoke recipe, built once through the CLI with two worker processes."""
-    root = tmp_path_factory.mktemp("mujoco-smoke")
+def smoke_root(smoke_store) -> Path:
+    """Every smoke recipe, built through the CLI with two worker processes into the run's shared store
+    (other test files may have built some of them first)."""
+    root = smoke_store
+    root.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "icrl_bench", "build-data", "--suite", "mujoco", "--preset", "smoke",
            "--jobs", "2", "--root", str(root)]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=root,
                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert run.returncode == 0, run.stderr[-3000:]
-    assert f"{len(SMOKE)} built" in run.stdout
+    built, present = map(int, re.search(r"(\d+) built, (\d+) already present", run.stdout).groups())
+    assert built + present == len(SMOKE)
     return root
 
 
 def test_smoke_builds_every_task_and_verifies(smoke_root):
-    assert set(Store(smoke_root).ids()) == set(SMOKE)
+    assert {i for i in Store(smoke_root).ids() if i.startswith("mujoco/")} == set(SMOKE)  # the shared store: others too
     assert len(SMOKE) == 2 * len(recipes.DATA_TASKS) + len(recipes.SUPERIOR_TASKS) + 1
     for rid in SMOKE:
         assert verify_dataset(rid, root=smoke_root)["ok"]

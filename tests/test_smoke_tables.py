@@ -30,13 +30,13 @@ def _same(a: str, b: str) -> bool:
     return math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-12) or (math.isnan(x) and math.isnan(y))
 
 
-def test_smoke_suites_give_the_tables_recorded_before_the_redesign(tmp_path):
+def test_smoke_suites_give_the_tables_recorded_before_the_redesign(tmp_path, smoke_store):
     path = GOLDEN / f"{platform_label()}.json"
     if not path.exists():
         pytest.skip(f"no tables recorded for this platform ({platform_label()}): `python tests/smoke_tables.py "
                     f"tests/data/smoke_tables/{platform_label()}.json` records them")
     expected = json.loads(path.read_text())
-    got = smoke_tables(tmp_path / "runs", tmp_path / "store")
+    got = smoke_tables(tmp_path / "runs", smoke_store)
     assert set(got) == set(expected)
     for name, rows in expected.items():
         key = lambda r: (r.get("task_id", ""), r.get("expert_fraction", ""), r["algo"])  # noqa: E731
