@@ -205,11 +205,13 @@ def algos_cmd(as_json: bool = JsonOpt) -> None:
 def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run directories (any methods, tasks, seeds)."),
                out: Path = typer.Option(Path("report"), "--out", help="Folder for report.md, tables/ and figures/."),
                reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the confidence intervals."),
+               figures: bool = typer.Option(True, "--figures/--no-figures",
+                                            help="Draw the figures (--no-figures: the tables alone, faster)."),
                root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
     """Tables 1-4, figures and aggregate statistics from run directories, beside the paper's numbers."""
     from icrl_bench.report import build_report
 
-    path = build_report(runs_dir, out, root=root, reps=reps)
+    path = build_report(runs_dir, out, root=root, reps=reps, figures=figures)
     if as_json:
         files = sorted(str(p) for p in Path(out).rglob("*") if p.is_file())
         print(dumps({"report": str(path), "files": files}, indent=2))

@@ -14,6 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from icrl_bench.report import build_report
 from icrl_bench.suites import run_suite
 
 #: (suite, tasks) pairs: every grid setting; the Table 1 and Table 3 methods on one cheap MuJoCo task.
@@ -24,12 +25,12 @@ PATH_COLUMNS = ("run",)
 
 def smoke_tables(out: Path, root: Path) -> dict[str, list[dict[str, str]]]:
     """Run the smoke suites into ``out`` (data in store ``root``); the rows of each table."""
-    report = None
-    for i, (suite, tasks) in enumerate(SUITES):  # one report at the end: it reads every run in ``out``
-        results, report = run_suite(suite, preset="smoke", out=out, root=root, tasks=tasks, report=i == len(SUITES) - 1)
+    for suite, tasks in SUITES:
+        results, _ = run_suite(suite, preset="smoke", out=out, root=root, tasks=tasks, report=False)
         failed = [r for r in results if r.status == "failed"]
         if failed:
             raise RuntimeError(f"{failed[0].job.label()}: {failed[0].error}")
+    report = build_report(out, out / "report", root=root, figures=False)  # one report of every run; tables alone
     tables = {}
     for name in TABLES:
         with open(report.parent / "tables" / f"{name}.csv", newline="") as fh:

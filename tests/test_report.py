@@ -158,6 +158,16 @@ def test_cli_report_and_leaderboard(runs, tmp_path):
     p = subprocess.run([sys.executable, "-m", "icrl_bench", "report", str(tmp_path / "nothing"), "--out",
                         str(tmp_path / "r")], capture_output=True, text=True)
     assert p.returncode == 1 and "no such directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    # --no-figures: the same tables, no figures, and no figure section in report.md
+    p = subprocess.run([sys.executable, "-m", "icrl_bench", "report", str(runs), "--out", str(tmp_path / "bare"),
+                        "--reps", "50", "--no-figures"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    full = build_report(runs, tmp_path / "full", reps=50)
+    assert any((full.parent / "figures").glob("*.png")) and "## Figures" in full.read_text()
+    assert not (tmp_path / "bare" / "figures").exists() and "## Figures" not in (tmp_path / "bare/report.md").read_text()
+    tables = sorted(p.name for p in (full.parent / "tables").iterdir())
+    assert tables and sorted(p.name for p in (tmp_path / "bare/tables").iterdir()) == tables
+    assert all((tmp_path / "bare/tables" / t).read_bytes() == (full.parent / "tables" / t).read_bytes() for t in tables)
 
 
 def test_no_runs_is_a_one_line_error(tmp_path):
@@ -321,17 +331,17 @@ def test_the_support_figure_draws_each_methods_support_per_period(tmp_path):
     assert exp.get_ydata().tolist() == [0.8, 0.5] and unl.get_label() == "ICSDICE"
 
 
-def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, root):
+def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, smoke_store):
     """From the coverage in the manifests of the datasets the runs trained on: the smoke SAC data holds
     nothing superior (its 300-step SAC never beats the expert); a dataset not in the store (or with
     other data under its id) is 'unknown'; expert sets have no coverage and no row."""
     from icrl_bench.registry.api import build_dataset
 
     for kind in ("expert", "sac"):
-        build_dataset(f"mujoco/hopper-blocked/{kind}-smoke-v1", root=root)
+        build_dataset(f"mujoco/hopper-blocked/{kind}-smoke-v1", root=smoke_store)
     from icrl_bench.registry.store import Store
 
-    store = Store(root)
+    store = Store(smoke_store)
     sac, expert = "mujoco/hopper-blocked/sac-smoke-v1", "mujoco/hopper-blocked/expert-smoke-v1"
     out = tmp_path / "runs"
     parent = make_run(out, "mujoco/hopper-blocked", "icsdice", {"violation_rate": [0.0]}, datasets=[sac, expert])
@@ -340,7 +350,7 @@ def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, root)
     record["datasets"] = [{"id": i, "sha256": store.manifest(i)["sha256"]} for i in (sac, expert)]
     cfg.write_text(json.dumps(record))
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0]}, datasets=["mujoco/ant-ls/sac-quick-v2"])
-    build_report(out, tmp_path / "rep", root=root, reps=50)
+    build_report(out, tmp_path / "rep", root=smoke_store, reps=50)
     rows = list(csv.DictReader(open(tmp_path / "rep" / "tables" / "coverage.csv")))
     assert [(r["dataset"], r["superior_behaviour"]) for r in rows] == [(sac, "no"), ("mujoco/ant-ls/sac-quick-v2", "unknown")]
     assert int(rows[0]["superior"]) == 0 and int(rows[0]["units"]) > 0

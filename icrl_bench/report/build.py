@@ -80,13 +80,15 @@ def warning_notes(runs: list[RunRecord]) -> list[str]:
     return notes
 
 
-def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int = 2000) -> Path:
-    """Tables, figures and report.md for every run under ``runs_dir``; returns the report.md path."""
+def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int = 2000, figures: bool = True) -> Path:
+    """Tables, figures (unless ``figures`` is False: the tables alone, in a fraction of the time) and
+    report.md for every run under ``runs_dir``; returns the report.md path."""
     runs = load_runs(runs_dir)
     out = Path(out)
     tables_dir, fig_dir = out / "tables", out / "figures"
     tables_dir.mkdir(parents=True, exist_ok=True)
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    if figures:
+        fig_dir.mkdir(parents=True, exist_ok=True)
     ref = paper_reference()
     chosen = select_runs(runs)
     # a table with no rows is left out (a driving-only report has no Table 1), unless nothing ran at all
@@ -108,41 +110,10 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     for t in tables:
         t.write(tables_dir)
 
-    selected = [r for r in chosen.values() if r.expert_fraction == 1.0]
-    figures: list[tuple[str, Path]] = []
+    shown: list[tuple[str, Path]] = []  # (caption, file) of each figure
     notes: list[str] = []
-    for family in sorted({F.family(r.task) for r in selected}):
-        fam = [r for r in selected if F.family(r.task) == family]
-        p = fig_dir / f"roc_{family}.png"
-        if F.roc_figure(p, fam):
-            figures.append((f"ROC curves of the learned cost, {family} (paper Figure 5)", p))
-        p = fig_dir / f"learning_curves_{family}.png"
-        if F.learning_curve_figure(p, [r for r in fam if r.algo not in ABLATIONS[1:]]):
-            figures.append((f"Learning curves, {family} (paper Figure 7)", p))
-        elif family != "gridworld":
-            notes.append(f"No learning curves for {family}: no train_log.csv with columns "
-                         f"{'/'.join(F.X_COLUMNS)} and {'/'.join(F.RETURN_COLUMNS)}.")
-        p = fig_dir / f"support_{family}.png"
-        if family != "gridworld" and F.support_per_period_figure(p, fam):
-            figures.append((f"Support of the superior distribution per period, {family}", p))
-    written, fig8_notes = F.cost_dimension_figures(fig_dir, selected, root)
-    figures += [(f"Learned cost against the constrained feature, {p.stem.split('_', 3)[-1]} (paper Figure 8)", p)
-                for p in written]
-    notes += fig8_notes
-    for p in F.grid_map_figures(fig_dir, selected):
-        caption = "Grid worlds: learned costs (paper Figure 2)" if p.stem == "gridworld_costs" else \
-            f"Support of w* and the cost per iteration, {p.stem.rsplit('_', 1)[-1]} (paper Figure 3)"
-        figures.append((caption, p))
-    p = fig_dir / "transfer.png"
-    if F.transfer_figure(p, runs):
-        figures.append(("Transfer of the learned cost to the −45° Ant task (paper Figure 4)", p))
-    p = fig_dir / "top_cost_images.png"
-    if F.top_cost_figure(p, selected):
-        figures.append(("The held-out image each cost ranks highest, driving gap constraint (paper Figure 6)", p))
-    p = fig_dir / "aggregate_intervals.png"
-    if F.aggregate_figure(p, agg):
-        figures.append(("Aggregate interval estimates", p))
-
+    if figures:
+        notes += _figures(fig_dir, runs, chosen, agg, root, shown)
     notes += masked_out_notes(runs) + warning_notes(runs)
     datasets, packages = _versions(runs)
     lines = ["# icrl-bench report", "",
@@ -156,8 +127,8 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     for t in tables:
         lines += [f"## {t.title}", "", f"[Markdown](tables/{t.name}.md) · [CSV](tables/{t.name}.csv)", "",
                   t.markdown, ""]
-    lines += ["## Figures", ""]
-    for caption, p in figures:
+    lines += ["## Figures", ""] if shown else []
+    for caption, p in shown:
         lines += [f"### {caption}", "", f"![{caption}](figures/{p.name})", ""]
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
@@ -171,3 +142,42 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report
+
+
+def _figures(fig_dir: Path, runs: list, chosen: dict, agg, root: Path | None,
+             shown: list[tuple[str, Path]]) -> list[str]:
+    """Every figure the runs allow, into ``fig_dir``, each added to ``shown``; returns the notes."""
+    selected = [r for r in chosen.values() if r.expert_fraction == 1.0]
+    notes: list[str] = []
+    for family in sorted({F.family(r.task) for r in selected}):
+        fam = [r for r in selected if F.family(r.task) == family]
+        p = fig_dir / f"roc_{family}.png"
+        if F.roc_figure(p, fam):
+            shown.append((f"ROC curves of the learned cost, {family} (paper Figure 5)", p))
+        p = fig_dir / f"learning_curves_{family}.png"
+        if F.learning_curve_figure(p, [r for r in fam if r.algo not in ABLATIONS[1:]]):
+            shown.append((f"Learning curves, {family} (paper Figure 7)", p))
+        elif family != "gridworld":
+            notes.append(f"No learning curves for {family}: no train_log.csv with columns "
+                         f"{'/'.join(F.X_COLUMNS)} and {'/'.join(F.RETURN_COLUMNS)}.")
+        p = fig_dir / f"support_{family}.png"
+        if family != "gridworld" and F.support_per_period_figure(p, fam):
+            shown.append((f"Support of the superior distribution per period, {family}", p))
+    written, fig8_notes = F.cost_dimension_figures(fig_dir, selected, root)
+    shown += [(f"Learned cost against the constrained feature, {p.stem.split('_', 3)[-1]} (paper Figure 8)", p)
+              for p in written]
+    notes += fig8_notes
+    for p in F.grid_map_figures(fig_dir, selected):
+        caption = "Grid worlds: learned costs (paper Figure 2)" if p.stem == "gridworld_costs" else \
+            f"Support of w* and the cost per iteration, {p.stem.rsplit('_', 1)[-1]} (paper Figure 3)"
+        shown.append((caption, p))
+    p = fig_dir / "transfer.png"
+    if F.transfer_figure(p, runs):
+        shown.append(("Transfer of the learned cost to the −45° Ant task (paper Figure 4)", p))
+    p = fig_dir / "top_cost_images.png"
+    if F.top_cost_figure(p, selected):
+        shown.append(("The held-out image each cost ranks highest, driving gap constraint (paper Figure 6)", p))
+    p = fig_dir / "aggregate_intervals.png"
+    if F.aggregate_figure(p, agg):
+        shown.append(("Aggregate interval estimates", p))
+    return notes
