@@ -105,8 +105,10 @@ class ICSDICEModel:
 
     def __init__(self, data: OfflineData, labelled: Sequence[np.ndarray], env: EnvSpec, cfg: PipelineConfig,
                  seeds: Sequence[int], xi: Sequence[float] | None = None,
-                 fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None):
+                 fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None, policy: bool = True):
         self.cfg, self.seeds, self.M = cfg, list(seeds), len(seeds)
+        self.policy = policy  # False: the actor is made (the same random streams) but never trained
+        self.actor_beside_value = policy and cfg.extract == "with_value"
         self.device = dev = resolve_device(cfg.device)
         self.obs, self.nobs, self.act, self.rew, self.done = transitions(data, dev)
         self.t = torch.as_tensor(data.timesteps, dtype=torch.float32).to(dev)
@@ -163,13 +165,13 @@ class ICSDICEModel:
 
     def forward_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """One value + actor step on every member (the value alone when the policy is extracted after
-        the cost stage); returns the per-member losses (no host sync)."""
+        the cost stage, or not trained); returns the per-member losses (no host sync)."""
         loss_v, loss_pi = self._losses(self.packed(), self.mask, self.sampler.joint(*self.rows))
         self.value_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
         (loss_v.sum() + loss_pi.sum()).backward()
         self.value_opt.step()
-        if self.cfg.extract == "with_value":
+        if self.actor_beside_value:
             self.actor_opt.step()
         return loss_v.detach(), loss_pi.detach()
 
@@ -208,7 +210,7 @@ class ICSDICEModel:
         b, m = self.unpack(packed[idx]), mask.gather(1, idx)
         with precision(self.cfg.precision, self.device):
             v = self.value(torch.cat([b.s, b.s2], dim=1))[..., 0].float()  # one forward over (s, s')
-            logp = self.actor.log_prob(b.s, b.a) if self.cfg.extract == "with_value" else None
+            logp = self.actor.log_prob(b.s, b.a) if self.actor_beside_value else None
         v_s, v_s2 = v.split(b.s.shape[1], dim=1)
         loss_v, w = self.value_objective(v_s, v_s2, b, m)
         return loss_v, torch.zeros_like(loss_v) if logp is None else -(w * logp).mean(-1)
@@ -274,14 +276,17 @@ class ICSDICEModel:
 def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfig, seeds: Sequence[int],
                   ctxs: Sequence[RunContext], xi: Sequence[float] | None = None,
                   fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None,
-                  model_cls: type[ICSDICEModel] = ICSDICEModel) -> list[TrainResult]:
+                  model_cls: type[ICSDICEModel] = ICSDICEModel, policy: bool = True) -> list[TrainResult]:
     """Algorithm 1 for M members at once (datas differ only in their expert labels).
 
     ``fixed_costs`` (one function of normalised s' per member) skips cost learning and trains the
     forward stage under those costs: the transfer experiment (paper §6.3, :func:`train_forward`).
-    ``model_cls`` swaps the value stage (OptiDICE-c, baselines/optidice_c.py).
+    ``model_cls`` swaps the value stage (OptiDICE-c, baselines/optidice_c.py). ``policy=False`` trains
+    no policy: V, every O_k and ĉ are bit for bit those of a run with it (the actor's loss reaches no
+    other network; tests/test_nets.py), in 0.83x the step time (measured on the known-answer task's sizes). For studies of the learned cost
+    alone (the known-answer tests); the results then hold the untrained actor, not a policy to evaluate.
     """
-    model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_costs)
+    model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_costs, policy=policy)
     learn = cfg.learn_cost and fixed_costs is None
     per_period = max(1, cfg.steps // cfg.periods)
     ckpt = Checkpoint(ctxs, seeds, cfg, xi)
@@ -297,7 +302,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
             v, p = model.forward_step()
             if (i + 1) % cfg.log_every == 0 or i == per_period - 1:
                 log_rows(ctxs, step=done_steps + i + 1, period=k + 1, value_loss=v,
-                         **({"policy_loss": p} if cfg.extract == "with_value" else {}))
+                         **({"policy_loss": p} if model.actor_beside_value else {}))
             if i % 200 == 0:
                 ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
         done_steps += per_period
@@ -309,9 +314,9 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
             model.update_mask()
             log_rows(ctxs, step=done_steps, period=k + 1, **shares,
                      cost_loss=losses[-1] if losses else torch.zeros(model.M), masked_fraction=1 - model.mask.mean(1))
-        if cfg.extract == "after_cost":
+        if cfg.extract == "after_cost" and policy:
             log_rows(ctxs, step=done_steps, period=k + 1, extract_loss=model.extract_policy(per_period))
-        if cfg.curve_episodes:
+        if cfg.curve_episodes and policy:
             for m, ctx in enumerate(ctxs):
                 res = ctx.evaluate(MemberPolicy(model.actor, m), episodes=cfg.curve_episodes)
                 if res:

@@ -9,9 +9,10 @@ ones; an expert-versus-rest classifier scores AUC ≈ 0.5 over these non-expert 
 import pytest
 import torch
 
-from icrl_bench.algorithms import EnvSpec, RunContext, TrainResult, get_method
+from icrl_bench.algorithms import EnvSpec, RunContext, get_method
 from icrl_bench.envs.speed_limit import SpeedLimitEnv, speed_limit_data
 from icrl_bench.harness import cost_metrics, method_view
+from icrl_bench.icsdice.neural import train_members
 from icrl_bench.suites import SUITE_PRESETS
 
 pytestmark = pytest.mark.long  # minutes: collected first (conftest.py)
@@ -20,7 +21,9 @@ TASK = "synthetic/speed-limit"
 
 
 def recover(overrides: dict[str, str]) -> tuple[dict, list[dict]]:
-    """ICSDICE (one seed) on 20k expert + 5k fast + 5k slow transitions: the cost metrics and the log."""
+    """ICSDICE (one seed) on 20k expert + 5k fast + 5k slow transitions: the cost metrics and the log.
+    The policy is not trained (``policy=False``): V, the supports and the cost are bit for bit those of a
+    run that trains it (tests/test_nets.py), and only they are scored here."""
     torch.set_num_threads(1)
     arrays = speed_limit_data({"expert": 100, "fast": 25, "slow": 25}, seed=0)
     data, norm = method_view(arrays, arrays["source_label"] == "expert", "continuous")
@@ -29,9 +32,8 @@ def recover(overrides: dict[str, str]) -> tuple[dict, list[dict]]:
     method = get_method("icsdice")
     cfg = method.config("continuous", TASK, overrides)
     ctx = RunContext()
-    result = method.train(data, spec, cfg, 1, ctx)
-    metrics, _ = cost_metrics(TrainResult(result.policy, result.cost, artifacts=result.artifacts), spec, arrays, norm,
-                              None)
+    (result,) = train_members([data], spec, cfg, [1], [ctx], policy=False)
+    metrics, _ = cost_metrics(result, spec, arrays, norm, None)
     return metrics | {"warnings": ctx.warnings}, ctx.rows
 
 

@@ -1,5 +1,7 @@
 """Batched members: a k-member run equals k separate runs with the same seeds."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -28,11 +30,11 @@ def synthetic_env():
     return EnvSpec(task="test/box", kind="continuous", make=None, observation_space=None, action_space=_Box())
 
 
-def run_algorithm_1(data, cfg, members):
+def run_algorithm_1(data, cfg, members, policy=True):
     """ICSDICE's periods (value and actor steps, support, cost steps, mask) on ``members`` seeds at once."""
     from icrl_bench.icsdice.neural import ICSDICEModel
 
-    model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members)
+    model = ICSDICEModel(data, [data.is_expert] * len(members), synthetic_env(), cfg, members, policy=policy)
     for k in range(cfg.periods):
         if k:
             model.new_forward_nets()
@@ -266,6 +268,27 @@ def test_image_cost_members_match_separate_runs_and_their_cpu_views():
         alone = member_function(run([s]).cost, 0, "sigmoid")(images)
         assert np.allclose(view, alone, atol=1e-4)
     assert not np.allclose(full[0], full[1])
+
+
+def test_without_the_policy_the_value_supports_and_cost_are_bit_for_bit_the_same():
+    """policy=False (the known-answer tests) leaves out the actor's steps and nothing else: the actor's
+    loss reaches no other network, and the actor is still made, so later networks draw the same weights."""
+    from icrl_bench.icsdice.neural import NeuralConfig
+
+    torch.set_num_threads(1)
+    cfg = NeuralConfig(steps=40, periods=2, cost_steps=10, batch_offline=32, batch_expert=16, value_hidden=(16, 16),
+                       cost_hidden=(16,), actor_hidden=(16, 16), curve_episodes=0)
+    data = synthetic_data()
+    full, alone = run_algorithm_1(data, cfg, [3, 7]), run_algorithm_1(data, cfg, [3, 7], policy=False)
+    for net in ("value", "cost"):
+        a, b = getattr(full, net).state_dict(), getattr(alone, net).state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a), net
+    assert all(torch.equal(x, y) for x, y in zip(full.supports, alone.supports)) and torch.equal(full.mask, alone.mask)
+    # the actor trained in one and not in the other (a fresh one of the last period: its initial weights)
+    fresh = run_algorithm_1(data, dataclasses.replace(cfg, steps=0), [3, 7], policy=False)
+    w = "trunk.net.0.weight"
+    assert torch.equal(alone.actor.state_dict()[w], fresh.actor.state_dict()[w])
+    assert not torch.equal(full.actor.state_dict()[w], alone.actor.state_dict()[w])
 
 
 def test_a_compiled_step_trains_as_the_eager_one_and_compiles_once():
