@@ -187,15 +187,20 @@ def test_highd_folder_registers_with_its_hashes_and_runs(tmp_path: Path) -> None
     assert "01_recordingMeta.csv, row 2, column 'frameRate': 30 Hz" in res.stderr.replace("\n", "")
 
 
-def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp_path: Path) -> None:
+def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp_path: Path, smoke_store: Path) -> None:
     pytest.importorskip("libsumo")
-    res = _cli("run-suite", "--suite", "table2", "--preset", "smoke", "--root", str(tmp_path / "store"),
-               "--out", str(tmp_path / "runs"))
+    from icrl_bench.suites import suite_jobs
+
+    tasks = ("driving/velocity", "driving/distance")
+    assert {(j.task, j.algo) for j in suite_jobs("table2", "smoke", out=tmp_path)} == \
+        {(t, a) for t in tasks for a in ("bc", "optidice-c", "icsdice")}
+    # two of the three methods end to end (OptiDICE-c trains through ICSDICE's pipeline), 2 roll-outs each
+    res = _cli("run-suite", "--suite", "table2", "--preset", "smoke", "--root", str(smoke_store), "--algo", "bc",
+               "--algo", "icsdice", "--eval-episodes", "2", "--out", str(tmp_path / "runs"))
     assert res.returncode == 0, res.stderr
     with open(tmp_path / "runs" / "report" / "tables" / "table2.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert {(r["task"], r["algo"]) for r in rows} == {(f"driving/{t}", a) for t in ("velocity", "distance")
-                                                      for a in ("bc", "optidice-c", "icsdice")}
+    assert {(r["task"], r["algo"]) for r in rows} == {(t, a) for t in tasks for a in ("bc", "icsdice")}
     icsdice = {r["task"]: r for r in rows if r["algo"] == "icsdice"}
     assert float(icsdice["driving/velocity"]["return_paper"]) == 10.7  # the paper's Table 2
     assert float(icsdice["driving/distance"]["auc_paper"]) == 0.75  # §6.4: the gap constraint's test-split AUC

@@ -92,15 +92,23 @@ def test_gridworld_suite_end_to_end_then_resumes(tmp_path, root):
 EPISODES = 2
 
 
-def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
-    """Costs learned on the Ant under v_x < 1, then the forward stage on the unlabelled −45° data under each cost."""
+def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, smoke_store, monkeypatch):
+    """Costs learned on the Ant under v_x < 1, then the forward stage on the unlabelled −45° data under each
+    cost. ICSDICE's source is the paper preset's ξ_r sweep (here two values, one batched job): the forward
+    stage reads the cost and ξ_r of the run the paper rule chose; OptiDICE-c's is one plain run."""
+    import dataclasses
+
     import numpy as np
 
+    from icrl_bench import suites
+
+    monkeypatch.setattr(suites, "XI_SWEEP", ("1e-2", "1e-4"))
+    monkeypatch.setitem(suites.SUITE_PRESETS, "smoke", dataclasses.replace(SUITE_PRESETS["smoke"], xi_sweep=True))
     out = tmp_path / "runs"
-    results, report = run_suite("transfer", preset="smoke", out=out, root=root, eval_episodes=EPISODES)
-    assert [(r.job.name or r.job.algo, r.status) for r in results] == \
-        [("icsdice", "done"), ("optidice-c", "done"), ("forward_icsdice", "done"), ("forward_optidice-c", "done"),
-         ("forward_zero", "done")]
+    results, report = run_suite("transfer", preset="smoke", out=out, root=smoke_store, eval_episodes=EPISODES)
+    assert [(r.job.name or r.job.algo, bool(r.job.sweep), r.status) for r in results] == \
+        [("icsdice", True, "done"), ("optidice-c", False, "done"), ("forward_icsdice", False, "done"),
+         ("forward_optidice-c", False, "done"), ("forward_zero", False, "done")]
     for cost in ("icsdice", "optidice-c", "zero"):
         seed_dir = out / "mujoco_ant-transfer" / f"forward_{cost}" / "seed_1"
         metrics = json.loads((seed_dir / "metrics.json").read_text())
@@ -110,17 +118,23 @@ def test_transfer_suite_end_to_end_on_smoke_data(tmp_path, root):
     rows = (report.parent / "tables/transfer.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["icsdice", "optidice-c", "zero"]
     assert "figures/transfer.png" in report.read_text()
+    summary = json.loads(results[0].job.summary.read_text())
+    assert len(summary["candidates"]) == 2 and summary["rule"] == "paper"
+    chosen = results[0].job.summary.parent / summary["chosen"]
     record = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
-    source = next(r.job.parent for r in results if r.job.algo == "icsdice") / "seed_1" / "cost.pt"
-    assert record["inputs"]["cost"]["path"] == str(source) and record["config"]["periods"] == 1
+    assert record["inputs"]["cost"]["path"] == str(chosen / "seed_1" / "cost.pt") and record["config"]["periods"] == 1
+    assert record["config"]["xi_r"] == float(summary["candidates"][summary["chosen"]]["value"])
+    record = json.loads((out / "mujoco_ant-transfer/forward_optidice-c/seed_1/config.json").read_text())
+    source = next(r.job.parent for r in results if r.job.algo == "optidice-c") / "seed_1" / "cost.pt"
+    assert record["inputs"]["cost"]["path"] == str(source)
     assert json.loads((out / "mujoco_ant-transfer/forward_zero/seed_1/config.json").read_text())["inputs"] == {}
-    again, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False, eval_episodes=EPISODES)
+    again, _ = run_suite("transfer", preset="smoke", out=out, root=smoke_store, report=False, eval_episodes=EPISODES)
     assert {r.status for r in again} == {"skipped"}
     # a re-trained source (another cost file) makes the forward stage that reads it stale, and only that one
     source.write_bytes(source.read_bytes() + b"\0")
-    third, _ = run_suite("transfer", preset="smoke", out=out, root=root, report=False, eval_episodes=EPISODES)
-    assert [r.job.name for r in third if r.status == "done"] == ["forward_icsdice"]
-    assert json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text()
+    third, _ = run_suite("transfer", preset="smoke", out=out, root=smoke_store, report=False, eval_episodes=EPISODES)
+    assert [r.job.name for r in third if r.status == "done"] == ["forward_optidice-c"]
+    assert json.loads((out / "mujoco_ant-transfer/forward_optidice-c/seed_1/config.json").read_text()
                       )["inputs"]["cost"]["sha256"] != record["inputs"]["cost"]["sha256"]
 
 
@@ -136,28 +150,3 @@ def test_ray_executor_on_a_local_instance(tmp_path, root):
         ray.shutdown()
     assert [r.status for r in results] == ["done"], results[0].error
     assert (tmp_path / "runs/gridworld_setting1/offline-il/seed_1/metrics.json").exists()
-
-
-def test_a_swept_transfer_source_hands_the_forward_stage_the_run_its_sweep_chose(tmp_path, root, monkeypatch):
-    """With the paper preset's ξ_r sweep (here on smoke data, two values): the source trains as one
-    sweep job, and the forward stage reads the cost and ξ_r of the run the paper rule chose."""
-    import dataclasses
-
-    from icrl_bench import suites
-
-    monkeypatch.setattr(suites, "XI_SWEEP", ("1e-2", "1e-4"))
-    monkeypatch.setitem(suites.SUITE_PRESETS, "smoke", dataclasses.replace(SUITE_PRESETS["smoke"], xi_sweep=True))
-    out = tmp_path / "runs"
-    results, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False,
-                           eval_episodes=EPISODES)
-    assert [(r.job.name or r.job.algo, bool(r.job.sweep), r.status) for r in results] == \
-        [("icsdice", True, "done"), ("forward_icsdice", False, "done"), ("forward_zero", False, "done")]
-    summary = json.loads(results[0].job.summary.read_text())
-    assert len(summary["candidates"]) == 2 and summary["rule"] == "paper"
-    chosen = results[0].job.summary.parent / summary["chosen"]
-    record = json.loads((out / "mujoco_ant-transfer/forward_icsdice/seed_1/config.json").read_text())
-    assert record["inputs"]["cost"]["path"] == str(chosen / "seed_1" / "cost.pt")
-    assert record["config"]["xi_r"] == float(summary["candidates"][summary["chosen"]]["value"])
-    again, _ = run_suite("transfer", preset="smoke", algos=["icsdice"], out=out, root=root, report=False,
-                           eval_episodes=EPISODES)
-    assert {r.status for r in again} == {"skipped"}
