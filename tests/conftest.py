@@ -46,18 +46,16 @@ def root(tmp_path, monkeypatch):
     return r
 
 
-#: The order in which xdist hands out whole test files, given --no-loadscope-reorder (seconds of test time each, measured on the AMD
-#: EPYC machine with 2 workers, 2026-12-19: 975 s in all). It gives a worker its next file before the
-#: current one ends: the first file goes to worker 1, the second to worker 2, the third waits behind
-#: the first on worker 1, so it is a short one; then the long files, the short unlisted ones filling the
-#: tail. With the old order (alphabetical after the known-answer file, the 131 s test_suites near the
-#: end) the suite took 11 min 0 s; see README for this one. A stale list costs time, never a result.
-FILE_ORDER = ("test_known_answer.py",  # 300 s, marked long
-              "test_suites.py",  # 131 s
+#: The order in which xdist hands out whole test files, given --no-loadscope-reorder (seconds of test time
+#: each, measured on the AMD EPYC machine with 2 workers, 2026-12-21). It gives a worker its next file
+#: before the current one ends: the first file goes to worker 1, the second to worker 2, the third waits
+#: behind the first on worker 1, so it is a short one; then the long files, the short unlisted ones
+#: filling the tail. A stale list costs time, never a result.
+FILE_ORDER = ("test_known_answer.py",  # 263 s, marked long
+              "test_smoke_tables.py",  # 113 s
               "test_registry.py",  # 4 s: waits behind the known-answer file
-              "test_baselines.py", "test_smoke_tables.py", "test_driving.py", "test_mujoco_data.py",  # 82, 78, 77, 64
-              "test_run_gridworld.py", "test_trust.py", "test_known_answer_old_schedule.py",  # 59, 58, 48
-              "test_cli_data.py")  # 41
+              "test_baselines.py", "test_driving.py", "test_mujoco_data.py", "test_run_gridworld.py",  # ~100-85 each
+              "test_suites.py", "test_trust.py", "test_cli_data.py")  # ~75-65 each
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -127,12 +127,13 @@ def test_ls_iq_expert_q_rises_to_its_target():
 
 # --- end to end through the CLI -------------------------------------------------------------------
 
+#: One method of each kind of run directory through the CLI (no cost; a cost read off; a learned cost
+#: network, cost.pt), with tiny networks. Every method's runs go through the same harness in the
+#: smoke-tables test, and OptiDICE-c's cost.pt feeds the transfer test's forward stage. A neural CLI run
+#: is ~10 s here, most of it importing torch.
 TINY_SETS = {
     "bc": ["actor_hidden=32,32"],
-    "ls-iq": ["critic_hidden=32,32", "actor_hidden=32,32"],
     "smodice": ["disc_hidden=32,32", "value_hidden=32,32", "actor_hidden=32,32"],
-    "smodice-c": ["disc_hidden=32,32", "value_hidden=32,32", "actor_hidden=32,32"],
-    "optidice-c": ["periods=2", "cost_steps=20", "value_hidden=32,32", "cost_hidden=32", "actor_hidden=32,32"],
     "icsdice": ["periods=2", "cost_steps=20", "value_hidden=32,32", "cost_hidden=32", "actor_hidden=32,32"],
 }
 
@@ -150,11 +151,11 @@ def smoke_root(smoke_store):
 
 
 @pytest.mark.parametrize("algo", list(TINY_SETS))
-def test_cli_runs_each_method_and_writes_a_complete_run_directory(algo, smoke_root, tmp_path):
+def test_cli_runs_a_method_of_each_kind_and_writes_a_complete_run_directory(algo, smoke_root, tmp_path):
     seeds = "1,2" if algo == "bc" else "1"  # bc through the batched path
     sets = [x for kv in ["steps=200", "curve_episodes=0", *TINY_SETS[algo]] for x in ("--set", kv)]
     _cli("run", "--algo", algo, "--dataset", "mujoco/hopper-blocked", "--preset", "smoke", "--root", str(smoke_root),
-         "--out", str(tmp_path), "--name", algo, "--seeds", seeds, *sets)
+         "--out", str(tmp_path), "--name", algo, "--seeds", seeds, "--eval-episodes", "2", *sets)
     parent = tmp_path / "mujoco_hopper-blocked" / algo
     for seed in seeds.split(","):
         d = parent / f"seed_{seed}"
@@ -162,7 +163,7 @@ def test_cli_runs_each_method_and_writes_a_complete_run_directory(algo, smoke_ro
         assert {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc"} <= set(metrics)
         assert json.loads((d / "config.json").read_text())["config"]["steps"] == 200
         assert list(csv.DictReader(open(d / "train_log.csv")))
-        assert (d / "cost.pt").exists() == (algo in ("icsdice", "optidice-c"))
+        assert (d / "cost.pt").exists() == (algo == "icsdice")
         assert (d / "learned_cost.npy").exists() == (algo != "bc")
     assert json.loads((parent / "metrics.json").read_text())["seeds"] == [int(s) for s in seeds.split(",")]
 
