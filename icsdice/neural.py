@@ -107,7 +107,7 @@ class ICSDICEModel:
                  seeds: Sequence[int], xi: Sequence[float] | None = None,
                  fixed_costs: Sequence[Callable[[torch.Tensor], torch.Tensor]] | None = None, policy: bool = True):
         self.cfg, self.seeds, self.M = cfg, list(seeds), len(seeds)
-        self.policy = policy  # False: the actor is made (the same random streams) but never trained
+        # policy=False: the actor is still made (the same initial-weight draws after it) but never trained
         self.actor_beside_value = policy and cfg.extract == "with_value"
         self.device = dev = resolve_device(cfg.device)
         self.obs, self.nobs, self.act, self.rew, self.done = transitions(data, dev)
@@ -283,8 +283,9 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
     forward stage under those costs: the transfer experiment (paper §6.3, :func:`train_forward`).
     ``model_cls`` swaps the value stage (OptiDICE-c, baselines/optidice_c.py). ``policy=False`` trains
     no policy: V, every O_k and ĉ are bit for bit those of a run with it (the actor's loss reaches no
-    other network; tests/test_nets.py), in 0.83x the step time (measured on the known-answer task's sizes). For studies of the learned cost
-    alone (the known-answer tests); the results then hold the untrained actor, not a policy to evaluate.
+    other network; tests/test_nets.py), in 0.83x the step time (measured at the known-answer task's
+    sizes). For studies of the learned cost alone (the known-answer tests): the results then hold the
+    untrained actor, not a policy to evaluate.
     """
     model = model_cls(datas[0], [d.is_expert for d in datas], env, cfg, seeds, xi, fixed_costs, policy=policy)
     learn = cfg.learn_cost and fixed_costs is None

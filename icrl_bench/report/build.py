@@ -110,10 +110,7 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     for t in tables:
         t.write(tables_dir)
 
-    shown: list[tuple[str, Path]] = []  # (caption, file) of each figure
-    notes: list[str] = []
-    if figures:
-        notes += _figures(fig_dir, runs, chosen, agg, root, shown)
+    shown, notes = _figures(fig_dir, runs, chosen, agg, root) if figures else ([], [])
     notes += masked_out_notes(runs) + warning_notes(runs)
     datasets, packages = _versions(runs)
     lines = ["# icrl-bench report", "",
@@ -144,10 +141,11 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     return report
 
 
-def _figures(fig_dir: Path, runs: list, chosen: dict, agg, root: Path | None,
-             shown: list[tuple[str, Path]]) -> list[str]:
-    """Every figure the runs allow, into ``fig_dir``, each added to ``shown``; returns the notes."""
+def _figures(fig_dir: Path, runs: list[RunRecord], chosen: dict[tuple[str, float, str], RunRecord], agg: T.Table,
+             root: Path | None) -> tuple[list[tuple[str, Path]], list[str]]:
+    """Every figure the runs allow, into ``fig_dir``: (caption, file) of each, and the notes."""
     selected = [r for r in chosen.values() if r.expert_fraction == 1.0]
+    shown: list[tuple[str, Path]] = []
     notes: list[str] = []
     for family in sorted({F.family(r.task) for r in selected}):
         fam = [r for r in selected if F.family(r.task) == family]
@@ -180,4 +178,4 @@ def _figures(fig_dir: Path, runs: list, chosen: dict, agg, root: Path | None,
     p = fig_dir / "aggregate_intervals.png"
     if F.aggregate_figure(p, agg):
         shown.append(("Aggregate interval estimates", p))
-    return notes
+    return shown, notes
