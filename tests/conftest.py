@@ -55,7 +55,8 @@ FILE_ORDER = ("test_known_answer.py",  # 263 s, marked long
               "test_smoke_tables.py",  # 113 s
               "test_registry.py",  # 4 s: waits behind the known-answer file
               "test_baselines.py", "test_driving.py", "test_mujoco_data.py", "test_run_gridworld.py",  # ~100-85 each
-              "test_suites.py", "test_trust.py", "test_cli_data.py")  # ~75-65 each
+              "test_suites.py", "test_trust.py", "test_cli_data.py",  # ~75-65 each
+              "test_known_answer_old_schedule.py")  # 45 s
 
 
 def pytest_configure(config: pytest.Config) -> None:

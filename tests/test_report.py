@@ -165,8 +165,8 @@ def test_cli_report_and_leaderboard(runs, tmp_path):
     full = build_report(runs, tmp_path / "full", reps=50)
     assert any((full.parent / "figures").glob("*.png")) and "## Figures" in full.read_text()
     assert not (tmp_path / "bare" / "figures").exists() and "## Figures" not in (tmp_path / "bare/report.md").read_text()
-    tables = sorted(p.name for p in (full.parent / "tables").iterdir())
-    assert tables and sorted(p.name for p in (tmp_path / "bare/tables").iterdir()) == tables
+    tables = sorted(f.name for f in (full.parent / "tables").iterdir())
+    assert tables and sorted(f.name for f in (tmp_path / "bare/tables").iterdir()) == tables
     assert all((tmp_path / "bare/tables" / t).read_bytes() == (full.parent / "tables" / t).read_bytes() for t in tables)
 
 
