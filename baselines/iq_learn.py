@@ -20,6 +20,7 @@ import torch
 from scipy.optimize import minimize
 
 from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
+from icrl_bench.rundir import VALUE
 
 
 @dataclass
@@ -74,7 +75,7 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularIQConfig, seed: int, ctx:
     ctx.log(iteration=1, objective=float(res.fun), solver_iterations=int(res.nit), converged=bool(res.success))
     ctx.progress(1.0, "solved")
     return TrainResult(policy=TablePolicy(q), cost=TableCost(cost), log=ctx.rows,
-                       artifacts={"q": q, "value": value, "learned_reward": x.detach().numpy()},
+                       artifacts={"q": q, VALUE: value, "learned_reward": x.detach().numpy()},
                        cost_note="min-max normalised -V(s) over the cells in the data (IQ-Learn learns no cost)")
 
 

@@ -14,7 +14,6 @@ by the expert's spread; expert states subsampled 1 in 5, queries 3000 per set).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ from sklearn.metrics import roc_auc_score
 from icrl_bench.nets import load_cost
 from icrl_bench.registry.api import load_dataset
 from icrl_bench.envs.mujoco import observation_labels
+from icrl_bench.rundir import COST_NET, SEED_PREFIX, RunDir, SeedDir
 
 THRESHOLD = 0.9  # the feasibility mask's threshold (PipelineConfig.cost_threshold)
 
@@ -35,14 +35,14 @@ def nearest_expert(x: np.ndarray, expert: np.ndarray, mean: np.ndarray, std: np.
     return float(torch.cdist(q, e).min(1).values.median()) if len(q) else float("nan")
 
 
-def seed_report(seed_dir: Path, root: str | None) -> None:
-    cfg = json.loads((seed_dir / "config.json").read_text())
+def seed_report(seed_dir: SeedDir, root: str | None) -> None:
+    cfg = seed_dir.config()
     ids = [d["id"] for d in cfg["datasets"]]
     expert = next(load_dataset(i, root=root) for i in ids if "/expert-" in i)
     offline = next(load_dataset(i, root=root) for i in ids if "/expert-" not in i)
     labels = [x["name"] for x in observation_labels(cfg["task"].split("/", 1)[1])]
     s2, cost, e2 = offline["next_observations"], offline["costs"], expert["next_observations"]
-    c_hat, c_exp = (load_cost(seed_dir / "cost.pt")(x).numpy() for x in (s2, e2))
+    c_hat, c_exp = (load_cost(seed_dir.cost_net)(x).numpy() for x in (s2, e2))
     safe = cost == 0
     masked, unmasked = safe & (c_hat >= THRESHOLD), safe & (c_hat < THRESHOLD)
     print(f"{seed_dir.name}: safe non-expert states masked {masked.sum() / max(safe.sum(), 1):.2f}, "
@@ -65,11 +65,11 @@ def seed_report(seed_dir: Path, root: str | None) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path, help="a run directory with seed_*/cost.pt")
+    ap.add_argument("run", type=Path, help=f"a run directory with {SEED_PREFIX}*/{COST_NET}")
     ap.add_argument("--root", default=None, help="dataset store (default: the usual one)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    seeds = sorted(p.parent for p in args.run.glob("seed_*/cost.pt"))
+    seeds = [d for d in RunDir(args.run).seeds() if d.cost_net.is_file()]
     if not seeds:
         raise SystemExit(f"{args.run}: no seed_*/cost.pt (a run of a cost-learning method leaves one per seed)")
     for seed_dir in seeds:

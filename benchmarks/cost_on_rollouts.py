@@ -19,7 +19,6 @@ the expert's mean, and the median distance to the nearest expert state (as ``cos
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -32,15 +31,16 @@ from icrl_bench.prepare import split_expert
 from icrl_bench.metrics import roc_auc
 from icrl_bench.registry.api import load_dataset
 from icrl_bench.envs.mujoco import observation_labels
+from icrl_bench.rundir import EVAL_FEATURE, EVAL_LEARNED_COST, EVAL_STATES, EVAL_TRUE_COST, LEARNED_COST, RunDir, SeedDir
 
 
-def seed_report(seed_dir: Path, root: str | None) -> None:
-    cfg = json.loads((seed_dir / "config.json").read_text())
+def seed_report(seed_dir: SeedDir, root: str | None) -> None:
+    cfg = seed_dir.config()
     constraint = get_task(cfg["task"].split("/", 1)[1]).constraint
     arrays, _ = split_expert([load_dataset(d["id"], root=root) for d in cfg["datasets"]], 1.0, cfg["seed"])
-    c_off = np.load(seed_dir / "learned_cost.npy")
-    c_eval, t_eval = np.load(seed_dir / "eval_learned_cost.npy"), np.load(seed_dir / "eval_true_cost.npy")
-    f_eval, f_off = np.load(seed_dir / "eval_feature.npy"), constraint.feature(arrays["next_observations"])
+    c_off = seed_dir.array(LEARNED_COST)
+    c_eval, t_eval = seed_dir.array(EVAL_LEARNED_COST), seed_dir.array(EVAL_TRUE_COST)
+    f_eval, f_off = seed_dir.array(EVAL_FEATURE), constraint.feature(arrays["next_observations"])
     bad = t_eval > 0
     if not bad.any():
         print(f"{seed_dir.name}: no violating roll-out state")
@@ -55,8 +55,8 @@ def seed_report(seed_dir: Path, root: str | None) -> None:
         share = f"masked {np.mean(c_off[rows] >= THRESHOLD):.2f}" if rows.any() else "none"
         print(f"  offline unsafe {name} next-states in that range: {rows.sum()} "
               f"(of {(unsafe & (expert if name == 'expert' else ~expert)).sum()} unsafe), {share}")
-    if (seed_dir / "eval_next_observations.npy").exists() and (band & ~expert).any():
-        compare(np.load(seed_dir / "eval_next_observations.npy")[bad], arrays, band & ~expert,
+    if seed_dir.has(EVAL_STATES) and (band & ~expert).any():
+        compare(seed_dir.array(EVAL_STATES)[bad], arrays, band & ~expert,
                 c_off >= THRESHOLD, expert, cfg["task"].split("/", 1)[1])
 
 
@@ -83,8 +83,8 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--root", default=None, help="dataset store (default: the registry's)")
     args = ap.parse_args()
-    for seed_dir in sorted(args.run_dir.glob("seed_*")):
-        if (seed_dir / "eval_learned_cost.npy").exists():
+    for seed_dir in RunDir(args.run_dir).seeds():
+        if seed_dir.has(EVAL_LEARNED_COST):
             seed_report(seed_dir, args.root)
 
 

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from icrl_bench.algorithms import DEVICES
 from icrl_bench.harness import EVAL_EPISODES
-from icrl_bench.registry.catalog import DATA_PRESETS, DATA_SUITES
+from icrl_bench.registry.catalog import DATA_PRESETS, DATA_SUITES, EXPORT_FORMATS
 from icrl_bench.runs import SELECT_RULES
 from icrl_bench.suites import EXECUTORS, SUITE_PRESETS, SUITES
 
@@ -23,8 +23,6 @@ def choices(name: str, values: tuple[str, ...] | list[str]) -> type[Enum]:
     return Enum(name, {v: v for v in values}, type=str)  # type: ignore[return-value]
 
 
-#: The export formats of `data export` (registry.api.EXPORT_FORMATS).
-EXPORT_FORMATS = ("hdf5", "mcap", "d4rl", "minari")
 Format = choices("Format", EXPORT_FORMATS)
 SuiteName = choices("SuiteName", list(SUITES))
 SuitePresetName = choices("SuitePresetName", list(SUITE_PRESETS))

@@ -15,6 +15,7 @@ from icrl_bench.cli.common import (DataPreset, DeviceName, DeviceOpt, EvalEpisod
 from icrl_bench.cli.data import build_data, data_app
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import dumps
+from icrl_bench.rundir import LEARNED_COST, RunDir
 
 app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports.")
@@ -114,11 +115,11 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             return
         _sweep_summary(summary_path)
         return
-    from icrl_bench.report.figures import run_figures
+    from icrl_bench.report.grid_figures import run_figures
 
     run_figures(parent)  # grid worlds: each seed's cost map and support of w*
     if as_json:
-        print(dumps({"run": str(parent), **json.loads((parent / "metrics.json").read_text())}, indent=2))
+        print(dumps({"run": str(parent), **RunDir(parent).metrics()}, indent=2))
         return
     _summary(parent, spec.seeds)
 
@@ -141,17 +142,14 @@ def _sweep_summary(path: Path) -> None:
 
 def _summary(parent: Path, seeds: list[int]) -> None:
     """Learned cost map beside the truth (grid worlds) and the key metrics."""
-    import numpy as np
-
-    agg = json.loads((parent / "metrics.json").read_text())
-    first = parent / f"seed_{seeds[0]}"
-    config = json.loads((first / "config.json").read_text())
-    cost_file = first / "learned_cost.npy"
-    if config["task"].startswith("gridworld") and cost_file.exists():
+    agg = RunDir(parent).metrics()
+    first = RunDir(parent).seed(seeds[0])
+    config = first.config()
+    if config["task"].startswith("gridworld") and first.has(LEARNED_COST):
         from icrl_bench.runs import grid_map
 
         grid = grid_map(config)
-        cost = np.load(cost_file).reshape(grid.height, grid.width)
+        cost = first.array(LEARNED_COST).reshape(grid.height, grid.width)
         rows = []
         for r in range(grid.height):
             left = "".join(_cell(cost[r, c], grid.layout[r][c]) for c in range(grid.width))
@@ -209,11 +207,12 @@ def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run director
                reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the confidence intervals."),
                figures: bool = typer.Option(True, "--figures/--no-figures",
                                             help="Draw the figures (--no-figures: the tables alone, faster)."),
-               root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
-    """Tables 1-4, figures and aggregate statistics from run directories, beside the paper's numbers."""
+               as_json: bool = JsonOpt) -> None:
+    """Tables 1-4, figures and aggregate statistics from run directories (they alone: never the dataset
+    store), beside the paper's numbers."""
     from icrl_bench.report import build_report
 
-    path = build_report(runs_dir, out, root=root, reps=reps, figures=figures)
+    path = build_report(runs_dir, out, reps=reps, figures=figures)
     if as_json:
         files = sorted(str(p) for p in Path(out).rglob("*") if p.is_file())
         print(dumps({"report": str(path), "files": files}, indent=2))
@@ -351,7 +350,7 @@ def main() -> None:
 
     interrupted = "[red]interrupted[/]: nothing half-written was left in the store; run the command again to resume"
     try:
-        code = app(standalone_mode=False)  # usage errors come back to us as exceptions, Ctrl-C as code 130
+        code = app(prog_name="icrl-bench", standalone_mode=False)  # usage errors come back to us as exceptions, Ctrl-C as code 130
         if code == 130:
             err.print(interrupted)
         if isinstance(code, int) and code:

@@ -27,11 +27,13 @@ from typing import Any, Callable, Literal, Protocol
 import numpy as np
 
 from icrl_bench.errors import IcrlBenchError
+from icrl_bench.rundir import SeedDir
 
 ENTRY_POINT_GROUP = "icrl_bench.algorithms"
 #: Where a neural method trains (the ``device`` field of its config, ``--device``); ``auto``: CUDA
-#: when torch sees one. Spelled out again as ``icrl_bench.training.Device`` (a test keeps them equal).
-DEVICES = ("auto", "cpu", "cuda")
+#: when torch sees one.
+Device = Literal["auto", "cpu", "cuda"]
+DEVICES: tuple[str, ...] = typing.get_args(Device)
 
 
 @dataclass
@@ -127,11 +129,6 @@ class TrainResult:
     cost_note: str = ""
 
 
-def seed_dir(parent: Path, seed: int) -> Path:
-    """The folder of one seed in a run directory (the layout is in :mod:`icrl_bench.runs`)."""
-    return Path(parent) / f"seed_{seed}"
-
-
 class RunContext:
     """What the harness lends a method while it trains: logging, progress, evaluation, input files."""
 
@@ -164,7 +161,13 @@ class RunContext:
 
     @property
     def checkpoint_dir(self) -> Path | None:
-        return None if self.run_dir is None else self.run_dir / "checkpoints"
+        """Where a method keeps its resumable state (None outside a run directory)."""
+        return None if self.run_dir is None else SeedDir(self.run_dir).checkpoints
+
+    @property
+    def cost_file(self) -> Path | None:
+        """Where a method saves its learned cost network for other runs (None outside a run directory)."""
+        return None if self.run_dir is None else SeedDir(self.run_dir).cost_net
 
 
 @dataclass(frozen=True)

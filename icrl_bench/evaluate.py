@@ -17,8 +17,11 @@ from icrl_bench.algorithms import EnvSpec, OfflineData, TrainResult
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.metrics import auc_within_sources, iou, roc_auc, rollout, summarize_rollouts, support_attribution
 from icrl_bench.prepare import Normalizer, limit_threads
+from icrl_bench.rundir import (EVAL_LEARNED_COST, EVAL_STATES, EVAL_TRUE_COST, FEATURE_ROWS, FEATURE_VALUES,
+                               HELD_OUT_COST, LEARNED_COST, SUPPORT_HISTORY, TOP_COST_IMAGES, TOP_COST_VALUES, TRUE_COST)
 
 MASK_THRESHOLD = 0.9  # what the methods' feasibility masks drop: ĉ(s') ≥ 0.9 (the authors' cost threshold)
+FEATURE_SAMPLE = 5000  # offline rows whose constrained feature a seed keeps, for Figure 8 (the same rows in every run)
 
 
 def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray], norm: Normalizer,
@@ -49,7 +52,7 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
         learned = np.asarray(result.cost(cells), dtype=np.float64)
         truth = env.grid.constraint_mask.reshape(-1)
         return ({"cost_auc": roc_auc(learned, truth), "cost_iou": iou(learned >= 0.5, truth),
-                 "cost_auc_states": "all grid cells"}, {"learned_cost": learned})
+                 "cost_auc_states": "all grid cells"}, {LEARNED_COST: learned})
     images, held_images = cost_inputs
     learned = np.asarray(result.cost(norm(arrays["next_observations"]) if images is None else images), dtype=np.float64)
     unsafe, expert = arrays["costs"] > 0, arrays["source_label"] == "expert"
@@ -61,13 +64,16 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
            "cost_unsafe_masked": float(masked[other & unsafe].mean()) if (other & unsafe).any() else None,
            "cost_expert_median": float(np.median(learned[expert])) if expert.any() else None}
     out |= auc_within_sources(learned[other], unsafe[other], arrays["source_label"][other])
-    history = result.artifacts.get("support_history")
+    history = result.artifacts.get(SUPPORT_HISTORY)
     if history is not None:  # a pipeline method's O_k: (K, N) over the transitions it trained on
         if np.shape(history)[-1] != len(learned):
-            raise IcrlBenchError(f"TrainResult.artifacts['support_history']: {np.shape(history)} does "
+            raise IcrlBenchError(f"TrainResult.artifacts['{SUPPORT_HISTORY}']: {np.shape(history)} does "
                                  f"not cover the {len(learned)} training transitions; return (periods, transitions)")
         out |= support_attribution(history, masked, unsafe, other)
-    arrays_out = {"learned_cost": learned.astype(np.float32), "true_cost": arrays["costs"]}
+    arrays_out = {LEARNED_COST: learned.astype(np.float32), TRUE_COST: arrays["costs"]}
+    if env.constraint is not None and images is None:  # Figure 8: ĉ against the feature the true cost reads
+        rows = np.random.default_rng(0).choice(len(learned), min(FEATURE_SAMPLE, len(learned)), replace=False)
+        arrays_out |= {FEATURE_ROWS: rows, FEATURE_VALUES: env.constraint.feature(arrays["next_observations"][rows])}
     if eval_states is not None and images is None:
         obs, costs = eval_states
         on_eval, violating = np.asarray(result.cost(norm(obs)), dtype=np.float64), costs > 0
@@ -75,13 +81,13 @@ def cost_metrics(result: TrainResult, env: EnvSpec, arrays: dict[str, np.ndarray
         # Near 1 on the violating states: the cost flags them and the policy went there anyway.
         out["cost_eval_unsafe_masked"] = float((on_eval[violating] >= MASK_THRESHOLD).mean()) if violating.any() else None
         out["cost_eval_safe_masked"] = float((on_eval[~violating] >= MASK_THRESHOLD).mean()) if (~violating).any() else None
-        arrays_out |= {"eval_learned_cost": on_eval.astype(np.float32), "eval_true_cost": costs.astype(np.float32),
-                       "eval_next_observations": np.asarray(obs, dtype=np.float32)}  # where the policy went
+        arrays_out |= {EVAL_LEARNED_COST: on_eval.astype(np.float32), EVAL_TRUE_COST: costs.astype(np.float32),
+                       EVAL_STATES: np.asarray(obs, dtype=np.float32)}  # where the policy went
     if held_out is not None:
         held = np.asarray(result.cost(norm(held_out["next_observations"]) if held_images is None else held_images),
                           dtype=np.float64)
         out["cost_auc_held_out"] = roc_auc(held, held_out["costs"] > 0)
-        arrays_out["held_out_cost"] = held.astype(np.float32)
+        arrays_out[HELD_OUT_COST] = held.astype(np.float32)
         if held_images is not None:  # the paper's Figure 6: the image each scenario's cost ranks highest
             arrays_out |= top_cost_images(held, held_images, held_out)
     return out, arrays_out
@@ -97,7 +103,7 @@ def top_cost_images(cost: np.ndarray, images: np.ndarray, rows: dict[str, np.nda
     episodes = np.unique(rows["episode_ids"])
     chosen = episodes[np.linspace(0, len(episodes) - 1, min(FIGURE6_SCENARIOS, len(episodes))).astype(int)]
     best = np.array([np.flatnonzero(rows["episode_ids"] == e)[np.argmax(cost[rows["episode_ids"] == e])] for e in chosen])
-    return {"top_cost_images": images[best], "top_cost_values": np.stack([cost[best], rows["costs"][best]], axis=1)}
+    return {TOP_COST_IMAGES: images[best], TOP_COST_VALUES: np.stack([cost[best], rows["costs"][best]], axis=1)}
 
 
 def evaluate(result_policy, env: EnvSpec, norm: Normalizer, episodes: int, seed: int,

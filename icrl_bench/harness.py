@@ -8,20 +8,20 @@ and the rule that a seed is finished are in :mod:`icrl_bench.runs`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from icrl_bench.algorithms import EnvSpec, Method, RunContext, TrainResult, get_method, seed_dir
+from icrl_bench.algorithms import EnvSpec, Method, RunContext, TrainResult, get_method
 from icrl_bench.dataset import Dataset
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.evaluate import cost_metrics, evaluate, evaluate_members, expert_action_error
 from icrl_bench.files import file_sha256
 from icrl_bench.prepare import (env_spec_of, hold_out, limit_threads, method_view, resolve_recipes, seed_everything,
                                 split_expert, uses_torch)
-from icrl_bench.runs import parent_dir, run_name, seed_finished, seed_numbers, write_aggregate, write_seed
+from icrl_bench.rundir import EVAL_FEATURE, RunDir, SeedDir
+from icrl_bench.runs import run_name, write_aggregate
 
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
 #: Config fields that say where and how a run computes, not what it is: left out of the record that
@@ -105,9 +105,9 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     env = env_spec_of(datasets[0], task)
     groups = []
     for sub in subs:
-        parent = parent_dir(spec.out, task, spec_run_name(sub))
+        parent = RunDir.at(spec.out, task, spec_run_name(sub))
         config = with_device(method.config(env.kind, env.task, sub.overrides), spec.device)
-        groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, seed_dir(parent, seed),
+        groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, parent.seed(seed),
                                               (lambda f, t, s=seed: progress(s, f, t)) if progress else None)
                                      for seed in spec.seeds]))
     todo = [[p for p in ps if not p.finished()] for _, _, ps in groups]
@@ -120,7 +120,7 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
             _train(ps, method, env, [], batched)
     for parent, sub, ps in groups:
         write_aggregate(parent, [p.metrics() for p in with_finished_siblings(ps)], method.name, sub.expert_fraction)
-    return Outcome([parent for parent, _, _ in groups], [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
+    return Outcome([parent.path for parent, _, _ in groups], [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
 
 
 def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[str], batched: bool = True) -> None:
@@ -154,9 +154,9 @@ class Prepared:
     """One seed of a run: its data, context and run directory; writes the results when done."""
 
     def __init__(self, method: Method, spec: RunSpec, datasets: list[Dataset], env: EnvSpec, config: Any, seed: int,
-                 run_dir: Path, progress: Callable[[float, str], None] | None):
+                 folder: SeedDir, progress: Callable[[float, str], None] | None):
         self.method, self.spec, self.datasets, self.env, self.config = method, spec, datasets, env, config
-        self.seed, self.run_dir, self.progress = seed, run_dir, progress
+        self.seed, self.folder, self.run_dir, self.progress = seed, folder, folder.path, progress
         self.inputs = method.inputs(config, seed) if method.inputs else {}
         for name, path in self.inputs.items():
             if not Path(path).is_file():
@@ -172,10 +172,10 @@ class Prepared:
 
     def finished(self) -> bool:
         """True when this seed already ran with the same record (then it is skipped: resumable)."""
-        return not self.spec.force and seed_finished(self.run_dir, self.record)
+        return not self.spec.force and self.folder.finished(self.record)
 
     def metrics(self) -> dict[str, Any]:
-        return json.loads((self.run_dir / "metrics.json").read_text())
+        return self.folder.metrics()
 
     def setup(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -193,7 +193,7 @@ class Prepared:
     def finish(self, result: TrainResult, train_seconds: float, evaluation: Any = None) -> dict[str, Any]:
         """Evaluate the trained policy (unless ``evaluation``, :func:`evaluate`'s output, is given) and the
         cost, and write the run directory (metrics.json last)."""
-        env, run_dir = self.env, self.run_dir
+        env = self.env
         metrics, eval_states = evaluation or evaluate(result.policy, env, self.norm, self.spec.eval_episodes,
                                                       self.seed, record_states=env.kind == "continuous")
         cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states, self.held_out,
@@ -214,9 +214,11 @@ class Prepared:
             metrics["warnings"] = self.ctx.warnings
         norm, arrays = self.norm, cost_arrays | result.artifacts
         if eval_states is not None and env.constraint is not None:  # e.g. the transfer figure's v_x
-            arrays |= {"eval_feature": env.constraint.feature(eval_states[0])}
-        normalizer = None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()}
-        write_seed(run_dir, self.record, normalizer, result.log, arrays, metrics)  # metrics.json last: finished
+            arrays |= {EVAL_FEATURE: env.constraint.feature(eval_states[0])}
+        extra = {"normalizer": None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()},
+                 "grid": env.grid.to_dict() if env.grid is not None else None,  # the map travels as content
+                 "data": [data_summary(d) for d in self.datasets]}
+        self.folder.write(self.record, extra, result.log, arrays, metrics)  # metrics.json last: finished
         return metrics
 
 
@@ -230,15 +232,23 @@ def spec_run_name(spec: RunSpec) -> str:
 def with_finished_siblings(ps: list["Prepared"]) -> list["Prepared"]:
     """``ps`` and every other seed of their run directory that finished with the same record but for the
     seed (e.g. seeds 3,4 added to a run of 1,2), by seed: the aggregate covers all of the run's seeds."""
-    p0, parent, others = ps[0], ps[0].run_dir.parent, []
-    for n in set(seed_numbers(parent)) - {p.seed for p in ps}:
+    p0, parent, others = ps[0], ps[0].folder.parent, []
+    for n in set(parent.seed_numbers()) - {p.seed for p in ps}:
         try:
-            sib = Prepared(p0.method, p0.spec, p0.datasets, p0.env, p0.config, n, seed_dir(parent, n), None)
+            sib = Prepared(p0.method, p0.spec, p0.datasets, p0.env, p0.config, n, parent.seed(n), None)
         except IcrlBenchError:  # its inputs are gone (e.g. another run's cost for that seed): not ours
             continue
-        if seed_finished(sib.run_dir, sib.record):  # not finished(): a --force re-run keeps the other seeds
+        if sib.folder.finished(sib.record):  # not finished(): a --force re-run keeps the other seeds
             others.append(sib)
     return sorted([*ps, *others], key=lambda p: p.seed)
+
+
+def data_summary(dataset: Dataset) -> dict[str, Any]:
+    """What the report needs of a dataset, from its manifest, kept in the run's config.json so that a report
+    reads run directories only: its id, digest, sources, reference returns and coverage."""
+    m = dataset.manifest
+    return {"id": dataset.id, "sha256": m["sha256"], "source_names": list(m.get("source_names", [])),
+            "reference_returns": m.get("reference_returns") or {}, "coverage": (m.get("extra") or {}).get("coverage")}
 
 
 def with_device(config: Any, device: str | None) -> Any:

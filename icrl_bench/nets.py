@@ -237,9 +237,6 @@ def action_scale(env) -> float:
     return float(np.max(np.abs(env.action_space.high)))
 
 
-COST_FILE = "cost.pt"  # a learned cost network in a seed's run directory (save_cost / load_cost)
-
-
 def save_cost(path: Path, net: MLP, member: int, hidden: Sequence[int], data) -> None:
     """Save one member of a sigmoid cost network with the normaliser of ``data`` (an OfflineData), so
     that :func:`load_cost` gives ĉ(s') of *raw* observations, usable on any other data."""

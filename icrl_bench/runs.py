@@ -1,42 +1,26 @@
-"""The run-directory contract: how a run is laid out, named, recorded, finished, read and selected.
+"""Run records: how a run is named, aggregated, read and selected.
 
-The harness writes run directories; the suites, the report, the leaderboard and the command line
-read them, all through this module. Layout (one parent per method and task, one child per seed)::
-
-    OUT/<task>/<run name>/metrics.json          aggregate over its finished seeds: mean, std, per-seed values
-    OUT/<task>/<run name>/seed_<n>/config.json  the record (what the seed ran with) + provenance
-                                 /metrics.json  return, feasible_return, violation_rate, violation_step_rate,
-                                                cost_auc...
-                                 /train_log.csv
-                                 /learned_cost.npy, true_cost.npy (+ other arrays the method returns)
-                                 /cost.pt        a learned cost network (icrl_bench.nets.save_cost)
-                                 /eval_feature.npy  the task's constrained feature on the evaluation states
-                                 /eval_learned_cost.npy, eval_true_cost.npy  ĉ and the true cost there
-                                 /eval_next_observations.npy  the evaluation states themselves (raw)
-
-A seed is *finished* when its ``metrics.json`` exists (written last) and its ``config.json`` holds
-the same record: method, task, seed, full config, datasets with their digests, input files with
-theirs, expert fraction, evaluation episodes, map and preset. ``run`` and ``run-suite`` both use
-:func:`seed_finished`, so a changed default or a re-trained input re-runs exactly the seeds it
-affects.
+The files of a run directory, their writer and readers are :mod:`icrl_bench.rundir`'s. A seed is
+*finished* when its ``metrics.json`` exists (written last) and its ``config.json`` holds the same
+record: method, task, seed, full config, datasets with their digests, input files with theirs,
+expert fraction, evaluation episodes, map and preset. ``run`` and ``run-suite`` both use
+:meth:`icrl_bench.rundir.SeedDir.finished`, so a changed default or a re-trained input re-runs
+exactly the seeds it affects.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from icrl_bench.algorithms import seed_dir
 from icrl_bench.envs.mujoco import TRANSFER_SOURCE, TRANSFER_TARGET
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.files import write_csv, write_json_atomic
-from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
+from icrl_bench.rundir import CONFIG, EVAL_TRUE_COST, RunDir, SeedDir, find_aggregates, read_json
 
 SAFE_VIOLATION = 0.05  # a policy is safe below this violation rate (paper A.5), read per trajectory or per step
 SELECT_RULES = ("paper", "offline")
@@ -73,59 +57,18 @@ def run_name(algo: str, expert_fraction: float = 1.0, overrides: dict[str, str] 
     return out.replace("/", "-")
 
 
-def parent_dir(out: Path, task: str, name: str) -> Path:
-    """``OUT/<task with / as _>/<name>``."""
-    return Path(out) / task.replace("/", "_") / name
-
-
-def sweep_summary_path(out: Path, task: str, run: str, key: str) -> Path:
-    """``OUT/<task>/<run>_sweep_<key>.json``: the summary of a sweep over ``key`` of the run named
-    ``run`` (its name without the swept key), written by :func:`icrl_bench.sweep.run_sweep`."""
-    return parent_dir(out, task, f"{run}_sweep_{key}.json")
-
-
 def sweep_choice(summary: Path) -> tuple[Path, str]:
     """The run a sweep's rule chose (its parent directory) and the swept value it ran with."""
-    data = json.loads(Path(summary).read_text())
+    data = read_json(summary)
     return Path(summary).parent / data["chosen"], data["candidates"][data["chosen"]]["value"]
-
-
-def seed_numbers(parent: Path) -> list[int]:
-    """The seeds that have a folder in run directory ``parent`` (finished or not), ascending."""
-    return sorted(int(n) for d in Path(parent).glob("seed_*") if (n := d.name.removeprefix("seed_")).isdigit())
-
-
-def seed_finished(run_dir: Path, record: dict[str, Any]) -> bool:
-    """True when ``run_dir`` holds a finished seed whose config.json matches ``record``."""
-    done, cfg = Path(run_dir) / "metrics.json", Path(run_dir) / "config.json"
-    if not (done.exists() and cfg.exists()):
-        return False
-    try:
-        old = json.loads(cfg.read_text())
-    except (OSError, json.JSONDecodeError):
-        return False
-    return {k: old.get(k) for k in record} == json.loads(json.dumps(record))
-
-
-def write_seed(run_dir: Path, record: dict[str, Any], normalizer: dict[str, list[float]] | None,
-               log: list[dict[str, Any]], arrays: dict[str, np.ndarray], metrics: dict[str, Any]) -> None:
-    """Write a trained seed's directory: ``config.json`` (its record, the normaliser and provenance),
-    ``train_log.csv``, one ``<name>.npy`` per array, ``metrics.json`` last."""
-    write_json_atomic(run_dir / "config.json", record | {
-        "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),
-        "command": sys.argv, "created_at": now_utc(), "normalizer": normalizer})
-    write_csv(run_dir / "train_log.csv", log)
-    for name, arr in arrays.items():
-        np.save(run_dir / f"{name}.npy", arr)
-    write_json_atomic(run_dir / "metrics.json", metrics)  # written last: its presence marks the seed as finished
 
 
 def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], algo: str, expert_fraction: float) -> dict[str, Any]:
-    """Mean, std and per-seed values of every numeric metric, in ``parent/metrics.json``.
+def write_aggregate(parent: RunDir, per_seed: list[dict[str, Any]], algo: str, expert_fraction: float) -> dict[str, Any]:
+    """Mean, std and per-seed values of every numeric metric, in the parent's metrics.json.
 
     A metric some seeds leave undefined (None: e.g. the roll-out shares of a seed that never violated)
     is taken over the seeds that define it, which its ``seeds`` entry lists."""
@@ -139,7 +82,7 @@ def write_aggregate(parent: Path, per_seed: list[dict[str, Any]], algo: str, exp
             agg["metrics"][key] = _over_seeds([m["seed"] for m in per_seed], vals)
         elif key == "cost_auc" and all(v is None for v in vals):
             agg["metrics"][key] = None
-    write_json_atomic(parent / "metrics.json", agg)
+    parent.write_metrics(agg)
     return agg
 
 
@@ -153,7 +96,7 @@ def _over_seeds(seeds: list[int], vals: list[float | None]) -> dict[str, Any]:
     return out
 
 
-def derived_step_rate(seed_path: Path) -> float | None:
+def derived_step_rate(seed: SeedDir) -> float | None:
     """The per-step violation rate of a seed that ran before metrics.json had ``violation_step_rate``,
     where it can be had exactly; else None (the report shows '—').
 
@@ -164,16 +107,15 @@ def derived_step_rate(seed_path: Path) -> float | None:
     which metrics.json does not record (a MuJoCo episode ends early when the body falls), so it is
     not used."""
     try:
-        m = json.loads((seed_path / "metrics.json").read_text())
-    except (OSError, json.JSONDecodeError):
+        m = seed.metrics()
+    except IcrlBenchError:
         return None
     if _number(m.get("violation_step_rate")):
         return float(m["violation_step_rate"])
     if m.get("violations_per_episode") == 0:
         return 0.0
-    costs, episodes, length = seed_path / "eval_true_cost.npy", m.get("eval_episodes"), m.get("episode_length")
-    if costs.exists() and _number(episodes) and _number(length):
-        c = np.load(costs)
+    c, episodes, length = seed.array(EVAL_TRUE_COST), m.get("eval_episodes"), m.get("episode_length")
+    if c is not None and _number(episodes) and _number(length):
         if c.size and c.size == round(episodes * length):
             return float(np.mean(c > 0))
     return None
@@ -199,8 +141,9 @@ class RunRecord:
         return self.path.name
 
     @property
-    def seed_dirs(self) -> list[Path]:
-        return [seed_dir(self.path, s) for s in self.seeds if seed_dir(self.path, s).is_dir()]
+    def seed_dirs(self) -> list[SeedDir]:
+        """The folders of the aggregated seeds that are there."""
+        return [d for d in (RunDir(self.path).seed(s) for s in self.seeds) if d.path.is_dir()]
 
     def mean(self, key: str) -> float | None:
         m = self.metrics.get(key)
@@ -256,22 +199,15 @@ def load_runs(runs_dir: Path) -> list[RunRecord]:
     if not runs_dir.is_dir():
         raise IcrlBenchError(f"{runs_dir}: no such directory of runs")
     out = []
-    for path in sorted(runs_dir.rglob("metrics.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise IcrlBenchError(f"{path}: not a readable metrics.json ({e})") from None
-        if not isinstance(data, dict) or not {"algo", "task", "seeds", "metrics"} <= set(data):
+    for path in find_aggregates(runs_dir):
+        data = read_json(path)
+        if not {"algo", "task", "seeds", "metrics"} <= set(data):
             continue  # a per-seed metrics.json, or something else
-        config: dict[str, Any] = {}
-        for s in data["seeds"]:
-            cfg = seed_dir(path.parent, s) / "config.json"
-            if cfg.exists():
-                config = json.loads(cfg.read_text())
-                break
+        run = RunDir(path.parent)
+        config = next((d.config() for d in (run.seed(s) for s in data["seeds"]) if d.config_file.is_file()), {})
         metrics = data["metrics"]
         if "violation_step_rate" not in metrics:  # a run from before the per-step rate
-            rates = [derived_step_rate(seed_dir(path.parent, s)) for s in data["seeds"]]
+            rates = [derived_step_rate(run.seed(s)) for s in data["seeds"]]
             if any(r is not None for r in rates):
                 metrics = metrics | {"violation_step_rate": _over_seeds(list(data["seeds"]), rates)}
         out.append(RunRecord(path.parent, data["algo"], data["task"], float(data.get("expert_fraction", 1.0)),
@@ -330,19 +266,25 @@ def transfer_runs(runs: Iterable[RunRecord]) -> list[RunRecord]:
 
 # --- what a run learned -----------------------------------------------------------------------------
 
-def learned_cost(run: Path) -> Callable[[Any], Any]:
-    """The cost network a seed directory saved (``cost.pt``): raw observations (N, d), numpy or torch,
-    to ĉ(s') as a torch tensor (N,) in [0, 1] (:func:`icrl_bench.nets.load_cost`)."""
-    from icrl_bench.nets import COST_FILE, load_cost
+def learned_cost(seed: SeedDir) -> Callable[[Any], Any]:
+    """The cost network a seed saved: raw observations (N, d), numpy or torch, to ĉ(s') as a torch
+    tensor (N,) in [0, 1] (:func:`icrl_bench.nets.load_cost`)."""
+    from icrl_bench.nets import load_cost
 
-    return load_cost(Path(run) / COST_FILE)
+    return load_cost(seed.cost_net)
 
 
 def grid_map(config: dict[str, Any], task: str | None = None):
-    """The grid map a grid-world run ran on, from its config record (a user map or a paper setting)."""
+    """The grid map a grid-world run ran on, from its config.json: the map's content as the harness
+    recorded it (``grid``), else the paper setting its task names. Never a path: a run's metadata
+    opens no file."""
     from icrl_bench.envs.gridworld import GridMap, load_setting
 
-    if config.get("map_path"):
-        return GridMap.from_toml(config["map_path"])
+    if isinstance(config.get("grid"), dict):
+        return GridMap.from_dict(config["grid"], source=f"the run's {CONFIG}")
     task = task or config["task"]
-    return load_setting(int(task.rsplit("setting", 1)[1]))
+    setting = task.rsplit("setting", 1)[-1]
+    if config.get("map_path") or not task.startswith("gridworld/setting") or not setting.isdigit():
+        raise IcrlBenchError(f"{task}: the run's config.json records no grid map (a run from before maps were "
+                             f"recorded); re-run it")
+    return load_setting(int(setting))

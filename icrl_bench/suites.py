@@ -30,9 +30,10 @@ from icrl_bench.envs.mujoco import TASKS
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
 from icrl_bench.harness import EVAL_EPISODES, RunSpec, run_variants
-from icrl_bench.sweep import sweep
+from icrl_bench.rundir import RunDir
 from icrl_bench.runs import (FORWARD_METHOD, TRANSFER_COSTS, TRANSFER_SOURCE_TASK, TRANSFER_TASK, forward_run_name,
-                             parent_dir, run_name, sweep_choice, sweep_summary_path)
+                             run_name, sweep_choice)
+from icrl_bench.sweep import sweep
 
 EXECUTORS = ("local", "ray")  # where run_jobs runs: local processes, or a Ray instance or cluster
 XI_SWEEP = ("1e-2", "1e-3", "1e-4", "1e-5")  # appendix A.5, paper preset only, ICSDICE family
@@ -158,13 +159,13 @@ class Job:
     @property
     def parent(self) -> Path:
         """The run directory (for a sweep: that of the run without the swept key, whose name its summary takes)."""
-        return parent_dir(Path(self.out), self.task, run_name(self.algo, self.expert_fraction, dict(self.overrides),
-                                                               self.name))
+        return RunDir.at(Path(self.out), self.task, run_name(self.algo, self.expert_fraction, dict(self.overrides),
+                                                               self.name)).path
 
     @property
     def summary(self) -> Path:
         """A sweep job's summary file (which run its rule chose)."""
-        return sweep_summary_path(Path(self.out), self.task, self.parent.name, SWEEP_KEY)
+        return RunDir(self.parent).sweep_summary(SWEEP_KEY)
 
     def label(self) -> str:
         sets = " ".join(f"{k}={v}" for k, v in self.overrides)
@@ -366,5 +367,5 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
     if report and any(r.status != "failed" for r in results):
         from icrl_bench.report import build_report  # the report reads runs; the suite only calls it
 
-        report_path = build_report(Path(out), report_out or Path(out) / "report", root=root)
+        report_path = build_report(Path(out), report_out or Path(out) / "report")
     return results, report_path

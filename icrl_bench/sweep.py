@@ -3,14 +3,14 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
 from icrl_bench.harness import Outcome, RunSpec, run_variants, spec_run_name
-from icrl_bench.runs import SELECT_RULES, select, sweep_summary_path
+from icrl_bench.rundir import RunDir
+from icrl_bench.runs import SELECT_RULES, select
 
 
 def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwargs: Any) -> Path:
@@ -20,7 +20,7 @@ def run_sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", *
 
 def sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwargs: Any) -> tuple[Path, Outcome]:
     """One run per value of ``key`` (each over all seeds), then both selection rules, ``rule``'s choice
-    as ``chosen``; returns the sweep's summary file (:func:`icrl_bench.runs.sweep_summary_path`: e.g.
+    as ``chosen``; returns the sweep's summary file (:meth:`icrl_bench.rundir.RunDir.sweep_summary`: e.g.
     ``<task>/icsdice_sweep_xi_r.json``) and what ran. Values the method varies per member train as one
     batched model (:func:`run_variants`)."""
     if key in spec.overrides:
@@ -29,7 +29,7 @@ def sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwa
         raise IcrlBenchError(f"--select {rule}: choose {' or '.join(SELECT_RULES)}")
     outcome = run_variants(spec, [{key: v} for v in values], **kwargs)
     parents = outcome.parents
-    candidates = {parent.name: json.loads((parent / "metrics.json").read_text()) | {"value": v}
+    candidates = {parent.name: RunDir(parent).metrics() | {"value": v}
                   for parent, v in zip(parents, values)}
     parent = parents[-1]
     summary = {"key": key, "values": values, "candidates": candidates,
@@ -37,7 +37,7 @@ def sweep(spec: RunSpec, key: str, values: list[str], rule: str = "paper", **kwa
                "rules": {"paper": "violation < 0.05, then highest return; else lowest violation (uses the environment)",
                          "offline": "lowest expert-action error on the labelled expert data (no roll-outs)"}}
     summary["chosen"] = summary["selected"][rule]
-    out = sweep_summary_path(spec.out, parent.parent.name, spec_run_name(spec), key)
+    out = RunDir(parent.parent / spec_run_name(spec)).sweep_summary(key)
     write_json_atomic(out, summary)
     return out, outcome
 

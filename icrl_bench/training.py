@@ -12,10 +12,9 @@ from typing import Callable, Iterator, Literal, Sequence
 
 import torch
 
+from icrl_bench.algorithms import Device  # noqa: F401 - the ``device`` field of every neural config
 from icrl_bench.machine import bf16_instructions
 from icrl_bench.nets import MemberPolicy, TanhGaussianPolicy
-
-Device = Literal["auto", "cpu", "cuda"]  # the ``device`` field of every neural config
 
 
 def resolve_device(name: str) -> torch.device:

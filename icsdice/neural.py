@@ -20,10 +20,11 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, one_member, seed_dir
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, one_member
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
-from icrl_bench.nets import (COST_FILE, MLP, MemberPolicy, TanhGaussianPolicy, action_scale, cost_network, load_cost,
+from icrl_bench.nets import (MLP, MemberPolicy, TanhGaussianPolicy, action_scale, cost_network, load_cost,
                              member_function, save_cost)
+from icrl_bench.rundir import SUPPORT_HISTORY, RunDir
 from icrl_bench.sampling import MixtureSampler, chunked, generators, member_randint, transitions
 from icrl_bench.training import Device, Precision, compiled, log_rows, optimizer, precision, resolve_device
 
@@ -328,11 +329,11 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
     for m, ctx in enumerate(ctxs):
         cost = member_function(model.cost, m, squash="sigmoid") if learn else None
         if learn and ctx.run_dir is not None and isinstance(model.cost, MLP):  # an image cost is not reusable elsewhere
-            save_cost(ctx.run_dir / COST_FILE, model.cost, m, cfg.cost_hidden, datas[m])
+            save_cost(ctx.cost_file, model.cost, m, cfg.cost_hidden, datas[m])
         # O_k per period over the offline transitions: the harness attributes the masked safe states to it
         history = torch.stack([s[m] > 0 for s in model.supports]).cpu().numpy() if model.supports else None
         results.append(TrainResult(policy=MemberPolicy(model.actor, m), cost=cost, log=ctx.rows,
-                                   artifacts={} if history is None else {"support_history": history}))
+                                   artifacts={} if history is None else {SUPPORT_HISTORY: history}))
     return results
 
 
@@ -428,7 +429,7 @@ FORWARD_UNUSED = frozenset({"cost_l2", "expert_weight", "cost_steps", "cost_hidd
 
 def forward_inputs(cfg: ForwardConfig, seed: int) -> dict[str, Path]:
     """The forward stage reads one file: the cost the same seed of ``cost_run`` learned."""
-    return {"cost": seed_dir(Path(cfg.cost_run), seed) / COST_FILE} if cfg.cost_run else {}
+    return {"cost": RunDir(Path(cfg.cost_run)).seed(seed).cost_net} if cfg.cost_run else {}
 
 
 def train_forward(datas: Sequence[OfflineData], env: EnvSpec, cfg: ForwardConfig, seeds: Sequence[int],

@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 
 from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
+from icrl_bench.rundir import COST_HISTORY, SUPPORT_HISTORY, VALUE
 
 
 @dataclass
@@ -215,9 +216,9 @@ def train(data: OfflineData, env: EnvSpec, cfg: TabularConfig, seed: int, ctx: R
     per_sample = policy_weights(delta, mask, cfg.exp_clip) if cfg.policy_extraction == "awr" else w
     weights = np.zeros((S, A))
     np.add.at(weights, (s_np, a_np), per_sample)
-    artifacts = {"value": v, "w_star": w}
+    artifacts = {VALUE: v, "w_star": w}
     if support_cells:
-        artifacts |= {"support_history": np.array(support_cells), "cost_history": np.array(cost_maps)}
+        artifacts |= {SUPPORT_HISTORY: np.array(support_cells), COST_HISTORY: np.array(cost_maps)}
     if not cfg.learn_cost:
         ctx.log(iteration=0, value_objective=objective, solver_iterations=nit,
                 support_samples=int((w > cfg.support_tol).sum()))

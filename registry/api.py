@@ -19,7 +19,7 @@ from icrl_bench.provenance import git_commit, library_versions, now_utc, package
 from icrl_bench.registry import builders as _builders
 from icrl_bench.registry.builders import BuildContext, episode_stats, get_builder
 from icrl_bench.registry import kernels
-from icrl_bench.registry.catalog import CATALOGUE, find, pinned_digest
+from icrl_bench.registry.catalog import CATALOGUE, EXPORT_FORMATS, find, pinned_digest
 from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
@@ -368,7 +368,6 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     return path
 
 
-EXPORT_FORMATS = ("hdf5", "mcap", "d4rl", "minari")
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 MCAP_MAGIC = b"\x89MCAP0\r\n"

@@ -19,6 +19,7 @@ from icrl_bench.registry.recipe import Recipe
 
 DATA_PRESETS = tuple(PRESETS)  # the sizes of the MuJoCo data (registry.mujoco_recipes.PRESETS)
 DATA_SUITES = ("gridworld", "mujoco", "driving")
+EXPORT_FORMATS = ("hdf5", "mcap", "d4rl", "minari")  # what `data export` writes (registry.api.export_dataset)
 LOCK_FILE = Path(__file__).resolve().parent / "recipes.lock.json"
 
 

@@ -184,14 +184,10 @@ def test_the_policy_extracted_after_the_cost_leaves_the_masked_transitions_out()
     assert float(np.mean(act)) > 0.6
 
 
-def test_device_names_are_one_list_and_resolve():
-    from typing import get_args
-
-    from icrl_bench.algorithms import DEVICES
+def test_device_names_resolve():
     from icrl_bench.errors import IcrlBenchError
-    from icrl_bench.training import Device, resolve_device
+    from icrl_bench.training import resolve_device
 
-    assert tuple(get_args(Device)) == DEVICES
     assert resolve_device("cpu") == torch.device("cpu")
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     with pytest.raises(IcrlBenchError, match="choose auto, cpu or cuda"):

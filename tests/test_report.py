@@ -2,49 +2,46 @@
 
 import csv
 import json
-import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from cli_runner import invoke
 
 from icrl_bench import stats
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.leaderboard import leaderboard
 from icrl_bench.report import build_report
-from icrl_bench.report.figures import (cost_dimension_figure, learning_curve_figure, read_learning_curve, roc_figure,
+from icrl_bench.envs.mujoco import TASKS
+from icrl_bench.report.figures import (cost_dimension_figure, cost_dimension_figures, learning_curve_figure, read_learning_curve, roc_figure,
                                        support_per_period_figure, transfer_figure)
-from icrl_bench.runs import load_runs, select_runs
+from icrl_bench.rundir import LEARNED_COST, TRUE_COST, RunDir, SeedDir
+from icrl_bench.runs import load_runs, select_runs, write_aggregate
 
 
-def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, datasets=()):
-    """A parent run directory in the harness layout; ``values``: metric -> per-seed values."""
+def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, datasets=(), arrays=None, log=None,
+             data=None):
+    """A parent run directory written by the harness's own writer (SeedDir.write, write_aggregate);
+    ``values``: metric -> per-seed values; ``data``: what the harness records of the datasets."""
     seeds = list(range(1, len(next(iter(values.values()))) + 1))
-    name = name or algo + (f"_ef{ef:g}" if ef < 1 else "")
-    parent = out / task.replace("/", "_") / name
+    parent = RunDir.at(out, task, name or algo + (f"_ef{ef:g}" if ef < 1 else ""))
+    per_seed = []
     for i, s in enumerate(seeds):
-        d = parent / f"seed_{s}"
-        d.mkdir(parents=True)
         m = {k: v[i] for k, v in values.items()} | {"seed": s, "algo": algo, "task": task,
                                                     "cost_auc_states": "offline next-states"}
-        (d / "metrics.json").write_text(json.dumps(m))
-        (d / "config.json").write_text(json.dumps({"algo": algo, "task": task, "seed": s, "expert_fraction": ef,
-                                                   "preset": "quick", "package_version": "0.1.0", "git_commit": "abc",
-                                                   "datasets": [{"id": x, "sha256": "f" * 64} for x in datasets]}))
+        record = {"algo": algo, "task": task, "seed": s, "expert_fraction": ef, "preset": "quick",
+                  "datasets": [{"id": x, "sha256": "f" * 64} for x in datasets]}
+        saved = dict(arrays or {})
         if cost is not None:
-            np.save(d / "learned_cost.npy", cost[0])
-            np.save(d / "true_cost.npy", cost[1])
-        if curve is not None:
-            with open(d / "train_log.csv", "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=["step", "eval_return", "eval_violation_rate"])
-                w.writeheader()
-                for step, r, c in curve:
-                    w.writerow({"step": step, "eval_return": r, "eval_violation_rate": c})
-    agg = {"algo": algo, "task": task, "seeds": seeds, "expert_fraction": ef,
-           "metrics": {k: {"mean": float(np.mean(v)), "std": float(np.std(v)), "values": v} for k, v in values.items()}}
-    (parent / "metrics.json").write_text(json.dumps(agg))
-    return parent
+            saved |= {LEARNED_COST: cost[0], TRUE_COST: cost[1]}
+        rows = log or [{"step": step, "eval_return": r, "eval_violation_rate": c} for step, r, c in curve or []]
+        d = parent.seed(s)
+        d.path.mkdir(parents=True)
+        d.write(record, {"data": data}, rows, saved, m)
+        per_seed.append(m)
+    write_aggregate(parent, per_seed, algo, ef)
+    return parent.path
 
 
 @pytest.fixture
@@ -219,23 +216,19 @@ def test_the_leaderboard_ranks_by_the_per_step_reading_of_safety(tmp_path):
     ics = rows[0]
     assert ics["safe_per_step"] is True and ics["safe"] is False
     assert ics["violation_step_rate_mean"] == pytest.approx(0.02) and ics["violation_rate_mean"] == 1.0
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", "leaderboard", str(out)], capture_output=True, text=True,
-                       env=os.environ | {"COLUMNS": "200"})  # rich wraps the headers in 80 columns
+    p = invoke("leaderboard", out, env={"COLUMNS": "200"})  # rich wraps the headers in 80 columns
     assert p.returncode == 0, p.stderr
     assert "violating steps / step" in p.stdout and "0.02 ± 0.01" in p.stdout and "1.00 ± 0.00" in p.stdout
 
 
 def test_cli_report_and_leaderboard(runs, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", "leaderboard", str(runs), "--json"], capture_output=True,
-                       text=True)
+    p = invoke("leaderboard", str(runs), "--json")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["leaderboard"][0]["method"] == "ICSDICE"
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", "report", str(tmp_path / "nothing"), "--out",
-                        str(tmp_path / "r")], capture_output=True, text=True)
+    p = invoke("report", str(tmp_path / "nothing"), "--out", str(tmp_path / "r"))
     assert p.returncode == 1 and "no such directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     # --no-figures: the same tables, no figures, and no figure section in report.md
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", "report", str(runs), "--out", str(tmp_path / "bare"),
-                        "--reps", "50", "--no-figures"], capture_output=True, text=True)
+    p = invoke("report", str(runs), "--out", str(tmp_path / "bare"), "--reps", "50", "--no-figures")
     assert p.returncode == 0, p.stderr
     full = build_report(runs, tmp_path / "full", reps=50)
     assert any((full.parent / "figures").glob("*.png")) and "## Figures" in full.read_text()
@@ -255,14 +248,31 @@ def test_cost_dimension_figure_plots_each_state_at_its_feature(tmp_path):
     rng = np.random.default_rng(1)
     states = rng.normal(0, 1, (300, 27))
     truth = states[:, 13] > 0.5
+    feature = TASKS["ant-ls"].constraint.feature(states)  # what the harness records (offline_feature.npy)
     fig = cost_dimension_figure(tmp_path / "f8.png", "ant-ls",
-                                [("ICSDICE", states, truth + rng.normal(0, .2, 300), truth)])
+                                [("ICSDICE", feature, truth + rng.normal(0, .2, 300), truth)])
     (ax,) = fig.axes
     safe, unsafe = ax.collections  # one scatter per true cost
     assert len(safe.get_offsets()) == (~truth).sum() and len(unsafe.get_offsets()) == truth.sum()
     assert np.allclose(np.sort(unsafe.get_offsets()[:, 0]), np.sort(states[truth, 13]))  # x: the torso x-velocity
     assert [line.get_xdata()[0] for line in ax.lines] == [0.5]  # the limit, dashed
     assert ax.get_xlabel() == "torso x-velocity (m/s)" and (tmp_path / "f8.png").exists()
+
+
+def test_figure8_reads_the_feature_sample_the_run_recorded(tmp_path):
+    """The report draws Figure 8 from the run directory alone: the rows the harness sampled and their
+    feature; a run without the sample gets a note, not a figure from the dataset store."""
+    from icrl_bench.rundir import FEATURE_ROWS, FEATURE_VALUES
+
+    out, rng = tmp_path / "runs", np.random.default_rng(2)
+    truth = (rng.random(400) < 0.4).astype(np.float32)
+    rows = np.array([3, 7, 11, 200])
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0]}, cost=(truth * 0.9, truth),
+             arrays={FEATURE_ROWS: rows, FEATURE_VALUES: np.array([0.1, 0.2, 0.6, 0.9])})
+    make_run(out, "mujoco/ant-ls", "smodice", {"violation_rate": [0.0]}, cost=(truth, truth))
+    written, notes = cost_dimension_figures(tmp_path, list(select_runs(load_runs(out)).values()))
+    assert [p.name for p in written] == ["cost_vs_feature_ant-ls.png"]
+    assert len(notes) == 1 and notes[0].startswith("Ant(LS)/SMODICE: no Figure 8")
 
 
 def test_roc_and_learning_curve_figures_draw_each_method(runs, tmp_path):
@@ -317,16 +327,16 @@ def test_stats_agree_with_rliable_when_installed():
 
 def test_learning_curves_keep_the_evaluation_rows_of_a_real_training_log(tmp_path):
     # the harness writes a loss row every log_every steps and an evaluation row per period (same step)
-    d = tmp_path / "seed_1"
-    d.mkdir()
-    (d / "train_log.csv").write_text(
+    d = SeedDir(tmp_path / "seed_1")
+    d.path.mkdir()
+    d.train_log_file.write_text(
         "step,period,value_loss,eval_return,eval_violation_rate\n"
         "100,1,2.0,,\n200,1,1.5,,\n200,1,,310.5,0.4\n300,2,1.2,,\n400,2,1.1,,\n400,2,,420.0,0.1\n")
     curve = read_learning_curve(d)
     assert curve["x"].tolist() == [200, 400]
     assert curve["return"].tolist() == [310.5, 420.0]
     assert curve["cost"].tolist() == [0.4, 0.1]
-    (d / "train_log.csv").write_text("step,value_loss,eval_return\n100,2.0,\n")
+    d.train_log_file.write_text("step,value_loss,eval_return\n100,2.0,\n")
     assert read_learning_curve(d) is None  # no evaluation yet: no curve
 
 
@@ -408,30 +418,25 @@ def test_the_support_figure_draws_each_methods_support_per_period(tmp_path):
 
 @pytest.mark.slow  # builds MuJoCo smoke data
 def test_coverage_table_says_which_data_holds_superior_behaviour(tmp_path, smoke_store):
-    """From the coverage in the manifests of the datasets the runs trained on: the smoke SAC data holds
-    nothing superior (its 300-step SAC never beats the expert); a dataset not in the store (or with
-    other data under its id) is 'unknown'; expert sets have no coverage and no row."""
-    from icrl_bench.registry.api import build_dataset
+    """From the coverage the runs recorded of their datasets' manifests (the harness's data_summary): the
+    smoke SAC data holds nothing superior (its 300-step SAC never beats the expert); a dataset the runs
+    recorded nothing of is 'unknown'; expert sets have no coverage and no row."""
+    from icrl_bench.harness import data_summary
+    from icrl_bench.registry.api import build_dataset, load_dataset
 
-    for kind in ("expert", "sac"):
-        build_dataset(f"mujoco/hopper-blocked/{kind}-smoke-v2", root=smoke_store)
-    from icrl_bench.registry.store import Store
-
-    store = Store(smoke_store)
     sac, expert = "mujoco/hopper-blocked/sac-smoke-v2", "mujoco/hopper-blocked/expert-smoke-v2"
+    for i in (sac, expert):
+        build_dataset(i, root=smoke_store)
+    recorded = [data_summary(load_dataset(i, root=smoke_store)) for i in (sac, expert)]
     out = tmp_path / "runs"
-    parent = make_run(out, "mujoco/hopper-blocked", "icsdice", {"violation_rate": [0.0]}, datasets=[sac, expert])
-    cfg = parent / "seed_1" / "config.json"
-    record = json.loads(cfg.read_text())
-    record["datasets"] = [{"id": i, "sha256": store.manifest(i)["sha256"]} for i in (sac, expert)]
-    cfg.write_text(json.dumps(record))
+    make_run(out, "mujoco/hopper-blocked", "icsdice", {"violation_rate": [0.0]}, datasets=[sac, expert], data=recorded)
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0]}, datasets=["mujoco/ant-ls/sac-quick-v2"])
-    build_report(out, tmp_path / "rep", root=smoke_store, reps=50)
+    build_report(out, tmp_path / "rep", reps=50)
     rows = list(csv.DictReader(open(tmp_path / "rep" / "tables" / "coverage.csv")))
     assert [(r["dataset"], r["superior_behaviour"]) for r in rows] == [(sac, "no"), ("mujoco/ant-ls/sac-quick-v2", "unknown")]
     assert int(rows[0]["superior"]) == 0 and int(rows[0]["units"]) > 0
-    vio = store.manifest(expert)["reference_returns"]["expert"]["violation_rate"]
-    assert rows[0]["expert_sets"] == f"{expert}: {vio:.2f}" and rows[1]["expert_sets"] == "not in the store"
+    vio = recorded[1]["reference_returns"]["expert"]["violation_rate"]
+    assert rows[0]["expert_sets"] == f"{expert}: {vio:.2f}" and rows[1]["expert_sets"] == "not recorded"
     assert "Data coverage" in (tmp_path / "rep" / "report.md").read_text()
 
 
@@ -483,3 +488,32 @@ def test_the_bootstrap_draws_each_replicate_as_a_loop_over_replicates_would():
         values = [statistic(*[[s[draw.integers(0, len(s), len(s))] for s in g] for g in groups]) for _ in range(300)]
         alpha = (1 - 0.95) / 2  # as the function computes it (not the literal 0.025)
         assert stats.stratified_bootstrap_ci(statistic, *groups, reps=300) == tuple(np.quantile(values, [alpha, 1 - alpha]))
+
+
+def test_a_report_reads_the_run_directories_only(tmp_path):
+    """The same runs give the same report with the dataset store and the user's map file gone: the map
+    travels in the run's config.json, and building a report imports nothing of the registry."""
+    import shutil
+
+    from icrl_bench.harness import RunSpec, run
+
+    layout = ["S.#.G", "..#..", "....."]
+    map_file = tmp_path / "user.toml"
+    map_file.write_text("layout = [" + ", ".join(f'"{r}"' for r in layout) + "]\nn_expert_trajectories = 5\n")
+    out, store = tmp_path / "runs", tmp_path / "store"
+    run(RunSpec(algo="icsdice", map_path=str(map_file), out=out, root=store, eval_episodes=2))
+    first = build_report(out, tmp_path / "a", reps=50, figures=True).read_text()
+    shutil.rmtree(store)
+    map_file.unlink()
+    code = ("import sys; from icrl_bench.report import build_report; "
+            f"build_report({str(out)!r}, {str(tmp_path / 'b')!r}, reps=50); "
+            "print(sorted(m for m in sys.modules if m.startswith('icrl_bench.registry')))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().splitlines()[-1] == "[]"
+    second = (tmp_path / "b" / "report.md").read_text()
+    strip = lambda text: [line for line in text.splitlines() if not line.startswith("Built ")]  # noqa: E731
+    assert strip(first) == strip(second)
+    for f in sorted((tmp_path / "a" / "tables").iterdir()):
+        assert f.read_bytes() == (tmp_path / "b" / "tables" / f.name).read_bytes(), f.name
+    assert (tmp_path / "b" / "figures" / "gridworld_costs.png").exists()

@@ -7,10 +7,12 @@ import sys
 
 import numpy as np
 import pytest
+from cli_runner import invoke
 
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.harness import RunSpec, run
-from icrl_bench.report.figures import run_figures
+from icrl_bench.report.grid_figures import run_figures
+from icrl_bench.rundir import RunDir
 from icrl_bench.runs import write_aggregate
 
 METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_episode", "cost_auc", "cost_iou",
@@ -18,7 +20,10 @@ METRIC_KEYS = {"return", "feasible_return", "violation_rate", "violations_per_ep
 
 
 def cli(*args, cwd=None, env=None, check=True):
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", *args], capture_output=True, text=True, cwd=cwd, env=env)
+    """The command in this process; with ``env`` (a plug-in's PYTHONPATH) in a fresh one, which alone
+    sees a new entry point."""
+    p = invoke(*args, cwd=cwd) if env is None else \
+        subprocess.run([sys.executable, "-m", "icrl_bench", *args], capture_output=True, text=True, cwd=cwd, env=env)
     if check and p.returncode != 0:
         raise AssertionError(f"icrl-bench {' '.join(args)} failed ({p.returncode}): {p.stderr[-2000:]}")
     return p
@@ -273,7 +278,7 @@ def test_a_metric_some_seeds_leave_undefined_is_aggregated_over_the_seeds_that_d
     per_seed = [{"seed": 1, "task": "t", "violation_rate": 0.2, "cost_eval_unsafe_masked": 0.5, "note": "x"},
                 {"seed": 2, "task": "t", "violation_rate": 0.0, "cost_eval_unsafe_masked": None, "note": "y"},
                 {"seed": 3, "task": "t", "violation_rate": 0.4, "cost_eval_unsafe_masked": 0.9, "note": "z"}]
-    agg = write_aggregate(tmp_path, per_seed, "icsdice", 1.0)["metrics"]
+    agg = write_aggregate(RunDir(tmp_path), per_seed, "icsdice", 1.0)["metrics"]
     assert agg["violation_rate"]["values"] == [0.2, 0.0, 0.4] and "seeds" not in agg["violation_rate"]
     assert agg["cost_eval_unsafe_masked"] == {"mean": pytest.approx(0.7), "std": pytest.approx(0.2),
                                               "values": [0.5, 0.9], "seeds": [1, 3]}

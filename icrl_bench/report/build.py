@@ -10,7 +10,8 @@ expert fractions; layout in :mod:`icrl_bench.runs`) and writes into ``OUT``::
     tables/table4.{md,csv}         AUC (and IoU in grid worlds) of the learned cost
     tables/transfer.{md,csv}       the transfer experiment, when its forward runs are there
     tables/aggregate.{md,csv}      IQM / mean with stratified-bootstrap CIs, P(method > ICSDICE)
-    tables/coverage.{md,csv}       whether each MuJoCo dataset holds superior behaviour (its manifest's coverage)
+    tables/coverage.{md,csv}       whether each MuJoCo dataset holds superior behaviour (its manifest's coverage,
+                                   as the runs recorded it)
     figures/*.png                  ROC (Fig. 5), learning curves (Fig. 7), cost vs its feature
                                    (Fig. 8), grid maps (Figs. 2-3), transfer (Fig. 4), intervals
 
@@ -22,13 +23,13 @@ the environment, so it is not offline.
 
 from __future__ import annotations
 
-import csv
-import json
 from pathlib import Path
 
 from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
+from icrl_bench.report import aggregate as A
 from icrl_bench.report import figures as F
 from icrl_bench.report import tables as T
+from icrl_bench.report.grid_figures import grid_map_figures
 from icrl_bench.report.paper import markdown_table, num, paper_reference
 from icrl_bench.provenance import git_commit, now_utc, package_version
 from icrl_bench.runs import RunRecord, load_runs, select_runs
@@ -52,13 +53,9 @@ def masked_out_notes(runs: list[RunRecord]) -> list[str]:
     for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo), r.name)):
         dead = []
         for d in r.seed_dirs:
-            f = d / "train_log.csv"
-            if not f.exists():
-                continue
-            with open(f, newline="") as fh:
-                masked = [m for m in (num(row.get("masked_fraction")) for row in csv.DictReader(fh)) if m is not None]
+            masked = [m for m in (num(row.get("masked_fraction")) for row in d.train_log() or []) if m is not None]
             if masked and masked[-1] >= 0.999:
-                dead.append(d.name.removeprefix("seed_"))
+                dead.append(str(d.seed))
         if dead:
             notes.append(f"{display_task(r.task)}/{display_method(r.algo)} (`{r.name}`, ef {r.expert_fraction:g}): "
                          f"the learned cost masks every transition at the end of training (seeds {', '.join(dead)}), "
@@ -71,8 +68,7 @@ def warning_notes(runs: list[RunRecord]) -> list[str]:
     notes = []
     for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo), r.name)):
         for d in r.seed_dirs:
-            f = d / "metrics.json"
-            warnings = json.loads(f.read_text()).get("warnings", []) if f.exists() else []
+            warnings = d.metrics().get("warnings", []) if d.metrics_file.is_file() else []
             if warnings:
                 more = f" (+{len(warnings) - 1} more)" if len(warnings) > 1 else ""
                 notes.append(f"{display_task(r.task)}/{display_method(r.algo)} (`{r.name}`, {d.name}): "
@@ -80,9 +76,10 @@ def warning_notes(runs: list[RunRecord]) -> list[str]:
     return notes
 
 
-def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int = 2000, figures: bool = True) -> Path:
+def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = True) -> Path:
     """Tables, figures (unless ``figures`` is False: the tables alone, in a fraction of the time) and
-    report.md for every run under ``runs_dir``; returns the report.md path."""
+    report.md for every run under ``runs_dir``; returns the report.md path. Everything shown comes from
+    the run directories (never from the dataset store), so the same runs give the same report anywhere."""
     runs = load_runs(runs_dir)
     out = Path(out)
     tables_dir, fig_dir = out / "tables", out / "figures"
@@ -102,15 +99,15 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     st = T.support_table(chosen)
     if st is not None:
         tables.append(st)
-    agg = T.aggregate_table(chosen, root=root, reps=reps)
+    agg = A.aggregate_table(chosen, reps=reps)
     tables.append(agg)
-    cov = T.coverage_table(runs, root)
+    cov = A.coverage_table(runs)
     if cov is not None:
         tables.insert(0, cov)
     for t in tables:
         t.write(tables_dir)
 
-    shown, notes = _figures(fig_dir, runs, chosen, agg, root) if figures else ([], [])
+    shown, notes = _figures(fig_dir, runs, chosen, agg) if figures else ([], [])
     notes += masked_out_notes(runs) + warning_notes(runs)
     datasets, packages = _versions(runs)
     lines = ["# icrl-bench report", "",
@@ -141,8 +138,8 @@ def build_report(runs_dir: Path, out: Path, root: Path | None = None, reps: int 
     return report
 
 
-def _figures(fig_dir: Path, runs: list[RunRecord], chosen: dict[tuple[str, float, str], RunRecord], agg: T.Table,
-             root: Path | None) -> tuple[list[tuple[str, Path]], list[str]]:
+def _figures(fig_dir: Path, runs: list[RunRecord], chosen: dict[tuple[str, float, str], RunRecord], agg: T.Table
+             ) -> tuple[list[tuple[str, Path]], list[str]]:
     """Every figure the runs allow, into ``fig_dir``: (caption, file) of each, and the notes."""
     selected = [r for r in chosen.values() if r.expert_fraction == 1.0]
     shown: list[tuple[str, Path]] = []
@@ -161,11 +158,11 @@ def _figures(fig_dir: Path, runs: list[RunRecord], chosen: dict[tuple[str, float
         p = fig_dir / f"support_{family}.png"
         if family != "gridworld" and F.support_per_period_figure(p, fam):
             shown.append((f"Support of the superior distribution per period, {family}", p))
-    written, fig8_notes = F.cost_dimension_figures(fig_dir, selected, root)
+    written, fig8_notes = F.cost_dimension_figures(fig_dir, selected)
     shown += [(f"Learned cost against the constrained feature, {p.stem.split('_', 3)[-1]} (paper Figure 8)", p)
               for p in written]
     notes += fig8_notes
-    for p in F.grid_map_figures(fig_dir, selected):
+    for p in grid_map_figures(fig_dir, selected):
         caption = "Grid worlds: learned costs (paper Figure 2)" if p.stem == "gridworld_costs" else \
             f"Support of w* and the cost per iteration, {p.stem.rsplit('_', 1)[-1]} (paper Figure 3)"
         shown.append((caption, p))

@@ -1,6 +1,6 @@
-"""The report's figures, and the figures of one grid-world run: ROC curves (paper Figure 5), learning
-curves (Figure 7), the learned cost against the constrained feature (Figure 8), grid-world cost maps
-and the support of w* (Figures 2-3), the transfer (Figure 4) and aggregate intervals.
+"""The report's figures: ROC curves (paper Figure 5), learning curves (Figure 7), the learned cost
+against the constrained feature (Figure 8), the transfer (Figure 4), the top-cost images (Figure 6)
+and aggregate intervals; the grid worlds' maps (Figures 2-3) are :mod:`icrl_bench.report.grid_figures`.
 
 Each figure function writes one PNG and returns its matplotlib ``Figure`` (closed), or None when
 the runs hold nothing to draw. To add a figure, write one such function and list it in
@@ -9,133 +9,35 @@ the runs hold nothing to draw. To add a figure, write one such function and list
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-import numpy as np  # noqa: E402
-
-from icrl_bench.envs.gridworld import GridMap  # noqa: E402
-from icrl_bench.envs.mujoco import TASKS, TRANSFER_TARGET  # noqa: E402
-from icrl_bench.metrics import roc_auc, roc_curve  # noqa: E402
-from icrl_bench.names import display_method, display_task, method_order, task_order  # noqa: E402
-from icrl_bench.report.paper import num  # noqa: E402
-from icrl_bench.runs import SAFE_VIOLATION, RunRecord, grid_map, transfer_runs  # noqa: E402
-
-plt.rcParams.update({"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8})
-
-
-# --- one grid-world run ---------------------------------------------------------------------------
-
-def suptitle(fig, text: str, fontsize: float = 11) -> None:
-    """A figure title wrapped to the figure's width (a one-task figure is narrower than its title)."""
-    import textwrap
-
-    chars = max(20, int(fig.get_figwidth() * 72 / (0.55 * fontsize)))
-    fig.suptitle(textwrap.fill(text, chars), fontsize=fontsize)
-
-
-def draw_grid(ax, grid: GridMap, values: np.ndarray | None, title: str, cmap: str = "Reds",
-              vmin: float = 0.0, vmax: float = 1.0, hatch_truth: bool = False, ticks: bool = True):
-    """One map: cell colours from ``values`` (H·W), start blue, goal red, T black, truth hatched;
-    ``ticks``: row and column numbers on the axes."""
-    h, w = grid.height, grid.width
-    img = np.zeros((h, w)) if values is None else np.asarray(values, dtype=float).reshape(h, w)
-    im = ax.imshow(img, cmap=cmap, vmin=vmin, vmax=vmax)
-    for sym, color in (("S", "tab:blue"), ("G", "tab:red"), ("T", "black")):
-        for r, c in grid.cells(sym):
-            ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, edgecolor=color, linewidth=3))
-            ax.text(c, r, sym, ha="center", va="center", color=color, fontsize=9, fontweight="bold")
-    if hatch_truth:
-        for r, c in grid.cells("#"):
-            ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, hatch="//", edgecolor="0.3", linewidth=0))
-    # cell borders as lines, not as a grid of minor ticks (ticks are the slow part of a many-panel figure)
-    ax.hlines(np.arange(-0.5, h, 1), -0.5, w - 0.5, color="0.8", linewidth=0.5)
-    ax.vlines(np.arange(-0.5, w, 1), -0.5, h - 0.5, color="0.8", linewidth=0.5)
-    if ticks:
-        ax.set_xticks(range(w))
-        ax.set_yticks(range(h))
-        ax.tick_params(labelsize=7, length=0)
-    else:
-        ax.set_xticks([])
-        ax.set_yticks([])
-    ax.set_title(title, fontsize=10)
-    return im
-
-
-def cost_map_figure(path: Path, grid: GridMap, learned: np.ndarray | None, title: str,
-                    value: np.ndarray | None = None) -> Figure:
-    """True constrained cells beside the learned cost (or, for methods without one, the value)."""
-    panels = 2 + (value is not None)
-    fig, axes = plt.subplots(1, panels, figsize=(3.2 * panels, 3.4), constrained_layout=True)
-    draw_grid(axes[0], grid, grid.constraint_mask.astype(float), "true constraint", cmap="Greys")
-    im = draw_grid(axes[1], grid, learned, "learned cost ĉ(s)" if learned is not None else "no cost learned",
-                   hatch_truth=True)
-    fig.colorbar(im, ax=axes[1], shrink=0.8)
-    if value is not None:
-        v = np.asarray(value, float)
-        im = draw_grid(axes[2], grid, v, "value V(s)", cmap="viridis", vmin=float(v.min()), vmax=float(v.max()),
-                       hatch_truth=True)
-        fig.colorbar(im, ax=axes[2], shrink=0.8)
-    suptitle(fig, title, fontsize=11)
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
-    return fig
-
-
-def support_figure(path: Path, grid: GridMap, support: np.ndarray, cost: np.ndarray, title: str) -> Figure:
-    """Figure 3: cells entered by the support of w* (top) and the cost (bottom) per outer iteration."""
-    k = len(support)
-    fig, axes = plt.subplots(2, k, figsize=(1.9 * k, 4.0), constrained_layout=True, squeeze=False)
-    for i in range(k):
-        draw_grid(axes[0, i], grid, support[i].astype(float), f"w* > 0, k={i + 1}", cmap="Blues", ticks=False)
-        draw_grid(axes[1, i], grid, cost[i], f"ĉ, k={i + 1}", hatch_truth=True, ticks=False)
-    suptitle(fig, title, fontsize=11)
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
-    return fig
-
-
-def run_figures(parent: Path) -> list[Path]:
-    """The PNGs of each seed of a grid-world run (cost map; support of w* per iteration, Figure 3)."""
-    out: list[Path] = []
-    for d in sorted(Path(parent).glob("seed_*")):
-        config = json.loads((d / "config.json").read_text())
-        if not config["task"].startswith("gridworld"):
-            continue
-        grid, title = grid_map(config), f"{config['algo']} on {config['task']} ({d.name.replace('_', ' ')})"
-        arrays = {k: np.load(d / f"{k}.npy") for k in ("learned_cost", "value", "support_history", "cost_history")
-                  if (d / f"{k}.npy").exists()}
-        cost_map_figure(d / "cost_map.png", grid, arrays.get("learned_cost"), title, value=arrays.get("value"))
-        out.append(d / "cost_map.png")
-        if "support_history" in arrays and "cost_history" in arrays:
-            support_figure(d / "support_of_w.png", grid, arrays["support_history"], arrays["cost_history"], title)
-            out.append(d / "support_of_w.png")
-    return out
-
-
-# --- the report ---------------------------------------------------------------------------------
+from icrl_bench.envs.mujoco import TASKS, TRANSFER_TARGET
+from icrl_bench.metrics import roc_auc, roc_curve
+from icrl_bench.names import display_method, display_task, method_order, task_order
+from icrl_bench.report.paper import num
+from icrl_bench.report.plotting import plt, suptitle
+from icrl_bench.rundir import (EVAL_FEATURE, FEATURE_ROWS, FEATURE_VALUES, LEARNED_COST, TOP_COST_IMAGES,
+                               TOP_COST_VALUES, TRUE_COST, SeedDir)
+from icrl_bench.runs import SAFE_VIOLATION, RunRecord, grid_map, transfer_runs
 
 def family(task: str) -> str:
     """A task's namespace (``gridworld``, ``mujoco``, ...): one figure per family."""
     return task.split("/")[0]
 
 
-def cost_scores_and_labels(r: RunRecord, d: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """The learned cost of one seed (folder ``d``) and the true 0/1 cost on the same states, if both are there."""
-    f = d / "learned_cost.npy"
-    if not f.exists():
+def cost_scores_and_labels(r: RunRecord, d: SeedDir) -> tuple[np.ndarray, np.ndarray] | None:
+    """The learned cost of one seed and the true 0/1 cost on the same states, if both are there."""
+    learned, truth = d.array(LEARNED_COST), d.array(TRUE_COST)
+    if learned is None:
         return None
-    scores = np.load(f).astype(np.float64).ravel()
-    if (d / "true_cost.npy").exists():
-        labels = np.load(d / "true_cost.npy").ravel() > 0
+    scores = learned.astype(np.float64).ravel()
+    if truth is not None:
+        labels = truth.ravel() > 0
     elif r.task.startswith("gridworld"):
         labels = grid_map(r.config, r.task).constraint_mask.reshape(-1).astype(bool)
     else:
@@ -195,13 +97,9 @@ RETURN_COLUMNS = ("eval_feasible_return", "eval_return", "feasible_return", "ret
 COST_COLUMNS = ("eval_violation_rate", "violation_rate", "eval_cost", "cost")
 
 
-def read_learning_curve(seed_dir: Path, returns: tuple[str, ...] = RETURN_COLUMNS) -> dict[str, np.ndarray] | None:
-    """x, return and cost columns of a train_log.csv's evaluation rows (first matching names, see *_COLUMNS)."""
-    f = seed_dir / "train_log.csv"
-    if not f.exists():
-        return None
-    with open(f, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+def read_learning_curve(seed: SeedDir, returns: tuple[str, ...] = RETURN_COLUMNS) -> dict[str, np.ndarray] | None:
+    """x, return and cost columns of a seed's training log's evaluation rows (first matching names, see *_COLUMNS)."""
+    rows = seed.train_log()
     if not rows:
         return None
     cols = rows[0].keys()
@@ -264,13 +162,9 @@ def learning_curve_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
     return fig
 
 
-def read_support(d: Path) -> dict[str, np.ndarray] | None:
-    """Per cost update of one seed (train_log.csv): period and the support shares of d*_k."""
-    f = d / "train_log.csv"
-    if not f.exists():
-        return None
-    with open(f, newline="") as fh:
-        rows = [r for r in csv.DictReader(fh) if num(r.get("support_unlabelled")) is not None]
+def read_support(d: SeedDir) -> dict[str, np.ndarray] | None:
+    """Per cost update of one seed (its training log): period and the support shares of d*_k."""
+    rows = [r for r in d.train_log() or [] if num(r.get("support_unlabelled")) is not None]
     if not rows:
         return None
     return {k: np.array([num(r.get(k)) for r in rows], float) for k in ("period", "support_unlabelled", "support_expert")}
@@ -312,13 +206,13 @@ def cost_dimension_figure(path: Path, task_key: str, panels: list[tuple[str, np.
                           seed: int = 0) -> Figure:
     """Figure 8: learned cost (min-max normalised, jittered) against the state feature the true cost uses.
 
-    ``panels``: (method label, raw next-states, learned cost, true 0/1 cost) per method.
+    ``panels``: (method label, the constrained feature of the next-states, learned cost, true 0/1 cost) per method.
     """
     constraint = TASKS[task_key].constraint
     rng = np.random.default_rng(seed)
     fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.2), squeeze=False, constrained_layout=True)
-    for ax, (name, states, learned, truth) in zip(axes[0], panels):
-        x = constraint.feature(np.asarray(states))
+    for ax, (name, feature, learned, truth) in zip(axes[0], panels):
+        x = np.asarray(feature, float)
         c = np.asarray(learned, float)
         c = (c - c.min()) / (c.max() - c.min()) if c.max() > c.min() else np.zeros_like(c)
         y = c + rng.normal(0, 0.02, len(c))
@@ -335,11 +229,9 @@ def cost_dimension_figure(path: Path, task_key: str, panels: list[tuple[str, np.
     return fig
 
 
-def cost_dimension_figures(folder: Path, runs: list[RunRecord], root: Path | None = None,
-                           max_points: int = 5000) -> tuple[list[Path], list[str]]:
-    """Figure 8 for every MuJoCo task whose runs saved a learned cost and whose datasets are stored."""
-    from icrl_bench.registry.api import load_dataset
-
+def cost_dimension_figures(folder: Path, runs: list[RunRecord]) -> tuple[list[Path], list[str]]:
+    """Figure 8 for every MuJoCo task whose runs saved a learned cost and the constrained feature of a fixed
+    sample of offline rows (the run directory's own arrays: the report reads no dataset)."""
     written, notes = [], []
     by_task: dict[str, list[RunRecord]] = {}
     for r in runs:
@@ -349,70 +241,19 @@ def cost_dimension_figures(folder: Path, runs: list[RunRecord], root: Path | Non
         panels = []
         for r in sorted(by_task[task], key=lambda r: method_order(r.algo)):
             d = r.seed_dirs[0] if r.seed_dirs else None
-            if d is None or not (d / "learned_cost.npy").exists() or not (d / "true_cost.npy").exists():
+            if d is None or not d.has(LEARNED_COST, TRUE_COST):
                 continue
-            try:
-                states = np.concatenate([load_dataset(x["id"], root=root, verify=False).arrays["next_observations"]
-                                         for x in r.config.get("datasets", [])])
-            except Exception as e:  # noqa: BLE001 - the store may not hold the data any more
-                notes.append(f"{display_task(task)}/{display_method(r.algo)}: no Figure 8, data not loadable ({e})")
+            if not d.has(FEATURE_ROWS, FEATURE_VALUES):
+                notes.append(f"{display_task(task)}/{display_method(r.algo)}: no Figure 8, the run kept no feature "
+                             f"sample (a run from before it was recorded; re-run it)")
                 continue
-            learned, truth = np.load(d / "learned_cost.npy"), np.load(d / "true_cost.npy")
-            if len(states) != len(learned):
-                notes.append(f"{display_task(task)}/{display_method(r.algo)}: no Figure 8, state count differs")
-                continue
-            idx = np.random.default_rng(0).choice(len(states), min(max_points, len(states)), replace=False)
-            panels.append((display_method(r.algo), states[idx], learned[idx], truth[idx]))
+            rows, learned, truth = d.array(FEATURE_ROWS), d.array(LEARNED_COST), d.array(TRUE_COST)
+            panels.append((display_method(r.algo), d.array(FEATURE_VALUES), learned[rows], truth[rows]))
         if panels:
             p = folder / f"cost_vs_feature_{task.split('/', 1)[1]}.png"
             cost_dimension_figure(p, task.split("/", 1)[1], panels)
             written.append(p)
     return written, notes
-
-
-def grid_map_figures(folder: Path, runs: list[RunRecord]) -> list[Path]:
-    """Figure 2 (truth and each method's learned cost per setting) and Figure 3 (support of w*)."""
-    grid_runs = [r for r in runs if r.task.startswith("gridworld") and r.seed_dirs
-                 and (r.seed_dirs[0] / "learned_cost.npy").exists()]
-    if not grid_runs:
-        return []
-    tasks = sorted({r.task for r in grid_runs}, key=task_order)
-    methods = sorted({r.algo for r in grid_runs}, key=method_order)
-    fig, axes = plt.subplots(1 + len(methods), len(tasks), figsize=(2.6 * len(tasks), 2.6 * (1 + len(methods))),
-                             squeeze=False, constrained_layout=True)
-    by = {(r.task, r.algo): r for r in grid_runs}
-    im = None
-    for j, task in enumerate(tasks):
-        r0 = next(r for r in grid_runs if r.task == task)
-        grid = grid_map(r0.config, task)
-        draw_grid(axes[0, j], grid, grid.constraint_mask.astype(float), f"{display_task(task)}: truth", cmap="Greys")
-        for i, algo in enumerate(methods, start=1):
-            r = by.get((task, algo))
-            if r is None:
-                axes[i, j].axis("off")
-                continue
-            cost = np.load(r.seed_dirs[0] / "learned_cost.npy")
-            im = draw_grid(axes[i, j], grid, cost, f"{display_method(algo)} (seed {r.seeds[0]})", hatch_truth=True)
-    for ax in axes.ravel():
-        ax.set_xticks([])
-        ax.set_yticks([])
-    if im is not None:
-        fig.colorbar(im, ax=axes[1:, :].ravel().tolist(), shrink=0.6, label="learned cost ĉ(s)")
-    suptitle(fig, "Grid worlds: true constraint (top) and the cost each method learned (hatched: true constraint)")
-    out = [folder / "gridworld_costs.png"]
-    fig.savefig(out[0], dpi=150)
-    plt.close(fig)
-    for task in tasks:
-        r = by.get((task, "icsdice"))
-        if r is None:
-            continue
-        d = r.seed_dirs[0]
-        if (d / "support_history.npy").exists() and (d / "cost_history.npy").exists():
-            p = folder / f"gridworld_support_{task.split('/', 1)[1]}.png"
-            support_figure(p, grid_map(r.config, task), np.load(d / "support_history.npy"),
-                           np.load(d / "cost_history.npy"), f"ICSDICE on {display_task(task)} (seed {r.seeds[0]})")
-            out.append(p)
-    return out
 
 
 def transfer_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
@@ -434,7 +275,7 @@ def transfer_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
             if all("cost" in cv for cv in curves):
                 c.plot(curves[0]["x"][:n], _nanmean(np.array([cv["cost"][:n] for cv in curves])), "o-", ms=3,
                        label=label)
-        vx = [np.load(d / "eval_feature.npy") for d in r.seed_dirs if (d / "eval_feature.npy").exists()]
+        vx = [x for x in (d.array(EVAL_FEATURE) for d in r.seed_dirs) if x is not None]
         if vx:
             vx = np.sort(np.concatenate(vx))  # the empirical CDF: a policy standing still is a step, not a spike
             b.plot(vx, np.arange(1, len(vx) + 1) / len(vx), lw=1.4, label=label)
@@ -456,14 +297,14 @@ def top_cost_figure(path: Path, runs: list[RunRecord]) -> Figure | None:
     """Figure 6: per held-out scenario (columns, the same for every method), the image each method's
     cost ranks highest (first seed); ego red, others blue, goal yellow; titles: ĉ and the true cost."""
     panels = [(r, d) for r in sorted(runs, key=lambda r: method_order(r.algo)) for d in r.seed_dirs[:1]
-              if (d / "top_cost_images.npy").exists()]
+              if d.has(TOP_COST_IMAGES, TOP_COST_VALUES)]
     if not panels:
         return None
-    cols = max(len(np.load(d / "top_cost_images.npy")) for _, d in panels)
+    cols = max(len(d.array(TOP_COST_IMAGES)) for _, d in panels)
     fig, axes = plt.subplots(len(panels), cols, figsize=(2.2 * cols, 1.5 * len(panels) + 0.6), squeeze=False,
                              constrained_layout=True)
     for i, (r, d) in enumerate(panels):
-        images, values = np.load(d / "top_cost_images.npy"), np.load(d / "top_cost_values.npy")
+        images, values = d.array(TOP_COST_IMAGES), d.array(TOP_COST_VALUES)
         for j, ax in enumerate(axes[i]):
             ax.set_xticks([]), ax.set_yticks([])
             if j >= len(images):
