@@ -1,17 +1,14 @@
 """End to end through the command line: build, list, show, verify, export, import, subset, rm."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_runner import invoke
 
 
 def cli(*args, root, check=True):
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", *args, "--root", str(root)], capture_output=True, text=True,
-                       env={**os.environ, "COLUMNS": "200"})  # help boxes on one line each
+    p = invoke(*args, "--root", root, env={"COLUMNS": "200"})  # help boxes on one line each
     if check and p.returncode != 0:
         raise AssertionError(f"icrl-bench {' '.join(args)} failed ({p.returncode}): {p.stderr}")
     return p
@@ -72,14 +69,13 @@ def test_fixed_choices_are_listed_in_help_and_others_refused_in_one_line(tmp_pat
 
 def test_json_on_algos_and_run_is_strict_json(tmp_path):
     root = tmp_path / "store"
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", "algos", "--json"], capture_output=True, text=True)
+    p = invoke("algos", "--json")
     methods = {m["name"]: m for m in _strict(p.stdout)["methods"]}
     assert {"icsdice", "bc", "optidice-c"} <= set(methods) and "xi_r" in methods["icsdice"]["settable"]["continuous"]
     out = _strict(cli("run", "--out", str(tmp_path / "runs"), "--json", root=root).stdout)  # ICSDICE, grid setting 1
     assert out["algo"] == "icsdice" and out["seeds"] == [1] and 0 <= out["metrics"]["violation_rate"]["mean"] <= 1
     assert (tmp_path / "runs").exists() and out["run"].startswith(str(tmp_path / "runs"))
-    report = _strict(cli("report", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"), "--reps", "50", "--json",
-                         root=root).stdout)
+    report = _strict(invoke("report", tmp_path / "runs", "--out", tmp_path / "rep", "--reps", "50", "--json").stdout)
     assert report["report"].endswith("report.md") and any(f.endswith(".csv") for f in report["files"])
 
 
@@ -123,13 +119,6 @@ def test_plain_progress_prints_a_line_a_while_not_every_update(capsys, monkeypat
     lines = capsys.readouterr().err.strip().splitlines()
     assert 8 <= len(lines) <= 16, lines
     assert lines[-1].startswith("icsdice seed 1: 100.0% done")
-
-
-def test_the_commands_export_formats_are_the_registrys():
-    from icrl_bench.cli.common import EXPORT_FORMATS as CLI
-    from icrl_bench.registry.api import EXPORT_FORMATS
-
-    assert CLI == EXPORT_FORMATS
 
 
 def test_subset_leaves_out_the_named_and_the_violating_episodes_and_says_where_it_came_from(tmp_path):

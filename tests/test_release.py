@@ -3,16 +3,15 @@ HTTP (from a loopback server this file starts) or from a folder, resumes a cut d
 lock does not describe in one line, and registers what it accepts exactly as a build would."""
 
 import json
-import os
 import shutil
 import subprocess
-import sys
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_runner import invoke
 
 from icrl_bench.registry.api import build_dataset, load_dataset
 from icrl_bench.registry.release import HTTP_CHUNK, LOCK_NAME, file_name
@@ -23,8 +22,7 @@ IDS = ["gridworld/setting1/expert-v1", "gridworld/setting1/random-walk-v1"]
 
 
 def cli(*args, root, check=True):
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", *args, "--root", str(root)], capture_output=True, text=True,
-                       env={**os.environ, "COLUMNS": "200"}, timeout=120)
+    p = invoke(*args, "--root", root, env={"COLUMNS": "200"})
     if check and p.returncode != 0:
         raise AssertionError(f"icrl-bench {' '.join(args)} failed ({p.returncode}): {p.stderr}")
     return p

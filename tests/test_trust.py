@@ -5,12 +5,11 @@ import json
 import re
 import shutil
 from dataclasses import replace
-import subprocess
-import sys
 
 import h5py
 import numpy as np
 import pytest
+from cli_runner import invoke
 
 from icrl_bench import build_dataset, export_dataset, import_dataset, load_dataset, verify_dataset
 from icrl_bench.dataset import Dataset, array_specs, digest_of
@@ -27,8 +26,7 @@ EXPERT, WALKS = "gridworld/setting1/expert-v1", "gridworld/setting1/random-walk-
 
 
 def cli(*args, env=None):
-    p = subprocess.run([sys.executable, "-m", "icrl_bench", *args], capture_output=True, text=True, env=env)
-    return p
+    return invoke(*args, env=env)
 
 
 def one_error_line(p, needle, progress_allowed=False):
