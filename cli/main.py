@@ -207,12 +207,15 @@ def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run director
                reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the confidence intervals."),
                figures: bool = typer.Option(True, "--figures/--no-figures",
                                             help="Draw the figures (--no-figures: the tables alone, faster)."),
+               allow_mixed: bool = typer.Option(False, "--allow-mixed",
+                                                help="Build from runs of several commits or of an uncommitted tree "
+                                                     "(the report's header says so)."),
                as_json: bool = JsonOpt) -> None:
     """Tables 1-4, figures and aggregate statistics from run directories (they alone: never the dataset
     store), beside the paper's numbers."""
     from icrl_bench.report import build_report
 
-    path = build_report(runs_dir, out, reps=reps, figures=figures)
+    path = build_report(runs_dir, out, reps=reps, figures=figures, allow_mixed=allow_mixed)
     if as_json:
         files = sorted(str(p) for p in Path(out).rglob("*") if p.is_file())
         print(dumps({"report": str(path), "files": files}, indent=2))

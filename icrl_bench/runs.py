@@ -158,6 +158,17 @@ class RunRecord:
         return list(m["values"]) if isinstance(m, dict) else []
 
     @property
+    def code(self) -> str:
+        """What code made the run: the package version and git commit its first seed recorded
+        (``<sha>-dirty`` for an uncommitted tree; ``unknown`` where it ran outside a checkout)."""
+        return f"{self.config.get('package_version', '?')} (git {self.config.get('git_commit') or 'unknown'})"
+
+    @property
+    def dirty(self) -> bool:
+        """Made from a tree with uncommitted changes (what it ran is in no commit)."""
+        return str(self.config.get("git_commit") or "").endswith("-dirty")
+
+    @property
     def budget(self) -> str:
         """What the run trained on and for: the data preset, gradient steps and periods (from its record),
         and the schedule's choices where they are not the authors' (warm V and π, the policy after the cost)."""
@@ -216,6 +227,20 @@ def load_runs(runs_dir: Path) -> list[RunRecord]:
         raise IcrlBenchError(f"{runs_dir}: no run directories found (looked for <task>/<run>/metrics.json "
                              "with 'algo', 'task', 'seeds' and 'metrics')")
     return out
+
+
+def provenance_problem(runs: list[RunRecord]) -> str | None:
+    """Why these runs do not come from one committed version of the code (mixed commits or versions,
+    an uncommitted tree), or None when they do."""
+    codes = sorted({r.code for r in runs})
+    dirty = [r for r in runs if r.dirty]
+    if len(codes) <= 1 and not dirty:
+        return None
+    parts = [f"{len(codes)} versions of the code ({', '.join(codes[:3])}{', ...' if len(codes) > 3 else ''})"] \
+        if len(codes) > 1 else []
+    if dirty:
+        parts.append(f"{len(dirty)} of {len(runs)} runs made from an uncommitted tree (e.g. {dirty[0].path})")
+    return " and ".join(parts)
 
 
 # --- selection ------------------------------------------------------------------------------------

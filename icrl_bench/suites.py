@@ -367,5 +367,6 @@ def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None,
     if report and any(r.status != "failed" for r in results):
         from icrl_bench.report import build_report  # the report reads runs; the suite only calls it
 
-        report_path = build_report(Path(out), report_out or Path(out) / "report")
+        # the suite's own report may sit beside runs of earlier commits (resumed or reused): built, and said
+        report_path = build_report(Path(out), report_out or Path(out) / "report", allow_mixed=True)
     return results, report_path

@@ -12,6 +12,13 @@ def _private_store(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("ICRL_BENCH_HOME", str(tmp_path_factory.getbasetemp() / "default-store"))
 
 
+@pytest.fixture(autouse=True)
+def _one_commit(monkeypatch):
+    """Runs a test writes record one clean commit, whatever the state of the checkout the tests run from
+    (a report refuses runs of several commits or of an uncommitted tree; tests/test_report.py checks it)."""
+    monkeypatch.setattr("icrl_bench.rundir.git_commit", lambda: "0" * 40)
+
+
 @pytest.fixture(scope="session")
 def smoke_store(tmp_path_factory) -> Path:
     """One dataset store for the whole run, shared by every xdist worker (their temporary folders sit in

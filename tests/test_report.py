@@ -517,3 +517,19 @@ def test_a_report_reads_the_run_directories_only(tmp_path):
     for f in sorted((tmp_path / "a" / "tables").iterdir()):
         assert f.read_bytes() == (tmp_path / "b" / "tables" / f.name).read_bytes(), f.name
     assert (tmp_path / "b" / "figures" / "gridworld_costs.png").exists()
+
+
+def test_a_report_refuses_runs_of_mixed_or_uncommitted_code_unless_told(tmp_path, monkeypatch):
+    out = tmp_path / "runs"
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0], "feasible_return": [1.0]})
+    build_report(out, tmp_path / "one", reps=20, figures=False)  # one commit: built, nothing said
+    assert "Mixed provenance" not in (tmp_path / "one" / "report.md").read_text()
+    monkeypatch.setattr("icrl_bench.rundir.git_commit", lambda: "1" * 40 + "-dirty")
+    make_run(out, "mujoco/ant-ls", "bc", {"violation_rate": [0.0], "feasible_return": [1.0]})
+    with pytest.raises(IcrlBenchError, match=r"2 versions of the code .* 1 of 2 runs made from an uncommitted tree"):
+        build_report(out, tmp_path / "two", reps=20)
+    assert not (tmp_path / "two").exists()
+    p = invoke("report", out, "--out", tmp_path / "two")
+    assert p.returncode == 1 and "--allow-mixed" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    text = build_report(out, tmp_path / "two", reps=20, figures=False, allow_mixed=True).read_text()
+    assert "**Mixed provenance** (built with --allow-mixed): 2 versions of the code" in text

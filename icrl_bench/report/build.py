@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from icrl_bench.errors import IcrlBenchError
 from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
 from icrl_bench.report import aggregate as A
 from icrl_bench.report import figures as F
@@ -32,7 +33,7 @@ from icrl_bench.report import tables as T
 from icrl_bench.report.grid_figures import grid_map_figures
 from icrl_bench.report.paper import markdown_table, num, paper_reference
 from icrl_bench.provenance import git_commit, now_utc, package_version
-from icrl_bench.runs import RunRecord, load_runs, select_runs
+from icrl_bench.runs import RunRecord, load_runs, provenance_problem, select_runs
 
 
 def _versions(runs: list[RunRecord]) -> tuple[list[dict], list[str]]:
@@ -76,11 +77,18 @@ def warning_notes(runs: list[RunRecord]) -> list[str]:
     return notes
 
 
-def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = True) -> Path:
+def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = True, allow_mixed: bool = False) -> Path:
     """Tables, figures (unless ``figures`` is False: the tables alone, in a fraction of the time) and
     report.md for every run under ``runs_dir``; returns the report.md path. Everything shown comes from
-    the run directories (never from the dataset store), so the same runs give the same report anywhere."""
+    the run directories (never from the dataset store), so the same runs give the same report anywhere.
+
+    The runs must come from one committed version of the code; ``allow_mixed`` builds from mixed
+    commits or uncommitted trees too, and the report's header says so."""
     runs = load_runs(runs_dir)
+    mixed = provenance_problem(runs)
+    if mixed and not allow_mixed:
+        raise IcrlBenchError(f"{runs_dir}: the runs are not from one committed version of the code: {mixed}; "
+                             f"re-run them from one clean commit, or pass --allow-mixed (the report then says so)")
     out = Path(out)
     tables_dir, fig_dir = out / "tables", out / "figures"
     tables_dir.mkdir(parents=True, exist_ok=True)
@@ -114,6 +122,8 @@ def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = Tr
              f"Built {now_utc()} by icrl-bench {package_version()} (git {git_commit() or 'unknown'}) from "
              f"{len(runs)} run directories under `{Path(runs_dir)}`.", "",
              "Runs made with: " + ("; ".join(packages) or "unknown") + ".", "",
+             *([f"**Mixed provenance** (built with --allow-mixed): {mixed}. These numbers are not one version's.", ""]
+               if mixed else []),
              "Paper values: Tables 1-4 of Quan, Xu & Liu (ICML 2024), shipped as "
              "`icrl_bench/data/reference/*.csv`. Where one method has several runs on a task (e.g. a ξ_r sweep) "
              "the table shows the one the paper's rule picks (safe runs first, then the highest return); "
