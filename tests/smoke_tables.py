@@ -31,7 +31,8 @@ def smoke_tables(out: Path, root: Path) -> dict[str, list[dict[str, str]]]:
         failed = [r for r in results if r.status == "failed"]
         if failed:
             raise RuntimeError(f"{failed[0].job.label()}: {failed[0].error}")
-    report = build_report(out, out / "report", figures=False)  # one report of every run; tables alone
+    # one report of every run, tables alone; from whatever checkout the tests run (its state is not the point)
+    report = build_report(out, out / "report", figures=False, allow_mixed=True)
     tables = {}
     for name in TABLES:
         with open(report.parent / "tables" / f"{name}.csv", newline="") as fh:
