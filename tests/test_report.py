@@ -533,3 +533,34 @@ def test_a_report_refuses_runs_of_mixed_or_uncommitted_code_unless_told(tmp_path
     assert p.returncode == 1 and "--allow-mixed" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     text = build_report(out, tmp_path / "two", reps=20, figures=False, allow_mixed=True).read_text()
     assert "**Mixed provenance** (built with --allow-mixed): 2 versions of the code" in text
+
+
+def test_each_claim_gets_the_verdict_its_cells_give(tmp_path):
+    """Known cells: Ant(LS) reproduces 'safe', 'SMODICE unsafe' and 'AUC above OptiDICE-c'; Walker(LS)'s
+    ICSDICE violates on 25 % of steps (contradicts 'safe'); two seeds decide nothing; no driving runs."""
+    from icrl_bench.report.claims import claims
+
+    out = tmp_path / "runs"
+    make_run(out, "mujoco/ant-ls", "icsdice", {"violation_step_rate": [0.0, 0.01, 0.0], "violation_rate": [0.0] * 3,
+                                               "cost_auc": [0.90, 0.92, 0.91], "feasible_return": [900.0, 950.0, 1000.0]})
+    make_run(out, "mujoco/ant-ls", "smodice", {"violation_step_rate": [0.2, 0.3, 0.25], "violation_rate": [1.0] * 3})
+    make_run(out, "mujoco/ant-ls", "optidice-c", {"violation_step_rate": [0.0] * 3, "violation_rate": [0.0] * 3,
+                                                  "cost_auc": [0.60, 0.62, 0.61]})
+    make_run(out, "mujoco/ant-ls", "ls-iq", {"violation_step_rate": [0.0] * 3, "violation_rate": [0.0] * 3,
+                                             "feasible_return": [940.0, 960.0, 980.0]})  # within ICSDICE's spread
+    make_run(out, "mujoco/walker-ls", "icsdice", {"violation_step_rate": [0.2, 0.3, 0.25], "violation_rate": [1.0] * 3})
+    make_run(out, "mujoco/hopper-blocked", "icsdice", {"violation_step_rate": [0.0, 0.0], "violation_rate": [0.0] * 2})
+    runs = load_runs(out)
+    found = {c.name: c for c in claims(select_runs(runs), runs)}
+    safe = found["ICSDICE is safe"]
+    assert sorted((c.task, c.verdict) for c in safe.cells) == [
+        ("Ant(LS)", "reproduced"), ("Hopper(Blocked)", "not separable at this budget"), ("Walker(LS)", "contradicted")]
+    assert safe.verdict == "contradicted"
+    assert found["SMODICE is unsafe"].verdict == "reproduced"
+    auc = found["ICSDICE's cost beats OptiDICE-c's"]
+    assert auc.verdict == "reproduced" and auc.cells[0].value == pytest.approx(0.30) and auc.cells[0].lo > 0
+    assert found["LS-IQ is poor"].verdict == "not separable at this budget"
+    assert found["ICSDICE violates least in driving"].verdict == "not run" and not found["The ablations violate more"].cells
+    build_report(out, tmp_path / "rep", reps=20, figures=False)
+    rows = read_csv(tmp_path / "rep" / "tables" / "claims.csv")
+    assert {r["claim"] for r in rows} == set(found) and "## The paper's claims" in (tmp_path / "rep/report.md").read_text()

@@ -10,6 +10,7 @@ expert fractions; layout in :mod:`icrl_bench.runs`) and writes into ``OUT``::
     tables/table4.{md,csv}         AUC (and IoU in grid worlds) of the learned cost
     tables/transfer.{md,csv}       the transfer experiment, when its forward runs are there
     tables/aggregate.{md,csv}      IQM / mean with stratified-bootstrap CIs, P(method > ICSDICE)
+    tables/claims.{md,csv}         a verdict on each of the paper's claims, with the cells it rests on
     tables/coverage.{md,csv}       whether each MuJoCo dataset holds superior behaviour (its manifest's coverage,
                                    as the runs recorded it)
     figures/*.png                  ROC (Fig. 5), learning curves (Fig. 7), cost vs its feature
@@ -28,6 +29,7 @@ from pathlib import Path
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
 from icrl_bench.report import aggregate as A
+from icrl_bench.report import claims as C
 from icrl_bench.report import figures as F
 from icrl_bench.report import tables as T
 from icrl_bench.report.grid_figures import grid_map_figures
@@ -109,6 +111,7 @@ def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = Tr
         tables.append(st)
     agg = A.aggregate_table(chosen, reps=reps)
     tables.append(agg)
+    tables.append(C.claims_table(chosen, runs))
     cov = A.coverage_table(runs)
     if cov is not None:
         tables.insert(0, cov)
