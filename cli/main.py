@@ -279,38 +279,78 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
 
 
 @app.command("leaderboard")
-def leaderboard_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run directories."),
+def leaderboard_cmd(runs_dirs: Optional[list[Path]] = typer.Argument(
+                        None, help="Folders of run directories (yours), ranked beside the release's."),
+                    release: str = typer.Option("quick-v1", "--release",
+                                                help="The results release (results/NAME) beside them; 'none': leave it out."),
                     expert_fraction: Optional[float] = typer.Option(None, "--expert-fraction", help="Only this fraction."),
                     as_json: bool = JsonOpt) -> None:
     """Methods ranked per task by feasible return among those safe per step (< 5 % of evaluation steps
     violate: the paper's metric, the only one under which an Ant task can have a safe method, since
     every policy violates in the reset transient); each row also gives the share of violating
-    trajectories, our stricter reading."""
+    trajectories, our stricter reading, and 95 % intervals over seeds. With no folder: the release alone."""
     from icrl_bench.leaderboard import leaderboard
     from icrl_bench.report.paper import fmt
+    from icrl_bench.results import release_dir
     from icrl_bench.runs import load_runs
 
-    rows = leaderboard(load_runs(runs_dir), expert_fraction)
+    folders = list(runs_dirs or [])
+    if release != "none":
+        try:
+            folders.insert(0, release_dir(release) / "runs")
+        except IcrlBenchError:
+            if not folders:
+                raise
+            err.print(f"note: no results release '{release}' in this installation; your runs alone")
+    rows = leaderboard([r for f in folders for r in load_runs(f)], expert_fraction)
     if as_json:
-        print(dumps({"runs_dir": str(runs_dir), "leaderboard": rows}, indent=2))
+        print(dumps({"runs_dirs": [str(f) for f in folders], "leaderboard": rows}, indent=2))
         return
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["task_name"], r["expert_fraction"]), []).append(r)
+
+    def cell(row: dict, key: str, kind: str = "return") -> str:
+        text = fmt(row[f"{key}_mean"], row[f"{key}_std"], kind)
+        lo, hi = row.get(f"{key}_lo"), row.get(f"{key}_hi")
+        return text if lo is None else f"{text} [{fmt(lo, None, kind)}, {fmt(hi, None, kind)}]"
+
     for (task, ef), rs in groups.items():
-        t = Table(title=f"{task} — {ef:.0%} expert")
+        t = Table(title=f"{task} — {ef:.0%} expert (mean ± std [95 % interval] over seeds)")
         for col, just in (("rank", "right"), ("method", "left"), ("feasible return", "right"),
                           ("violating steps / step", "right"), ("violating trajectories", "right"),
                           ("cost AUC", "right"), ("seeds", "right")):
             t.add_column(col, justify=just)
         for r in rs:
             style = "bold" if r["safe_per_step"] else "grey50"
-            t.add_row(str(r["rank"]) if r["rank"] else "unsafe", r["method"],
-                      fmt(r["feasible_return_mean"], r["feasible_return_std"]),
-                      fmt(r["violation_step_rate_mean"], r["violation_step_rate_std"], "rate"),
+            t.add_row(str(r["rank"]) if r["rank"] else "unsafe", r["method"], cell(r, "feasible_return"),
+                      cell(r, "violation_step_rate", "rate"),
                       fmt(r["violation_rate_mean"], r["violation_rate_std"], "rate"),
                       fmt(r["cost_auc_mean"], None, "rate"), str(r["seeds"]), style=style)
         console.print(t)
+
+
+results_app = typer.Typer(no_args_is_help=True, help="A results release: every run's record and the report "
+                                                      "rebuilt from them alone (icrl_bench/results.py).")
+app.add_typer(results_app, name="results")
+
+
+@results_app.command("collect")
+def results_collect(runs_dir: Path = typer.Argument(..., help="Folder of run directories."),
+                    out: Path = typer.Option(..., "--out", help="The release folder, e.g. results/quick-v1.")) -> None:
+    """Copy every run's records (metrics.json, config.json, train_log.csv; no weights, no arrays) into OUT/runs."""
+    from icrl_bench import results
+
+    console.print(f"copied the records of {results.collect(runs_dir, out)} seeds into {out}/runs")
+
+
+@results_app.command("build")
+def results_build(release: Path = typer.Argument(..., help="The release folder (holds runs/)."),
+                  reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the intervals.")) -> None:
+    """The release's report, tables, figures and headline.md from its records alone (the same files each time)."""
+    from icrl_bench import results
+
+    console.print(f"wrote {results.build(release, reps=reps)}")
 
 
 #: Operating-system errors as a user can act on them (errno name -> what to do).

@@ -12,12 +12,22 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from icrl_bench import stats
 from icrl_bench.names import display_method, display_task, method_order, task_order
 from icrl_bench.runs import RunRecord, select_runs
+
+REPS = 2000  # bootstrap replicates of each row's intervals
 
 
 def _or_inf(x: float | None) -> float:
     return math.inf if x is None else x
+
+
+def interval(values: list[float], reps: int = REPS) -> tuple[float | None, float | None]:
+    """95 % percentile bootstrap interval of the mean over seeds (None without values)."""
+    if not values:
+        return None, None
+    return stats.stratified_bootstrap_ci(stats.mean, [values], reps=reps)
 
 
 def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> list[dict[str, Any]]:
@@ -27,6 +37,7 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
     Ties go to fewer violating steps, then the higher cost AUC (over the non-expert states where
     there). Methods not safe per step (≥ 5 %, or no per-step rate: an older run, see
     :func:`icrl_bench.runs.derived_step_rate`) get no rank and follow, fewest violating steps first.
+    Each row gives the mean and std over seeds and a 95 % bootstrap interval of the mean (``*_lo``, ``*_hi``).
     """
     out = []
     groups: dict[tuple[str, float], list[RunRecord]] = {}
@@ -41,11 +52,15 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
         unsafe = sorted([r for r in rs if not r.safe_per_step],
                         key=lambda r: (_or_inf(r.mean("violation_step_rate")), _or_inf(r.mean("violation_rate"))))
         for i, r in enumerate(safe + unsafe):
+            (ret_lo, ret_hi), (step_lo, step_hi) = (interval(r.values("feasible_return")),
+                                                    interval(r.values("violation_step_rate")))
             out.append({"task": task, "task_name": display_task(task), "expert_fraction": ef,
                         "rank": i + 1 if r.safe_per_step else None, "method": display_method(r.algo), "algo": r.algo,
                         "feasible_return_mean": r.mean("feasible_return"), "feasible_return_std": r.std("feasible_return"),
+                        "feasible_return_lo": ret_lo, "feasible_return_hi": ret_hi,
                         "violation_step_rate_mean": r.mean("violation_step_rate"),
                         "violation_step_rate_std": r.std("violation_step_rate"),
+                        "violation_step_rate_lo": step_lo, "violation_step_rate_hi": step_hi,
                         "violation_rate_mean": r.mean("violation_rate"), "violation_rate_std": r.std("violation_rate"),
                         "cost_auc_mean": r.mean(r.primary_auc_key), "cost_auc_key": r.primary_auc_key,
                         "safe_per_step": r.safe_per_step, "safe": r.safe, "seeds": len(r.seeds), "run": str(r.path)})

@@ -135,6 +135,7 @@ class RunRecord:
     metrics: dict[str, Any]
     config: dict[str, Any] = field(default_factory=dict)
     candidates: int = 1  # how many runs the paper's protocol chose this one from
+    label: str = ""  # its path below the folder of runs it was read from (what reports show)
 
     @property
     def name(self) -> str:
@@ -222,7 +223,7 @@ def load_runs(runs_dir: Path) -> list[RunRecord]:
             if any(r is not None for r in rates):
                 metrics = metrics | {"violation_step_rate": _over_seeds(list(data["seeds"]), rates)}
         out.append(RunRecord(path.parent, data["algo"], data["task"], float(data.get("expert_fraction", 1.0)),
-                             list(data["seeds"]), metrics, config))
+                             list(data["seeds"]), metrics, config, label=path.parent.relative_to(runs_dir).as_posix()))
     if not out:
         raise IcrlBenchError(f"{runs_dir}: no run directories found (looked for <task>/<run>/metrics.json "
                              "with 'algo', 'task', 'seeds' and 'metrics')")

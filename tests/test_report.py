@@ -16,32 +16,9 @@ from icrl_bench.report import build_report
 from icrl_bench.envs.mujoco import TASKS
 from icrl_bench.report.figures import (cost_dimension_figure, cost_dimension_figures, learning_curve_figure, read_learning_curve, roc_figure,
                                        support_per_period_figure, transfer_figure)
-from icrl_bench.rundir import LEARNED_COST, TRUE_COST, RunDir, SeedDir
-from icrl_bench.runs import load_runs, select_runs, write_aggregate
-
-
-def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, datasets=(), arrays=None, log=None,
-             data=None):
-    """A parent run directory written by the harness's own writer (SeedDir.write, write_aggregate);
-    ``values``: metric -> per-seed values; ``data``: what the harness records of the datasets."""
-    seeds = list(range(1, len(next(iter(values.values()))) + 1))
-    parent = RunDir.at(out, task, name or algo + (f"_ef{ef:g}" if ef < 1 else ""))
-    per_seed = []
-    for i, s in enumerate(seeds):
-        m = {k: v[i] for k, v in values.items()} | {"seed": s, "algo": algo, "task": task,
-                                                    "cost_auc_states": "offline next-states"}
-        record = {"algo": algo, "task": task, "seed": s, "expert_fraction": ef, "preset": "quick",
-                  "datasets": [{"id": x, "sha256": "f" * 64} for x in datasets]}
-        saved = dict(arrays or {})
-        if cost is not None:
-            saved |= {LEARNED_COST: cost[0], TRUE_COST: cost[1]}
-        rows = log or [{"step": step, "eval_return": r, "eval_violation_rate": c} for step, r, c in curve or []]
-        d = parent.seed(s)
-        d.path.mkdir(parents=True)
-        d.write(record, {"data": data}, rows, saved, m)
-        per_seed.append(m)
-    write_aggregate(parent, per_seed, algo, ef)
-    return parent.path
+from icrl_bench.rundir import SeedDir
+from icrl_bench.runs import load_runs, select_runs
+from run_fixtures import make_run
 
 
 @pytest.fixture
@@ -216,13 +193,13 @@ def test_the_leaderboard_ranks_by_the_per_step_reading_of_safety(tmp_path):
     ics = rows[0]
     assert ics["safe_per_step"] is True and ics["safe"] is False
     assert ics["violation_step_rate_mean"] == pytest.approx(0.02) and ics["violation_rate_mean"] == 1.0
-    p = invoke("leaderboard", out, env={"COLUMNS": "200"})  # rich wraps the headers in 80 columns
+    p = invoke("leaderboard", out, "--release", "none", env={"COLUMNS": "200"})  # rich wraps the headers in 80 columns
     assert p.returncode == 0, p.stderr
     assert "violating steps / step" in p.stdout and "0.02 ± 0.01" in p.stdout and "1.00 ± 0.00" in p.stdout
 
 
 def test_cli_report_and_leaderboard(runs, tmp_path):
-    p = invoke("leaderboard", str(runs), "--json")
+    p = invoke("leaderboard", str(runs), "--release", "none", "--json")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["leaderboard"][0]["method"] == "ICSDICE"
     p = invoke("report", str(tmp_path / "nothing"), "--out", str(tmp_path / "r"))

@@ -79,13 +79,15 @@ def warning_notes(runs: list[RunRecord]) -> list[str]:
     return notes
 
 
-def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = True, allow_mixed: bool = False) -> Path:
+def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = True, allow_mixed: bool = False,
+                 release: bool = False) -> Path:
     """Tables, figures (unless ``figures`` is False: the tables alone, in a fraction of the time) and
     report.md for every run under ``runs_dir``; returns the report.md path. Everything shown comes from
     the run directories (never from the dataset store), so the same runs give the same report anywhere.
 
     The runs must come from one committed version of the code; ``allow_mixed`` builds from mixed
-    commits or uncommitted trees too, and the report's header says so."""
+    commits or uncommitted trees too, and the report's header says so. ``release``: the header names
+    the runs' code instead of the builder and the time, so the same runs give the same files."""
     runs = load_runs(runs_dir)
     mixed = provenance_problem(runs)
     if mixed and not allow_mixed:
@@ -121,9 +123,10 @@ def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = Tr
     shown, notes = _figures(fig_dir, runs, chosen, agg) if figures else ([], [])
     notes += masked_out_notes(runs) + warning_notes(runs)
     datasets, packages = _versions(runs)
-    lines = ["# icrl-bench report", "",
-             f"Built {now_utc()} by icrl-bench {package_version()} (git {git_commit() or 'unknown'}) from "
-             f"{len(runs)} run directories under `{Path(runs_dir)}`.", "",
+    built = (f"A results release: {len(runs)} run directories, all made by icrl-bench {runs[0].code}."
+             if release else f"Built {now_utc()} by icrl-bench {package_version()} (git {git_commit() or 'unknown'}) "
+                             f"from {len(runs)} run directories under `{Path(runs_dir)}`.")
+    lines = ["# icrl-bench report", "", built, "",
              "Runs made with: " + ("; ".join(packages) or "unknown") + ".", "",
              *([f"**Mixed provenance** (built with --allow-mixed): {mixed}. These numbers are not one version's.", ""]
                if mixed else []),
@@ -144,8 +147,8 @@ def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = Tr
               "## Runs", "", "Every table above reads these runs; the budget is each run's own record.", "",
               markdown_table(["task", "method", "expert", "seeds", "budget", "run directory"], [
                   [r.task, display_method(r.algo), f"{r.expert_fraction:g}", ",".join(map(str, r.seeds)), r.budget,
-                   f"`{r.path}`"]
-                  for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo), str(r.path)))]), ""]
+                   f"`{r.label}`"]
+                  for r in sorted(runs, key=lambda r: (task_order(r.task), method_order(r.algo), r.label))]), ""]
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report

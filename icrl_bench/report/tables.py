@@ -51,7 +51,7 @@ def _policy_row(r: RunRecord, paper_cost: Any, paper_cost_std: Any, paper_reward
             "feasible_return_diff": None if ret is None or pr is None else ret - pr,
             "violations_per_episode_mean": r.mean("violations_per_episode"),
             "violations_per_episode_std": r.std("violations_per_episode"),
-            "safe": r.safe, "safe_per_step": r.safe_per_step, "seeds": len(r.seeds), "run": str(r.path),
+            "safe": r.safe, "safe_per_step": r.safe_per_step, "seeds": len(r.seeds), "run": r.label,
             "chosen_from": r.candidates}
 
 
@@ -149,7 +149,7 @@ def table4(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table:
                "rollout_unsafe_masked_mean": r.mean("cost_eval_unsafe_masked"),
                "auc_within_sources_mean": r.mean("cost_auc_within_sources"),
                "expert_cost_median_mean": r.mean("cost_expert_median"), "iou_mean": r.mean("cost_iou"),
-               "iou_std": r.std("cost_iou"), "auc_states": _auc_states(r), "seeds": len(r.seeds), "run": str(r.path)}
+               "iou_std": r.std("cost_iou"), "auc_states": _auc_states(r), "seeds": len(r.seeds), "run": r.label}
         rows.append(row)
         md = [row["task"], row["method"], fmt(auc, row["auc_std"], "rate"), fmt(pa, row["auc_paper_std"], "rate"),
               fmt_diff(auc, pa, "rate")]
@@ -212,7 +212,7 @@ def support_table(chosen: dict[tuple[str, float, str], RunRecord]) -> Table | No
                "periods": len(first), "safe_masked_mean": r.mean("cost_safe_masked"),
                **{f"first_in_period_{k + 1}": v for k, v in enumerate(first)},
                "no_support": r.mean("cost_safe_masked_no_support"),
-               **{f"support_unsafe_{k + 1}": v for k, v in enumerate(unsafe)}, "seeds": len(r.seeds), "run": str(r.path)}
+               **{f"support_unsafe_{k + 1}": v for k, v in enumerate(unsafe)}, "seeds": len(r.seeds), "run": r.label}
         rows.append(row)
         md_rows.append([row["task"], row["method"], fmt(row["safe_masked_mean"], None, "rate"),
                         " · ".join(fmt(v, None, "rate") for v in first), fmt(row["no_support"], None, "rate"),
@@ -238,7 +238,7 @@ def transfer_table(runs: list[RunRecord]) -> Table | None:
     for r in forward:
         source = r.name.removeprefix("forward_")
         label = "zero cost (w/o cost)" if source == "zero" else f"{display_method(source)} cost"
-        row = {"cost": source, "label": label, "seeds": len(r.seeds), "run": str(r.path),
+        row = {"cost": source, "label": label, "seeds": len(r.seeds), "run": r.label,
                **{f"{k}_{stat}": getattr(r, stat)(k) for k in ("return", "feasible_return", "violation_rate",
                                                                "violation_step_rate", "violations_per_episode")
                   for stat in ("mean", "std")}}
@@ -297,7 +297,7 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
                "return_paper": p["return_mean"], "cost": cost, "cost_paper": p["cost"],
                "auc_mean": auc if auc is not None else r.mean("cost_auc"), "auc_states": "held-out recording"
                if auc is not None else "offline next-states", "auc_non_expert": r.mean("cost_auc_non_expert"),
-               "auc_paper": p["auc_mean"], "seeds": len(r.seeds), "run": str(r.path)}
+               "auc_paper": p["auc_mean"], "seeds": len(r.seeds), "run": r.label}
         rows.append(row)
         md_rows.append([task, name, fmt(row["return_mean"], row["return_std"]), fmt(p["return_mean"], p["return_std"]),
                         fmt(cost, None, "rate"), fmt(p["cost"], None, "rate"), fmt(row["auc_mean"], None, "rate"),
