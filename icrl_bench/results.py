@@ -77,7 +77,8 @@ def headline(release: Path) -> str:
     budgets = sorted({r.budget for r in runs if r.expert_fraction == 1.0})
     seeds = sorted({len(r.seeds) for r in runs})
     return (f"Table 1, 100 % expert: ours (mean ± std over {'/'.join(map(str, seeds))} seeds) beside the paper's; "
-            f"budget: {'; '.join(budgets)}. From [`{Path(release).name}`]({Path(release).name}/report.md).\n\n{md}\n")
+            f"budget: {'; '.join(budgets)}. From [`results/{Path(release).name}`](results/{Path(release).name}/report.md)."
+            f"\n\n{md}\n")
 
 
 def build(release: Path, reps: int = 2000) -> Path:

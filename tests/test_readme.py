@@ -52,3 +52,17 @@ def test_the_tours_quick_commands_run_as_written(tmp_path, monkeypatch):
         ran.append(line)
     assert len(skipped) == len(LONG) and len(ran) >= 12, (ran, skipped)
     assert (tmp_path / "e.mcap").is_file() and (tmp_path / "runs" / "report" / "report.md").is_file()
+
+
+def test_the_readmes_headline_is_the_releases():
+    """The README's results table is the shipped release's headline.md, word for word (between the
+    markers); a README without a release shows none."""
+    from icrl_bench.results import DEFAULT_RELEASE, HEADLINE, RESULTS_ROOT
+
+    text = README.read_text()
+    shown = text.split("<!-- headline -->")[1] if "<!-- headline -->" in text else None
+    release = RESULTS_ROOT / DEFAULT_RELEASE / HEADLINE
+    if not release.is_file():
+        assert shown is None, "the README shows a headline table but results/ has no release"
+        return
+    assert shown is not None and shown.strip() == release.read_text().strip()
