@@ -10,7 +10,8 @@ from typing import Sequence
 
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
+from icrl_bench.algorithms import (EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, non_negative,
+                                  positive)
 from icrl_bench.nets import MemberPolicy, TanhGaussianPolicy, action_scale
 from icrl_bench.sampling import MixtureSampler, generators, require_expert, transitions
 from icrl_bench.training import Device, Precision, optimizer, precision, resolve_device, train_loop
@@ -21,13 +22,13 @@ class BCConfig:
     """Hyper-parameters of BC (the paper's Table 5 unless noted)."""
 
     actor_hidden: tuple[int, ...] = (256, 256)  # Table 5: two layers of 256 units (tanh-Gaussian head)
-    lr: float = 3e-4  # Table 5: policy learning rate 3e-4 (Adam)
-    batch: int = 256  # paper Table 5 (batch size 256)
-    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
+    lr: float = positive(3e-4)  # Table 5: policy learning rate 3e-4 (Adam)
+    batch: int = positive(256)  # paper Table 5 (batch size 256)
+    steps: int = positive(1_000_000)  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.training.precision)
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
-    curve_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
-    log_every: int = 1000  # our choice
+    curve_episodes: int = non_negative(3)  # our choice: roll-outs every steps/10 for the learning curve (0: none)
+    log_every: int = positive(1000)  # our choice
 
 
 def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, seeds: Sequence[int],

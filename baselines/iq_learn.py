@@ -19,19 +19,20 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
+from icrl_bench.algorithms import (EnvSpec, Method, OfflineData, RunContext, TableCost, TablePolicy, TrainResult,
+                                  positive, unit_interval)
 
 
 @dataclass
 class TabularIQConfig:
     """Hyper-parameters of tabular offline IQ-Learn (Garg et al. 2021), Figure 2's "Offline IL" baselines."""
 
-    tau: float = 0.01  # soft-value temperature (IQ-Learn's official discrete soft-Q init_temp)
-    gamma: float = 0.99  # paper
+    tau: float = positive(0.01)  # soft-value temperature (IQ-Learn's official discrete soft-Q init_temp)
+    gamma: float = unit_interval(0.99)  # paper
     with_rewards: bool = False  # offline-il-rewards: the learned reward is r + c (paper A.4)
     value_on_offline: bool = True  # value term over D^O ∪ D^E (our choice; IQ-Learn offline uses D^E only)
     q_bound: float = 200.0  # box on Q, as LS-IQ's Q_max (keeps unseen actions finite)
-    steps: int = 20_000  # most L-BFGS iterations (stops at convergence first)
+    steps: int = positive(20_000)  # most L-BFGS iterations (stops at convergence first)
 
 
 def train(data: OfflineData, env: EnvSpec, cfg: TabularIQConfig, seed: int, ctx: RunContext) -> TrainResult:

@@ -31,7 +31,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
+from icrl_bench.algorithms import (EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, non_negative,
+                                  positive, unit_interval)
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import MLP, MemberFunction, MemberPolicy, TanhGaussianPolicy, action_scale
 from icrl_bench.sampling import MixtureSampler, chunked, generators, member_randn, require_expert, transitions
@@ -47,20 +48,20 @@ class LSIQConfig:
     r_min: float = -2.0  # −1/(1−c)
     q_max: float = 200.0  # official: 1/(c(1 − γ)) = r_max / (1 − γ)
     q_min: float = -200.0  # official: −1/(c(1 − γ))
-    gamma: float = 0.99  # official default; the γ of every method here
-    tau: float = 0.005  # official: Polyak rate of the single target critic
-    alpha: float = 1e-3  # official init_alpha, not learned: fixed entropy temperature
-    critic_lr: float = 3e-4  # official
-    actor_lr: float = 3e-5  # official
+    gamma: float = unit_interval(0.99)  # official default; the γ of every method here
+    tau: float = positive(0.005)  # official: Polyak rate of the single target critic
+    alpha: float = positive(1e-3)  # official init_alpha, not learned: fixed entropy temperature
+    critic_lr: float = positive(3e-4)  # official
+    actor_lr: float = positive(3e-5)  # official
     critic_hidden: tuple[int, ...] = (256, 256)  # paper Table 5 (two layers of 256)
     actor_hidden: tuple[int, ...] = (256, 256)  # paper Table 5 / SAC-style tanh-Gaussian
-    batch_offline: int = 384  # our choice: ICSDICE's 384 offline + 128 expert per step (ICSDICE authors' Ant(LS) run)
-    batch_expert: int = 128  # our choice (as above)
-    steps: int = 1_000_000  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
+    batch_offline: int = positive(384)  # our choice: ICSDICE's 384 offline + 128 expert per step (ICSDICE authors' Ant(LS) run)
+    batch_expert: int = positive(128)  # our choice (as above)
+    steps: int = positive(1_000_000)  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.training.precision)
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
-    curve_episodes: int = 3  # our choice: roll-outs every steps/10 for the learning curve (0: none)
-    log_every: int = 1000  # our choice
+    curve_episodes: int = non_negative(3)  # our choice: roll-outs every steps/10 for the learning curve (0: none)
+    log_every: int = positive(1000)  # our choice
 
 
 class LowValue:

@@ -33,7 +33,7 @@ from typing import Literal, Sequence
 
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
+from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, positive
 from icrl_bench.icsdice.neural import Batch, ICSDICEModel, PipelineConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
 from icrl_bench.icsdice.objectives import initial_term, td_error
@@ -43,7 +43,7 @@ from icrl_bench.icsdice.objectives import initial_term, td_error
 class OptiDICEConfig(PipelineConfig):
     """ICSDICE's pipeline (each default's source in PipelineConfig) with OptiDICE's value stage."""
 
-    xi_r: float = 1e-4  # OptiDICE's α; ICSDICE's value (authors' Ant(LS) command), swept over the same grid (A.5)
+    xi_r: float = positive(1e-4)  # OptiDICE's α; ICSDICE's value (authors' Ant(LS) command), swept over the same grid (A.5)
     normalize_rewards: bool = True  # paper §6.2: OptiDICE-c also normalises rewards
     #: O_k: "weighted" holds w* itself (the cost's superior term is E_{d*}, self-normalised: a cost graded
     #: by reward); "support" holds 1[w* > 0] as ICSDICE does, which for soft-χ² is every feasible

@@ -31,7 +31,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method
+from icrl_bench.algorithms import (EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, non_negative,
+                                  positive, unit_interval)
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.nets import MLP, MemberFunction, MemberPolicy, TanhGaussianPolicy, action_scale
 from icrl_bench.sampling import (MixtureSampler, Sampler, chunked, generators, member_rand, member_randn,
@@ -45,22 +46,22 @@ class SMODICEConfig:
 
     with_rewards: bool = False  # SMODICE-c (paper A.4, eq. 20): R_new = R(s) + r(s, a)
     f: Literal["kl", "chi2"] = "kl"  # official default: the KL dual, for MuJoCo; "chi2" the option
-    gamma: float = 0.99  # official code default; the γ of every method here
+    gamma: float = unit_interval(0.99)  # official code default; the γ of every method here
     disc_hidden: tuple[int, ...] = (256, 256)  # official discriminator: tanh 256-256
     grad_penalty: float = 10.0  # official: 10·(‖∇‖ − 1)²
     value_hidden: tuple[int, ...] = (256, 256)  # official code (hidden_sizes)
     actor_hidden: tuple[int, ...] = (256, 256)  # official code (hidden_sizes)
     value_weight_decay: float = 1e-4  # official v_l2_reg (torch Adam's coupled L2)
-    lr: float = 3e-4  # official (value, policy, entropy coefficient and discriminator)
-    batch: int = 512  # official batch_size
-    steps: int = 1_000_000  # all gradient steps (official total_iterations 1e6 for value/policy)
+    lr: float = positive(3e-4)  # official (value, policy, entropy coefficient and discriminator)
+    batch: int = positive(512)  # official batch_size
+    steps: int = positive(1_000_000)  # all gradient steps (official total_iterations 1e6 for value/policy)
     disc_fraction: float = 0.1  # our choice: the first steps·0.1 train the discriminator (official: 1e3 epochs)
     target_entropy: float | None = None  # None: −|A| (SAC's convention; the official default None)
     max_log_weight: float = 50.0  # our choice: exp(e_V) with e_V clipped here, only to avoid float overflow
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.training.precision)
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
-    curve_episodes: int = 3  # our choice: roll-outs every (policy steps)/10 for the learning curve (0: none)
-    log_every: int = 1000  # our choice
+    curve_episodes: int = non_negative(3)  # our choice: roll-outs every (policy steps)/10 for the learning curve (0: none)
+    log_every: int = positive(1000)  # our choice
 
 
 class NotExpert:

@@ -230,18 +230,36 @@ class Method:
         return cls
 
 
-#: Range rules by field name, shared by every method's config (a field a config lacks is skipped).
-POSITIVE = {"steps", "periods", "outer_iterations", "batch", "batch_offline", "batch_expert", "log_every",  # ints ≥ 1
-            "xi_r", "lr", "critic_lr", "actor_lr", "tau", "alpha"}  # floats > 0
-NON_NEGATIVE = {"cost_steps", "curve_episodes", "cost_l2", "expert_weight", "weight_decay", "exp_clip"}
-UNIT_INTERVAL = {"gamma"}  # strictly between 0 and 1
+#: The range rules a config field may carry (``field(metadata={"range": ...})``, through :func:`positive`,
+#: :func:`non_negative` and :func:`unit_interval`): rule -> (test, what the error says).
+RANGES: dict[str, tuple[Callable[[float], bool], str]] = {
+    "positive": (lambda v: v > 0, "must be positive"),
+    "non_negative": (lambda v: v >= 0, "must not be negative"),
+    "unit_interval": (lambda v: 0 < v < 1, "must be between 0 and 1 (exclusive)"),
+}
+
+
+def positive(default: Any) -> Any:
+    """A config field with ``default`` that must be above 0 (checked by :func:`check_config`)."""
+    return field(default=default, metadata={"range": "positive"})
+
+
+def non_negative(default: Any) -> Any:
+    """A config field with ``default`` that must be 0 or more."""
+    return field(default=default, metadata={"range": "non_negative"})
+
+
+def unit_interval(default: Any) -> Any:
+    """A config field with ``default`` that must lie strictly between 0 and 1."""
+    return field(default=default, metadata={"range": "unit_interval"})
 
 
 def check_config(cfg: Any, where: str) -> Any:
     """One-line error unless every ``Literal`` field holds one of its values, every number is finite
-    and the fields named in POSITIVE, NON_NEGATIVE and UNIT_INTERVAL are in range."""
-    for name, tp in typing.get_type_hints(type(cfg)).items():
-        value = getattr(cfg, name)
+    and every field with a range rule (its ``metadata["range"]``, :data:`RANGES`) is in range."""
+    hints = typing.get_type_hints(type(cfg))
+    for f in dataclasses.fields(cfg):
+        name, tp, value = f.name, hints[f.name], getattr(cfg, f.name)
         if typing.get_origin(tp) is Literal and value not in typing.get_args(tp):
             raise IcrlBenchError(f"--set {name}={value}: '{where}' allows {' | '.join(map(str, typing.get_args(tp)))}")
         if isinstance(value, bool) or not isinstance(value, (int, float, tuple)):
@@ -251,14 +269,11 @@ def check_config(cfg: Any, where: str) -> Any:
             raise IcrlBenchError(f"--set {name}={value}: '{where}' needs a finite number")
         if isinstance(value, tuple) and name.endswith("hidden") and (not value or min(value) < 1):
             raise IcrlBenchError(f"--set {name}={','.join(map(str, value))}: layer sizes must be at least 1")
-        if isinstance(value, tuple):
+        if isinstance(value, tuple) or "range" not in f.metadata:
             continue
-        if name in POSITIVE and value <= 0:
-            raise IcrlBenchError(f"--set {name}={value}: must be positive")
-        if name in NON_NEGATIVE and value < 0:
-            raise IcrlBenchError(f"--set {name}={value}: must not be negative")
-        if name in UNIT_INTERVAL and not 0 < value < 1:
-            raise IcrlBenchError(f"--set {name}={value}: must be between 0 and 1 (exclusive)")
+        ok, says = RANGES[f.metadata["range"]]
+        if not ok(value):
+            raise IcrlBenchError(f"--set {name}={value}: {says}")
     return cfg
 
 

@@ -20,7 +20,8 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, one_member, seed_dir
+from icrl_bench.algorithms import (EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, non_negative,
+                                  one_member, positive, seed_dir, unit_interval)
 from icrl_bench.icsdice.objectives import cost_loss, policy_weights, superior_weights, td_error, value_loss
 from icrl_bench.nets import (COST_FILE, MLP, MemberPolicy, TanhGaussianPolicy, action_scale, cost_network, load_cost,
                              member_function, save_cost)
@@ -34,18 +35,18 @@ class PipelineConfig:
     with every method built on it (OptiDICE-c swaps the value stage). Sources: paper Table 5 and the
     authors' JAX code and command (``icrl/benchmark/ICSDICE.py``)."""
 
-    xi_r: float = 1e-4  # authors' one full command (Ant(LS)); the paper picks per task from {1e-2..1e-5}
-    cost_l2: float = 5e-4  # paper Table 5 and the authors' command (code default 0.01)
-    expert_weight: float = 1.0  # λ_e: the authors' MuJoCo code (expert term weight 1, target 0)
+    xi_r: float = positive(1e-4)  # authors' one full command (Ant(LS)); the paper picks per task from {1e-2..1e-5}
+    cost_l2: float = non_negative(5e-4)  # paper Table 5 and the authors' command (code default 0.01)
+    expert_weight: float = non_negative(1.0)  # λ_e: the authors' MuJoCo code (expert term weight 1, target 0)
     cost_threshold: float = 0.9  # feasibility mask m = 1[ĉ(s') < 0.9] (authors' code)
-    gamma: float = 0.99  # paper
-    steps: int = 1_000_000  # value/actor gradient steps in all (authors' command)
-    periods: int = 10  # outer iterations K (authors: 10 periods of 1e5 steps)
-    cost_steps: int = 1000  # cost steps after each period (authors' command)
-    batch_offline: int = 384  # batch 256 with β = 0.5 -> 384 offline + 128 expert (authors' code)
-    batch_expert: int = 128
-    lr: float = 3e-4  # paper Table 5 (Adam for the actor, AdamW for value and cost)
-    weight_decay: float = 1e-4  # AdamW's (optax default, as in the authors' JAX code)
+    gamma: float = unit_interval(0.99)  # paper
+    steps: int = positive(1_000_000)  # value/actor gradient steps in all (authors' command)
+    periods: int = positive(10)  # outer iterations K (authors: 10 periods of 1e5 steps)
+    cost_steps: int = non_negative(1000)  # cost steps after each period (authors' command)
+    batch_offline: int = positive(384)  # batch 256 with β = 0.5 -> 384 offline + 128 expert (authors' code)
+    batch_expert: int = positive(128)
+    lr: float = positive(3e-4)  # paper Table 5 (Adam for the actor, AdamW for value and cost)
+    weight_decay: float = non_negative(1e-4)  # AdamW's (optax default, as in the authors' JAX code)
     value_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     cost_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     actor_hidden: tuple[int, ...] = (256, 256)  # authors' code and Table 5
@@ -74,15 +75,15 @@ class PipelineConfig:
     #: changes how a run computes (rounding only), not what it is: not part of a run's identity.
     compile: bool = False
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
-    curve_episodes: int = 3  # roll-outs per period for the learning curve (0: none); the harness does the final one
-    log_every: int = 1000  # training-log rows every this many steps
+    curve_episodes: int = non_negative(3)  # roll-outs per period for the learning curve (0: none); the harness does the final one
+    log_every: int = positive(1000)  # training-log rows every this many steps
 
 
 @dataclass
 class NeuralConfig(PipelineConfig):
     """Hyper-parameters of neural ICSDICE: the pipeline's, and those of its own value stage."""
 
-    exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights (authors' code)
+    exp_clip: float = non_negative(10.0)  # min(exp(δ_V), 10) in the policy weights (authors' code)
     discounted: bool = True  # False: the "w/o discount" ablation
     truncated_conjugate: bool = False  # True: the authors' defective f* (0 below -2)
 

@@ -19,20 +19,21 @@ from typing import Literal
 
 import numpy as np
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TableCost, TablePolicy, TrainResult
+from icrl_bench.algorithms import (EnvSpec, OfflineData, RunContext, TableCost, TablePolicy, TrainResult,
+                                  non_negative, positive, unit_interval)
 
 
 @dataclass
 class TabularConfig:
     """Hyper-parameters of tabular ICSDICE (each default's source is named beside it)."""
 
-    xi_r: float = 0.002  # authors' grid-world notebook, all four settings
-    cost_l2: float = 1e-4  # notebook: 1e-4 / 1e-3 / 1e-4 / 1e-4 for settings 1-4 (task defaults)
-    expert_weight: float = 100.0  # λ_e; the grid-world notebook weights the expert term by 100
-    outer_iterations: int = 8  # K; notebook: 8 epochs
+    xi_r: float = positive(0.002)  # authors' grid-world notebook, all four settings
+    cost_l2: float = non_negative(1e-4)  # notebook: 1e-4 / 1e-3 / 1e-4 / 1e-4 for settings 1-4 (task defaults)
+    expert_weight: float = non_negative(100.0)  # λ_e; the grid-world notebook weights the expert term by 100
+    outer_iterations: int = positive(8)  # K; notebook: 8 epochs
     cost_threshold: float = 0.9  # feasibility mask m = 1[ĉ(s') < 0.9] (authors' code)
-    gamma: float = 0.99  # paper
-    exp_clip: float = 10.0  # min(exp(δ_V), 10) in the policy weights (authors' code)
+    gamma: float = unit_interval(0.99)  # paper
+    exp_clip: float = non_negative(10.0)  # min(exp(δ_V), 10) in the policy weights (authors' code)
     # "awr": advantage-weighted regression (18), the paper's rule; "dice": π(a|s) ∝ d^O(s,a)·w*(s,a),
     # the exact policy of d* (§5.3, first formula), available on tables.
     policy_extraction: Literal["awr", "dice"] = "awr"
@@ -43,7 +44,7 @@ class TabularConfig:
     # episodes, i.e. the environment's start (our choice: the grid-world random walks start in
     # other cells, which are not initial states of the task). "data": every t=0 state (authors).
     initial_states: Literal["expert", "data"] = "expert"
-    steps: int = 500  # most Newton steps per value solve (it stops at convergence first)
+    steps: int = positive(500)  # most Newton steps per value solve (it stops at convergence first)
     # The support of d* is {w* > support_tol}: the optimal V is not unique (flat directions of
     # f*), and optimal solutions differ by ~1e-6 in w*, so an exact "> 0" would count solver noise.
     support_tol: float = 1e-4

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import subprocess
 import sys
 
@@ -174,6 +175,33 @@ def test_configs_are_checked_when_built():
     cfg = get_method("icsdice").config("tabular", "gridworld/setting1", {"initial_states": "data"})
     assert cfg.initial_states == "data"
     assert get_method("icsdice-forward").settable("continuous") >= {"steps", "cost_run", "xi_r"}
+
+
+#: The range rules every method's config had by field name before they moved into field metadata.
+RANGED = {"positive": {"steps", "periods", "outer_iterations", "batch", "batch_offline", "batch_expert", "log_every",
+                       "xi_r", "lr", "critic_lr", "actor_lr", "tau", "alpha"},
+          "non_negative": {"cost_steps", "curve_episodes", "cost_l2", "expert_weight", "weight_decay", "exp_clip"},
+          "unit_interval": {"gamma"}}
+
+
+def test_every_config_field_carries_its_range_rule_and_check_config_enforces_it():
+    import dataclasses
+
+    from icrl_bench.algorithms import RANGES, available_methods, check_config
+
+    bad = {"positive": 0, "non_negative": -1, "unit_interval": 1}
+    seen = set()
+    for m in available_methods().values():
+        for kind in m.configs:
+            cls = m.config_class(kind)
+            for f in dataclasses.fields(cls):
+                rule = next((r for r, names in RANGED.items() if f.name in names), None)
+                assert f.metadata.get("range") == rule, (cls.__name__, f.name)
+                if rule:
+                    seen.add(f.name)
+                    with pytest.raises(IcrlBenchError, match=f"--set {f.name}=.*: {re.escape(RANGES[rule][1])}"):
+                        check_config(dataclasses.replace(cls(), **{f.name: bad[rule]}), m.name)
+    assert seen == set().union(*RANGED.values())  # every rule of before is still held by some config
 
 
 BROKEN = "[icrl_bench.algorithms]\nbroken-plugin = no_such_module_xyz:METHOD\n"
