@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from icrl_bench.envs.mujoco import TASKS
+from icrl_bench.envs.mujoco_tasks import TASKS
 
 #: Method names as the paper prints them; the ablations are the rows of Table 3.
 DISPLAY = {"icsdice": "ICSDICE", "bc": "BC", "ls-iq": "LS-IQ", "smodice": "SMODICE", "smodice-c": "SMODICE-c",

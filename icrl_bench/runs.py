@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from icrl_bench.algorithms import seed_dir
-from icrl_bench.envs.mujoco import TRANSFER_SOURCE, TRANSFER_TARGET
+from icrl_bench.envs.mujoco_tasks import TRANSFER_SOURCE, TRANSFER_TARGET
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_csv, write_json_atomic
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version

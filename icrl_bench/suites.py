@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable
 
 from icrl_bench.algorithms import get_method
-from icrl_bench.envs.mujoco import TASKS
+from icrl_bench.envs.mujoco_tasks import TASKS
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
 from icrl_bench.harness import EVAL_EPISODES, RunSpec, run_variants

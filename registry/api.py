@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
-from icrl_bench.envs.mujoco import TASKS, make_env, observation_labels
+from icrl_bench.envs.mujoco_tasks import TASKS
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import file_sha256, strict_json
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
@@ -161,6 +161,8 @@ def step_seconds(manifest: dict[str, Any]) -> float:
     if isinstance(spec.get("dt"), (int, float)) and spec["dt"] > 0:
         return float(spec["dt"])
     if spec.get("task") in TASKS:
+        from icrl_bench.envs.mujoco import make_env  # MuJoCo only where a MuJoCo dataset needs it
+
         return float(make_env(spec["task"]).unwrapped.dt)
     return 1.0
 
@@ -324,6 +326,8 @@ def upgrade_dataset(dataset_id: str, root: str | Path | None = None) -> bool:
     manifest["action_space"] = _stored_dtype(manifest.get("action_space", {}), ds.arrays["actions"])
     task = (manifest.get("env_spec") or {}).get("task")
     if manifest["observation_space"].get("type") == "Box" and task and "labels" not in manifest["observation_space"]:
+        from icrl_bench.envs.mujoco import observation_labels
+
         manifest["observation_space"] = {**manifest["observation_space"], "labels": observation_labels(task)}
     with store.lock(dataset_id):
         scratch = store.scratch(dataset_id)

@@ -25,7 +25,7 @@ import numpy as np
 
 from icrl_bench.dataset import Dataset
 from icrl_bench.envs.gridworld import GridMap
-from icrl_bench.envs.mujoco import TASKS
+from icrl_bench.envs.mujoco_tasks import TASKS
 from icrl_bench.errors import DatasetError, IcrlBenchError
 from icrl_bench.files import write_json_atomic
 

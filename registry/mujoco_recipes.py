@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from icrl_bench.envs.mujoco import TASKS, TRANSFER_TARGET, get_task
+from icrl_bench.envs.mujoco_tasks import TASKS, TRANSFER_TARGET, get_task
 from icrl_bench.registry import kernels
 from icrl_bench.registry.builders.configs import LagrangianConfig, PpoConfig, SacConfig
 from icrl_bench.registry.recipe import Recipe

@@ -39,7 +39,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from icrl_bench.envs.mujoco import Constraint
+from icrl_bench.envs.mujoco_tasks import Constraint
 from icrl_bench.errors import IcrlBenchError
 
 DT = 0.04  # s, 25 Hz (HighD)
