@@ -231,14 +231,18 @@ def select_recipes(selectors: list[str], preset: str | None = None, root: str | 
 
 def build_and_load(recipes: list[Recipe], root: str | Path | None = None,
                    progress: Progress | None = None) -> list[Dataset]:
-    """Build whatever is missing, then load every dataset with its hashes verified. A dataset only the
-    store holds (an import, a subset) is never rebuilt: its recipe is its source's."""
+    """Build whatever is missing, then load every dataset. A dataset only the store holds (an import, a
+    subset) is never rebuilt: its recipe is its source's.
+
+    The array hashes are not recomputed here: data enters the store only through a build (which hashes
+    the arrays it writes) or an import (which checks them), and every HDF5 chunk carries a Fletcher-32
+    checksum, so a changed byte still fails the read. ``icrl-bench data verify`` recomputes them."""
     catalogue, store = {r.id for r in CATALOGUE}, Store(root)
     out = []
     for r in recipes:
         if r.id in catalogue or not store.exists(r.id):  # catalogue ids, and a user map's new recipes
             build_recipe(r, root=root, progress=progress)
-        out.append(load_dataset(r.id, root=root, verify=True))
+        out.append(load_dataset(r.id, root=root))
     return out
 
 
