@@ -71,7 +71,6 @@ class OfflineData:
     timesteps: np.ndarray
     episode_ids: np.ndarray
     is_expert: np.ndarray
-    sources: list[str] = field(default_factory=list)  # per-transition source label, for logging
     costs: np.ndarray | None = None
     #: What a learned cost ĉ(s') reads where it is not the next-state features: images of the next
     #: states (N, C, H, W) uint8 (the driving gap constraint); None: ĉ reads ``next_observations``.

@@ -155,7 +155,7 @@ def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normal
     return OfflineData(observations=norm(arrays["observations"]), actions=arrays["actions"], rewards=arrays["rewards"],
                        next_observations=norm(arrays["next_observations"]), terminals=arrays["terminals"],
                        timeouts=arrays["timeouts"], timesteps=arrays["timesteps"], episode_ids=arrays["episode_ids"],
-                       is_expert=expert, sources=list(arrays["source_label"]), obs_mean=norm.mean, obs_std=norm.std,
+                       is_expert=expert, obs_mean=norm.mean, obs_std=norm.std,
                        cost_observations=cost_observations)
 
 
