@@ -35,6 +35,8 @@ def _top(version: bool = typer.Option(False, "--version", callback=_version, is_
                                       help="Print the version and exit.")) -> None:
     """Offline inverse constrained RL benchmark: datasets, ICSDICE, baselines, reports."""
 def _parse_sets(items: list[str] | None) -> dict[str, str]:
+    """``--set key=value`` items as {key: value}, the values as typed (the harness parses them into the
+    method's config types: :meth:`icrl_bench.algorithms.Method.parse_sets`)."""
     out = {}
     for item in items or []:
         if "=" not in item:
@@ -77,15 +79,16 @@ def run_cmd(algo: str = typer.Option("icsdice", "--algo", help="Method name (see
             eval_episodes: int = EvalEpisodesOpt,
             root: Optional[Path] = RootOpt, as_json: bool = JsonOpt) -> None:
     """Train a method on a task's offline data and evaluate it (default: ICSDICE on grid-world setting 1)."""
-    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.harness import RunOptions, RunSpec, run
     from icrl_bench.sweep import run_sweep
 
     if dataset and map_path:
         raise IcrlBenchError("--dataset and --map select the data in two ways; give one of them")
+    options = RunOptions(out=out, root=root, force=force, device=value(device) if device else None,
+                         eval_workers=eval_workers, eval_episodes=eval_episodes)
     spec = RunSpec(algo=algo, datasets=list(dataset or []), map_path=str(map_path) if map_path else None,
                    seeds=_parse_seeds(seed, seeds), overrides=_parse_sets(sets), expert_fraction=expert_fraction,
-                   preset=value(preset), out=out, root=root, name=name, force=force,
-                   device=value(device) if device else None, eval_workers=eval_workers, eval_episodes=eval_episodes)
+                   preset=value(preset), name=name, options=options)
     with progress() as prog:
         tasks: dict = {}
 
@@ -245,7 +248,8 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                                                        "HighD recordings, registered and run instead of the stand-in.")
                   ) -> None:
     """Run every run a table needs (skipping finished ones), then build the report."""
-    from icrl_bench.suites import run_suite
+    from icrl_bench.harness import RunOptions
+    from icrl_bench.suites import SuitePlan, run_suite
 
     def on_result(r, done: int, total: int) -> None:
         color = {"done": "green", "skipped": "cyan", "failed": "red"}[r.status]
@@ -261,12 +265,12 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
             raise IcrlBenchError(f"--highd: real HighD recordings are Table 2's data; use it with --suite table2, not {suite}")
         build_with_progress(highd_recipes(highd), root)
         suite = "table2-highd"
-    results, report = run_suite(suite, preset=preset, seeds=_parse_seeds(None, seeds) if seeds else None,
-                                algos=list(algo or []) or None, steps=steps, overrides=_parse_sets(sets), out=out, root=root,
-                                executor=executor, n_jobs=jobs, address=address, force=force, report_out=report_out,
-                                tasks=list(task or []) or None, on_result=on_result,
-                                device=value(device) if device else None, eval_workers=eval_workers,
-                                eval_episodes=eval_episodes, xi_sweep=xi_sweep)
+    plan = SuitePlan(suite, preset, seeds=_parse_seeds(None, seeds) if seeds else None, algos=list(algo or []) or None,
+                     tasks=list(task or []) or None, steps=steps, sets=_parse_sets(sets), xi_sweep=xi_sweep)
+    options = RunOptions(out=out, root=root, force=force, device=value(device) if device else None,
+                         eval_workers=eval_workers, eval_episodes=eval_episodes)
+    results, report = run_suite(plan, options, executor=executor, n_jobs=jobs, address=address, report_out=report_out,
+                                on_result=on_result)
     counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
     console.print(f"{counts['done']} run, {counts['skipped']} already finished, {counts['failed']} failed"
                   + (f"; report: {report}" if report else ""))

@@ -179,10 +179,10 @@ class Method:
     task_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)  # task prefix -> overrides
     fixed: dict[str, Any] = field(default_factory=dict)  # what makes a variant (e.g. discounted=False)
     #: Optional: train several members (seeds) as one batched model:
-    #: (datas, env, config, seeds, contexts) -> one TrainResult per member.
+    #: (datas, env, configs, seeds, contexts) -> one TrainResult per member; ``configs`` holds each
+    #: member's own config, all equal but in the fields of ``member_sweep``.
     train_batched: Callable[..., list[TrainResult]] | None = None
-    #: Config fields that may differ between the members of one batched call (passed to
-    #: ``train_batched`` as ``member_overrides``: one dict per member), e.g. {"xi_r"} for a sweep.
+    #: Config fields that may differ between the members of one batched call, e.g. {"xi_r"} for a sweep.
     member_sweep: frozenset[str] = frozenset()
     #: Optional: the files a run reads besides its datasets, (config, seed) -> {name: path}, e.g. a
     #: cost learned by another run. The harness checks they exist, records their digests (a changed
@@ -194,23 +194,30 @@ class Method:
     #: tabular one, so the grid-world main job starts 1.8 s sooner). Default: torch is seeded.
     torch_free: frozenset[str] = frozenset()
 
-    def config(self, kind: str, task: str, overrides: dict[str, str] | None = None) -> Any:
-        """The typed config for an env kind: defaults, then the task's defaults, then overrides."""
-        clash = sorted(set(overrides or {}) & set(self.fixed))
+    def parse_sets(self, kind: str, sets: dict[str, Any]) -> dict[str, Any]:
+        """``--set`` values as the typed values of the ``kind`` backend's config fields: strings converted
+        to the field's type, typed values kept; one-line error for a field the config lacks, one that is
+        fixed (it defines the variant) or one the method never reads."""
+        clash = sorted(set(sets) & set(self.fixed))
         if clash:
             raise IcrlBenchError(f"--set {clash[0]}: fixed to {self.fixed[clash[0]]!r} in '{self.name}' (it defines the variant)")
-        idle = sorted(set(overrides or {}) & self.unused)
+        idle = sorted(set(sets) & self.unused)
         if idle:
             raise IcrlBenchError(f"--set {idle[0]}: '{self.name}' does not use this option")
         if kind not in self.configs:
             raise IcrlBenchError(f"method '{self.name}' has no backend for {kind} environments "
                                  f"(it supports: {', '.join(self.configs)})")
-        cls = self.config_class(kind)
+        return parse_overrides(self.config_class(kind), sets, self.name)
+
+    def config(self, kind: str, task: str, sets: dict[str, Any] | None = None) -> Any:
+        """The typed config for an env kind: defaults, then the task's defaults, then ``sets``
+        (:meth:`parse_sets`), checked (:func:`check_config`)."""
         values: dict[str, Any] = {}
         for prefix, d in self.task_defaults.items():
             if task == prefix or task.startswith(prefix + "/"):
                 values.update(d)
-        values.update(parse_overrides(cls, overrides or {}, self.name))
+        values.update(self.parse_sets(kind, sets or {}))
+        cls = self.config_class(kind)
         values.update({k: v for k, v in self.fixed.items() if k in {f.name for f in dataclasses.fields(cls)}})
         return check_config(cls(**values), self.name)
 
@@ -277,7 +284,8 @@ def check_config(cfg: Any, where: str) -> Any:
 
 
 def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[..., TrainResult]:
-    """The per-seed ``train`` of a batched method: one member through the same code path."""
+    """The per-seed ``train`` of a batched method (``train_members(datas, env, config, seeds, contexts)``):
+    one member through the same code path."""
 
     def train(data: OfflineData, env: EnvSpec, cfg: Any, seed: int, ctx: RunContext) -> TrainResult:
         return train_members([data], env, cfg, [seed], [ctx])[0]
@@ -285,11 +293,26 @@ def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[...,
     return train
 
 
+def one_config(train_members: Callable[..., list[TrainResult]]) -> Callable[..., list[TrainResult]]:
+    """The ``train_batched`` of a method whose members share one config (no ``member_sweep``):
+    ``train_members`` given that config."""
+
+    def train_batched(datas: list[OfflineData], env: EnvSpec, configs: list[Any], seeds: list[int],
+                      ctxs: list[RunContext]) -> list[TrainResult]:
+        if any(c != configs[0] for c in configs):
+            raise IcrlBenchError("the members of one batched call differ in their configs; this method has "
+                                 "one config for all of them")
+        return train_members(datas, env, configs[0], seeds, ctxs)
+
+    return train_batched
+
+
 def continuous_method(name: str, description: str, config: type, train_members: Callable[..., list[TrainResult]],
                       **kwargs: Any) -> Method:
-    """A batched continuous-control method: ``train_members`` for M seeds, its one-seed ``train`` derived."""
-    return Method(name, description, {"continuous": config}, one_member(train_members), train_batched=train_members,
-                  **kwargs)
+    """A batched continuous-control method: ``train_members(datas, env, config, seeds, contexts)`` for M
+    seeds under one config, its one-seed ``train`` derived."""
+    return Method(name, description, {"continuous": config}, one_member(train_members),
+                  train_batched=one_config(train_members), **kwargs)
 
 
 def parse_overrides(cls: type, overrides: dict[str, str], where: str) -> dict[str, Any]:

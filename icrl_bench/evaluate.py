@@ -138,17 +138,17 @@ def _evaluate_in_worker(make: Callable[[], Any], kind: str, policy, norm: "Norma
 
 def evaluate_members(todo: list, results: list[TrainResult]) -> list[Any]:
     """The final roll-outs of a batched run's members (``todo``: their :class:`icrl_bench.harness.Prepared`
-    seeds), in worker processes (``RunSpec.eval_workers``): a member's roll-outs are the same
+    seeds), in worker processes (``RunOptions.eval_workers``): a member's roll-outs are the same
     computation in any process. Policies that cannot be pickled (a user's closure) are evaluated
     here, by :meth:`Prepared.finish`; their entry is None."""
-    spec = todo[0].spec
+    opts = todo[0].spec.options
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    workers = min(len(todo), cpus) if spec.eval_workers is None else min(len(todo), spec.eval_workers)
+    workers = min(len(todo), cpus) if opts.eval_workers is None else min(len(todo), opts.eval_workers)
     jobs = []
     for p, r in zip(todo, results):
         try:
             pickle.dumps((p.env.make, r.policy, p.norm))
-            jobs.append((p.env.make, p.env.kind, r.policy, p.norm, spec.eval_episodes, p.seed))
+            jobs.append((p.env.make, p.env.kind, r.policy, p.norm, opts.eval_episodes, p.seed))
         except Exception:  # noqa: BLE001 - not picklable: evaluated in this process
             jobs.append(None)
     if workers <= 1 or sum(j is not None for j in jobs) <= 1:

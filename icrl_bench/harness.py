@@ -19,8 +19,8 @@ from icrl_bench.dataset import Dataset
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.evaluate import cost_metrics, evaluate, evaluate_members, expert_action_error
 from icrl_bench.files import file_sha256
-from icrl_bench.prepare import (env_spec_of, hold_out, limit_threads, method_view, resolve_recipes, seed_everything,
-                                split_expert, uses_torch)
+from icrl_bench.prepare import (env_spec_of, hold_out, kind_of, limit_threads, method_view, resolve_recipes,
+                                seed_everything, split_expert, uses_torch, with_device)
 from icrl_bench.runs import parent_dir, run_name, seed_finished, seed_numbers, write_aggregate, write_seed
 
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
@@ -29,35 +29,48 @@ EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final ev
 RUNTIME_FIELDS = frozenset({"device", "compile"})
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """Where runs read and write and how they compute, shared by ``run``, ``run-suite`` and the executors
+    (a suite's jobs carry one)."""
+
+    out: Path = Path("runs")  # parent folder of the run directories
+    root: Path | None = None  # the dataset store (None: $ICRL_BENCH_HOME or ~/.cache/icrl-bench)
+    force: bool = False  # re-run seeds that already finished
+    device: str | None = None  # auto | cpu | cuda for the neural methods (None: their config's, auto)
+    #: Processes for the final roll-outs of a batched run's members (None: one per member, up to the
+    #: CPUs this process may use; 1: one after another in this process). Same results either way.
+    eval_workers: int | None = None
+    eval_episodes: int = EVAL_EPISODES  # roll-outs of each seed's final evaluation (part of its record)
+    threads: int = 1  # torch and BLAS threads: measured here, 1 is fastest for these small networks
+
+
 @dataclass
 class RunSpec:
-    """What to run: a method on a task's datasets with seeds and config overrides."""
+    """What to run: a method on a task's datasets with seeds and ``--set`` values, and the options."""
 
     algo: str
     datasets: list[str] = field(default_factory=list)  # task prefixes or full dataset ids
     map_path: str | None = None
     seeds: list[int] = field(default_factory=lambda: [1])
-    overrides: dict[str, str] = field(default_factory=dict)
+    #: ``--set`` values: as typed on a command line, or already typed (:meth:`Method.parse_sets`, which
+    #: :func:`run_variants` calls once).
+    overrides: dict[str, Any] = field(default_factory=dict)
     expert_fraction: float = 1.0
     preset: str = "quick"
-    out: Path = Path("runs")
-    root: Path | None = None
     name: str | None = None
-    force: bool = False
-    eval_episodes: int = EVAL_EPISODES
-    threads: int = 1  # torch and BLAS threads: measured here, 1 is fastest for these small networks
-    device: str | None = None  # auto | cpu | cuda for the neural methods (None: their config's, auto)
-    #: Processes for the final roll-outs of a batched run's members (None: one per member, up to the
-    #: CPUs this process may use; 1: one after another in this process). Same results either way.
-    eval_workers: int | None = None
+    options: RunOptions = RunOptions()
 
 
 @dataclass
 class Outcome:
-    """What :func:`run_variants` did: one parent run directory per variant, and the seeds it trained
-    (the others had finished already)."""
+    """What :func:`run_variants` did: one parent run directory per variant with the variant's typed
+    values, the seeds it trained (the others had finished already) and the name of the run without
+    the variants (a sweep's summary is named after it)."""
 
     parents: list[Path]
+    variants: list[dict[str, Any]]
+    base_name: str
     trained: list[tuple[Path, int]] = field(default_factory=list)
 
 
@@ -67,64 +80,65 @@ def run(spec: RunSpec, progress: Callable[[int, float, str], None] | None = None
     return run_variants(spec, [{}], progress, on_data).parents[0]
 
 
-def run_variants(spec: RunSpec, variants: list[dict[str, str]],
+def run_variants(spec: RunSpec, variants: list[dict[str, Any]],
                  progress: Callable[[int, float, str], None] | None = None,
                  on_data: Callable[[str, float, str], None] | None = None) -> Outcome:
-    """Run ``spec`` once per variant (extra overrides, e.g. one ξ_r each), every seed of each.
+    """Run ``spec`` once per variant (extra ``--set`` values, e.g. one ξ_r each), every seed of each.
 
-    Seeds train as one batched model when the method has a batched backend; when the variants
-    differ only in fields the method can vary per member (``Method.member_sweep``, e.g. ξ_r),
-    all variants × seeds train together. Seeds that finished with the same record are skipped.
+    The ``--set`` values are parsed here, once, into the typed config; each run is named from its typed
+    values (:func:`icrl_bench.runs.run_name`). Seeds train as one batched model when the method has a
+    batched backend; when the variants differ only in fields the method can vary per member
+    (``Method.member_sweep``, e.g. ξ_r), all variants × seeds train together. Seeds that finished
+    with the same record are skipped.
     """
-    method = get_method(spec.algo)
+    method, opts = get_method(spec.algo), spec.options
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
     if not spec.seeds or len(set(spec.seeds)) != len(spec.seeds) or \
             not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in spec.seeds):
         raise IcrlBenchError(f"--seeds {','.join(map(str, spec.seeds))}: expected distinct integers ≥ 0")
-    if spec.device is not None:  # a machine without CUDA fails here, before any data is built
+    if opts.device is not None:  # a machine without CUDA fails here, before any data is built
         from icrl_bench.training import resolve_device
 
-        resolve_device(spec.device)
-    recipes = resolve_recipes(spec.datasets, spec.map_path, spec.preset, spec.root)
+        resolve_device(opts.device)
+    recipes = resolve_recipes(spec.datasets, spec.map_path, spec.preset, opts.root)
     tasks = sorted({r.task for r in recipes})
     if len(tasks) > 1:
         raise IcrlBenchError(f"--dataset: one run trains on one task's data, got {', '.join(tasks)}; run each "
                              f"task on its own")
-    kind = "tabular" if recipes[0].suite == "gridworld" else "continuous"
-    limit_threads(spec.threads, uses_torch(method, kind))
-    subs = [dataclasses.replace(spec, overrides={**spec.overrides, **v}, name=spec.name if not v else None)
-            for v in variants]
-    for sub in subs:  # a bad --set or --name fails before any data is built
-        method.config(kind, recipes[0].task, sub.overrides)
-        spec_run_name(sub)
+    task, kind = tasks[0], kind_of(recipes[0].suite)
+    limit_threads(opts.threads, uses_torch(method, kind))
+    sets = method.parse_sets(kind, spec.overrides)  # a bad --set or --name fails before any data is built
+    typed = [method.parse_sets(kind, v) for v in variants]
+    base_name = run_name(spec.algo, spec.expert_fraction, sets, spec.name)
+    names = [base_name if not v else run_name(spec.algo, spec.expert_fraction, sets | v) for v in typed]
+    configs = [with_device(method.config(kind, task, sets | v), opts.device) for v in typed]
     from icrl_bench.registry.api import build_and_load
 
-    datasets = build_and_load(recipes, spec.root, on_data)
-    task = recipes[0].task
+    datasets = build_and_load(recipes, opts.root, on_data)
     env = env_spec_of(datasets[0], task)
     groups = []
-    for sub in subs:
-        parent = parent_dir(spec.out, task, spec_run_name(sub))
-        config = with_device(method.config(env.kind, env.task, sub.overrides), spec.device)
-        groups.append((parent, sub, [Prepared(method, sub, datasets, env, config, seed, seed_dir(parent, seed),
-                                              (lambda f, t, s=seed: progress(s, f, t)) if progress else None)
-                                     for seed in spec.seeds]))
-    todo = [[p for p in ps if not p.finished()] for _, _, ps in groups]
-    varying = sorted(set().union(*variants))
+    for name, config in zip(names, configs):
+        parent = parent_dir(opts.out, task, name)
+        groups.append((parent, [Prepared(method, spec, datasets, env, config, seed, seed_dir(parent, seed),
+                                         (lambda f, t, s=seed: progress(s, f, t)) if progress else None)
+                                for seed in spec.seeds]))
+    todo = [[p for p in ps if not p.finished()] for _, ps in groups]
+    varying = set().union(*variants)
     batched = method.train_batched is not None and env.kind == "continuous"
-    if batched and set(varying) <= method.member_sweep:
-        _train([p for ps in todo for p in ps], method, env, varying)
+    if batched and varying <= method.member_sweep:
+        _train([p for ps in todo for p in ps], method, env)
     else:
         for ps in todo:
-            _train(ps, method, env, [], batched)
-    for parent, sub, ps in groups:
-        write_aggregate(parent, [p.metrics() for p in with_finished_siblings(ps)], method.name, sub.expert_fraction)
-    return Outcome([parent for parent, _, _ in groups], [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
+            _train(ps, method, env, batched)
+    for parent, ps in groups:
+        write_aggregate(parent, [p.metrics() for p in with_finished_siblings(ps)], method.name, spec.expert_fraction)
+    return Outcome([parent for parent, _ in groups], typed, base_name,
+                   [(p.run_dir.parent, p.seed) for ps in todo for p in ps])
 
 
-def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[str], batched: bool = True) -> None:
-    """Train the prepared runs: in one batched call when possible (``varying``: per-member fields)."""
+def _train(todo: list["Prepared"], method: Method, env: EnvSpec, batched: bool = True) -> None:
+    """Train the prepared runs: in one batched call when possible, each member with its own config."""
     if not todo:
         return
     for p in todo:
@@ -136,9 +150,8 @@ def _train(todo: list["Prepared"], method: Method, env: EnvSpec, varying: list[s
                 p.ctx.warn(note)
     if batched and method.train_batched is not None and env.kind == "continuous" and len(todo) > 1:
         t0 = time.perf_counter()
-        kwargs = {"member_overrides": [{k: getattr(p.config, k) for k in varying} for p in todo]} if varying else {}
-        results = method.train_batched([p.data for p in todo], env, todo[0].config, [p.seed for p in todo],
-                                       [p.ctx for p in todo], **kwargs)
+        results = method.train_batched([p.data for p in todo], env, [p.config for p in todo], [p.seed for p in todo],
+                                       [p.ctx for p in todo])
         seconds = (time.perf_counter() - t0) / len(todo)  # wall time of the batch, per member
         evaluations = evaluate_members(todo, results)
         for p, result, evaluation in zip(todo, results, evaluations):
@@ -167,12 +180,12 @@ class Prepared:
                        "config_class": f"{type(config).__module__}.{type(config).__qualname__}",
                        "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
                        "inputs": {n: {"path": str(p), "sha256": file_sha256(p)} for n, p in sorted(self.inputs.items())},
-                       "expert_fraction": spec.expert_fraction, "eval_episodes": spec.eval_episodes,
+                       "expert_fraction": spec.expert_fraction, "eval_episodes": spec.options.eval_episodes,
                        "map_path": spec.map_path, "preset": spec.preset}
 
     def finished(self) -> bool:
         """True when this seed already ran with the same record (then it is skipped: resumable)."""
-        return not self.spec.force and seed_finished(self.run_dir, self.record)
+        return not self.spec.options.force and seed_finished(self.run_dir, self.record)
 
     def metrics(self) -> dict[str, Any]:
         return json.loads((self.run_dir / "metrics.json").read_text())
@@ -187,14 +200,14 @@ class Prepared:
             if view is not None else (None, None)
         self.data, self.norm = method_view(self.arrays, expert, self.env.kind, self.cost_inputs[0])
         self.ctx = RunContext(self.run_dir, self.progress, inputs=self.inputs,
-                              evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.eval_episodes,
+                              evaluate=lambda pol, n=None: evaluate(pol, self.env, self.norm, n or self.spec.options.eval_episodes,
                                                                     self.seed)[0])
 
     def finish(self, result: TrainResult, train_seconds: float, evaluation: Any = None) -> dict[str, Any]:
         """Evaluate the trained policy (unless ``evaluation``, :func:`evaluate`'s output, is given) and the
         cost, and write the run directory (metrics.json last)."""
         env, run_dir = self.env, self.run_dir
-        metrics, eval_states = evaluation or evaluate(result.policy, env, self.norm, self.spec.eval_episodes,
+        metrics, eval_states = evaluation or evaluate(result.policy, env, self.norm, self.spec.options.eval_episodes,
                                                       self.seed, record_states=env.kind == "continuous")
         cmetrics, cost_arrays = cost_metrics(result, env, self.arrays, self.norm, eval_states, self.held_out,
                                              self.cost_inputs)
@@ -222,11 +235,6 @@ class Prepared:
 
 # --- helpers -------------------------------------------------------------------------------------
 
-def spec_run_name(spec: RunSpec) -> str:
-    """The parent folder name of ``spec``'s run (:func:`icrl_bench.runs.run_name`)."""
-    return run_name(spec.algo, spec.expert_fraction, spec.overrides, spec.name)
-
-
 def with_finished_siblings(ps: list["Prepared"]) -> list["Prepared"]:
     """``ps`` and every other seed of their run directory that finished with the same record but for the
     seed (e.g. seeds 3,4 added to a run of 1,2), by seed: the aggregate covers all of the run's seeds."""
@@ -239,10 +247,3 @@ def with_finished_siblings(ps: list["Prepared"]) -> list["Prepared"]:
         if seed_finished(sib.run_dir, sib.record):  # not finished(): a --force re-run keeps the other seeds
             others.append(sib)
     return sorted([*ps, *others], key=lambda p: p.seed)
-
-
-def with_device(config: Any, device: str | None) -> Any:
-    """``config`` with its ``device`` field set (configs without one, the tabular methods', run on the CPU)."""
-    if device is None or not any(f.name == "device" for f in dataclasses.fields(config)):
-        return config
-    return dataclasses.replace(config, device=device)

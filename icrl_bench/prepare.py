@@ -5,6 +5,7 @@ thread limits a run's process sets before it trains. :mod:`icrl_bench.harness` c
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import random
@@ -19,6 +20,12 @@ from icrl_bench.errors import IcrlBenchError
 
 
 DEFAULT_TASK = "gridworld/setting1"
+
+
+def kind_of(task: str) -> str:
+    """The environment kind of a suite, task or dataset id: ``tabular`` for grid worlds, else ``continuous``
+    (which of a method's config classes applies)."""
+    return "tabular" if task.split("/")[0] == "gridworld" else "continuous"
 
 
 def resolve_recipes(datasets: list[str], map_path: str | None, preset: str, root: Path | None) -> list:
@@ -157,6 +164,13 @@ def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normal
                        timeouts=arrays["timeouts"], timesteps=arrays["timesteps"], episode_ids=arrays["episode_ids"],
                        is_expert=expert, obs_mean=norm.mean, obs_std=norm.std,
                        cost_observations=cost_observations)
+
+
+def with_device(config: Any, device: str | None) -> Any:
+    """``config`` with its ``device`` field set (configs without one, the tabular methods', run on the CPU)."""
+    if device is None or not any(f.name == "device" for f in dataclasses.fields(config)):
+        return config
+    return dataclasses.replace(config, device=device)
 
 
 # --- the process ---------------------------------------------------------------------------------

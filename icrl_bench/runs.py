@@ -25,8 +25,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import sys
 from dataclasses import dataclass, field
+from decimal import Decimal
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -56,10 +58,33 @@ def forward_run_name(cost: str) -> str:
 
 # --- naming and recording -------------------------------------------------------------------------
 
-def run_name(algo: str, expert_fraction: float = 1.0, overrides: dict[str, str] | None = None,
+def spell(value: Any) -> str:
+    """How a typed config value is written in a run's name: ``true``/``false``, integers as digits, floats
+    of magnitude below 0.1 in their shortest scientific form (``1e-3``, ``2.5e-4``) and others positionally
+    without a trailing ``.0`` (``0.5``, ``2``), sequences joined by commas (``256,256``), ``none``, strings as
+    they are. One value has one spelling, so ``xi_r=1e-3`` and ``xi_r=0.001`` name the same run."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if value == 0 or not math.isfinite(value):
+            return "0" if value == 0 else repr(value)
+        if abs(value) >= 0.1:
+            text = repr(value)
+            return text[:-2] if text.endswith(".0") else text
+        sign, digits, exponent = Decimal(repr(value)).as_tuple()
+        mantissa = str(digits[0]) + ("." + "".join(map(str, digits[1:])) if len(digits) > 1 else "")
+        return ("-" if sign else "") + f"{mantissa}e{exponent + len(digits) - 1}"
+    if isinstance(value, (tuple, list)):
+        return ",".join(spell(v) for v in value)
+    return "none" if value is None else str(value)
+
+
+def run_name(algo: str, expert_fraction: float = 1.0, overrides: dict[str, Any] | None = None,
              name: str | None = None) -> str:
-    """The parent folder name of a run: ``name`` (one folder name), else the method, expert fraction and
-    overrides."""
+    """The parent folder name of a run: ``name`` when given (one folder name), else formed from the typed
+    config: the method, ``_ef<fraction>`` below 1, then the ``--set`` fields as ``_key=value`` in key order,
+    each value as :func:`spell` writes it; where those fields would be 60 characters or more as JSON
+    (``{"key": "value", ...}``), the first 8 hex digits of that JSON's SHA-256 instead. "/" becomes "-"."""
     if name is not None:
         if not name or "/" in name or "\\" in name or name in (".", "..") or len(name) > 200:
             raise IcrlBenchError(f"--name {name!r}: a run name is one folder name (no '/', not '.' or '..', "
@@ -67,8 +92,9 @@ def run_name(algo: str, expert_fraction: float = 1.0, overrides: dict[str, str] 
         return name
     out = algo + (f"_ef{expert_fraction:g}" if expert_fraction < 1 else "")
     if overrides:
-        blob = json.dumps(overrides, sort_keys=True)
-        out += "_" + "_".join(f"{k}={v}" for k, v in sorted(overrides.items())) if len(blob) < 60 else \
+        spelled = {k: spell(v) for k, v in overrides.items()}
+        blob = json.dumps(spelled, sort_keys=True)
+        out += "_" + "_".join(f"{k}={v}" for k, v in sorted(spelled.items())) if len(blob) < 60 else \
             "_" + hashlib.sha256(blob.encode()).hexdigest()[:8]
     return out.replace("/", "-")
 
@@ -84,7 +110,7 @@ def sweep_summary_path(out: Path, task: str, run: str, key: str) -> Path:
     return parent_dir(out, task, f"{run}_sweep_{key}.json")
 
 
-def sweep_choice(summary: Path) -> tuple[Path, str]:
+def sweep_choice(summary: Path) -> tuple[Path, Any]:
     """The run a sweep's rule chose (its parent directory) and the swept value it ran with."""
     data = json.loads(Path(summary).read_text())
     return Path(summary).parent / data["chosen"], data["candidates"][data["chosen"]]["value"]

@@ -23,16 +23,17 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
-from icrl_bench.algorithms import get_method
+from icrl_bench.algorithms import Method, get_method
 from icrl_bench.envs.mujoco_tasks import TASKS
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
-from icrl_bench.harness import EVAL_EPISODES, RunSpec, run_variants
+from icrl_bench.harness import RunOptions, RunSpec, run_variants
+from icrl_bench.prepare import kind_of
 from icrl_bench.sweep import sweep
 from icrl_bench.runs import (FORWARD_METHOD, TRANSFER_COSTS, TRANSFER_SOURCE_TASK, TRANSFER_TASK, forward_run_name,
-                             parent_dir, run_name, sweep_choice, sweep_summary_path)
+                             parent_dir, run_name, spell, sweep_choice, sweep_summary_path)
 
 EXECUTORS = ("local", "ray")  # where run_jobs runs: local processes, or a Ray instance or cluster
 XI_SWEEP = ("1e-2", "1e-3", "1e-4", "1e-5")  # appendix A.5, paper preset only, ICSDICE family
@@ -113,105 +114,118 @@ SUITE_PRESETS: dict[str, SuitePreset] = {p.name: p for p in [
 ]}
 
 
-def _schedule(algo: str, kind: str, schedule: dict[str, str]) -> dict[str, str]:
-    """The schedule's overrides that ``algo``'s config for ``kind`` lets ``--set`` change."""
-    try:
-        settable = get_method(algo).settable(kind)
-    except IcrlBenchError:  # not installed: validate() reports it before anything runs
-        return {}
+def _schedule(method: Method, kind: str, schedule: dict[str, str]) -> dict[str, str]:
+    """The schedule's overrides that ``method``'s config for ``kind`` lets ``--set`` change."""
+    settable = method.settable(kind)
     return {k: v for k, v in schedule.items() if k in settable}
 
 
 @dataclass(frozen=True)
+class SuitePlan:
+    """Which runs of a suite to make: the suite at a preset, restricted or changed by the rest.
+
+    ``steps=-1``: the preset's budget; ``None`` or 0: each method's default. Either way the preset's
+    schedule (periods, cost steps, ...) applies: ``steps`` changes steps only. ``xi_sweep``: sweep ξ_r
+    for the ICSDICE family (appendix A.5) or not; None: as the preset does. ``algos`` and ``tasks``
+    restrict the suite (e.g. to a new method: ``algos=["mine"]``); ``sets`` are ``--set`` values for
+    every run (as typed; each job's are parsed once, into its method's types)."""
+
+    suite: str
+    preset: str = "quick"
+    seeds: list[int] | None = None  # None: the preset's
+    algos: list[str] | None = None
+    tasks: list[str] | None = None
+    steps: int | None = -1
+    sets: dict[str, str] = dataclasses.field(default_factory=dict)
+    xi_sweep: bool | None = None
+
+
+@dataclass(frozen=True)
 class Job:
-    """One parent run directory to produce: a method on a task with seeds and overrides."""
+    """One parent run directory to produce: a method on a task with seeds and typed ``--set`` values."""
 
     algo: str
     task: str
     expert_fraction: float
     seeds: tuple[int, ...]
-    overrides: tuple[tuple[str, str], ...]
+    overrides: tuple[tuple[str, Any], ...]  # typed values (Method.parse_sets), by key
     preset: str
-    out: str
-    root: str | None = None
+    options: RunOptions = RunOptions()
     name: str | None = None  # the run's folder name (default: method, expert fraction, overrides)
     stage: int = 0  # jobs of a later stage read what earlier stages wrote (the transfer's forward runs)
-    device: str | None = None  # auto | cpu | cuda for the neural methods (RunSpec.device)
-    eval_workers: int | None = None  # processes for a batched run's final roll-outs (RunSpec.eval_workers)
-    eval_episodes: int = EVAL_EPISODES  # roll-outs of the final evaluation (RunSpec.eval_episodes)
-    #: ξ_r values swept as one batched model (sweep.sweep), the paper's rule choosing (appendix A.5)
-    sweep: tuple[str, ...] = ()
+    #: typed ξ_r values swept as one batched model (sweep.sweep), the paper's rule choosing (appendix A.5)
+    sweep: tuple[Any, ...] = ()
     #: A forward job's cost source that is a sweep: its summary file; the chosen run's cost (and ξ_r)
     #: is what the job trains under, resolved when it runs (after the sweep has chosen)
     cost_sweep: str | None = None
 
     @property
     def kind(self) -> str:
-        return "tabular" if self.task.startswith("gridworld") else "continuous"
+        return kind_of(self.task)
 
-    def spec(self, force: bool = False) -> RunSpec:
+    def spec(self) -> RunSpec:
         return RunSpec(algo=self.algo, datasets=[self.task], seeds=list(self.seeds), overrides=dict(self.overrides),
                        expert_fraction=self.expert_fraction, preset=SUITE_PRESETS[self.preset].data_preset,
-                       out=Path(self.out), root=Path(self.root) if self.root else None, name=self.name, force=force,
-                       device=self.device, eval_workers=self.eval_workers, eval_episodes=self.eval_episodes)
+                       name=self.name, options=self.options)
 
     @property
     def parent(self) -> Path:
         """The run directory (for a sweep: that of the run without the swept key, whose name its summary takes)."""
-        return parent_dir(Path(self.out), self.task, run_name(self.algo, self.expert_fraction, dict(self.overrides),
-                                                               self.name))
+        return parent_dir(self.options.out, self.task, run_name(self.algo, self.expert_fraction, dict(self.overrides),
+                                                                self.name))
 
     @property
     def summary(self) -> Path:
         """A sweep job's summary file (which run its rule chose)."""
-        return sweep_summary_path(Path(self.out), self.task, self.parent.name, SWEEP_KEY)
+        return sweep_summary_path(self.options.out, self.task, self.parent.name, SWEEP_KEY)
 
     def label(self) -> str:
-        sets = " ".join(f"{k}={v}" for k, v in self.overrides)
+        sets = " ".join(f"{k}={spell(v)}" for k, v in self.overrides)
         return f"{self.algo} on {self.task} ef={self.expert_fraction:g} seeds={','.join(map(str, self.seeds))}" \
-               + (f" [{sets}]" if sets else "") + (f" [{SWEEP_KEY} sweep {','.join(self.sweep)}]" if self.sweep else "")
+               + (f" [{sets}]" if sets else "") + (f" [{SWEEP_KEY} sweep {spell(self.sweep)}]" if self.sweep else "")
+
+    def as_json(self) -> dict[str, Any]:
+        """The job as the suite's status file lists it (its options beside the other fields)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "options"}
+        options = {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(self.options).items()}
+        return fields | options
 
 
-def suite_jobs(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
-               steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
-               root: Path | None = None, tasks: list[str] | None = None, device: str | None = None,
-               eval_workers: int | None = None, xi_sweep: bool | None = None,
-               eval_episodes: int = EVAL_EPISODES) -> list[Job]:
-    """The runs of a suite. ``steps=-1``: the preset's budget; ``None`` or 0: each method's default.
-    Either way the preset's schedule (periods, cost steps, ...) applies: ``steps`` changes steps only.
-    ``xi_sweep``: sweep ξ_r for the ICSDICE family (appendix A.5) or not; None: as the preset does.
-
-    ``algos`` and ``tasks`` restrict the suite (e.g. to a new method: ``algos=["mine"]``).
-    """
+def suite_jobs(plan: SuitePlan, options: RunOptions = RunOptions()) -> list[Job]:
+    """The runs of a suite, each with its ``--set`` values parsed once into its method's types."""
+    suite, preset = plan.suite, plan.preset
     if suite not in SUITES:
         raise IcrlBenchError(f"--suite {suite}: unknown; choose one of {', '.join(SUITES)}")
     if preset not in SUITE_PRESETS:
         raise IcrlBenchError(f"--preset {preset}: unknown; choose one of {', '.join(SUITE_PRESETS)}")
     s, p = SUITES[suite], SUITE_PRESETS[preset]
-    seeds_t = tuple(seeds) if seeds else (p.grid_seeds if suite == "gridworld" else p.seeds)
-    budget = p.steps if steps == -1 else (steps or None)
+    seeds_t = tuple(plan.seeds) if plan.seeds else (p.grid_seeds if suite == "gridworld" else p.seeds)
+    budget = p.steps if plan.steps == -1 else (plan.steps or None)
     suite_tasks = s.tasks()
-    unknown = sorted(set(tasks or []) - set(suite_tasks))
+    unknown = sorted(set(plan.tasks or []) - set(suite_tasks))
     if unknown:
         raise IcrlBenchError(f"--task {unknown[0]}: not in suite '{suite}' (its tasks: {', '.join(suite_tasks)})")
+    options = dataclasses.replace(options, out=Path(options.out).resolve())  # pool workers may start elsewhere
+    methods = {algo: get_method(algo) for algo in (plan.algos or s.methods)}
     jobs = []
-    for task in (t for t in suite_tasks if not tasks or t in tasks):
+    for task in (t for t in suite_tasks if not plan.tasks or t in plan.tasks):
         for ef in s.fractions:
-            for algo in (algos or s.methods):
-                sets = dict(overrides or {})
+            for algo, method in methods.items():
+                sets = dict(plan.sets)
                 if s.budget:
                     if budget is not None:
                         sets.setdefault("steps", str(budget))
-                    for k, v in _schedule(algo, "continuous", p.schedule).items():
+                    for k, v in _schedule(method, "continuous", p.schedule).items():
                         sets.setdefault(k, v)
-                sweep_on = p.xi_sweep if xi_sweep is None else xi_sweep
+                sweep_on = p.xi_sweep if plan.xi_sweep is None else plan.xi_sweep
                 swept = sweep_on and algo.startswith("icsdice") and SWEEP_KEY not in sets and \
                     not task.startswith("gridworld")
-                jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(sets.items())), preset, str(Path(out).resolve()),
-                                str(root) if root else None, device=device, eval_workers=eval_workers,
-                                eval_episodes=eval_episodes, sweep=XI_SWEEP if swept else ()))
+                kind = kind_of(task)
+                values = tuple(method.parse_sets(kind, {SWEEP_KEY: v})[SWEEP_KEY] for v in XI_SWEEP) if swept else ()
+                jobs.append(Job(algo, task, ef, seeds_t, tuple(sorted(method.parse_sets(kind, sets).items())), preset,
+                                options, sweep=values))
     if suite == "transfer":
-        jobs += transfer_jobs(jobs, algos)
+        jobs += transfer_jobs(jobs, plan.algos)
     return jobs
 
 
@@ -233,8 +247,8 @@ def transfer_jobs(source_jobs: list[Job], algos: list[str] | None = None) -> lis
 
 
 def validate(jobs: list[Job]) -> None:
-    """Fail before running anything: every method registered, every override known to it, the device there."""
-    devices = {j.device for j in jobs} - {None}
+    """Fail before running anything: every config in range, the device there."""
+    devices = {j.options.device for j in jobs} - {None}
     if devices:
         from icrl_bench.training import resolve_device
 
@@ -242,7 +256,8 @@ def validate(jobs: list[Job]) -> None:
             resolve_device(device)
     for job in jobs:
         for value in job.sweep or (None,):
-            get_method(job.algo).config(job.kind, job.task, dict(job.overrides) | ({SWEEP_KEY: value} if value else {}))
+            get_method(job.algo).config(job.kind, job.task,
+                                        dict(job.overrides) | ({SWEEP_KEY: value} if value is not None else {}))
 
 
 # --- running ------------------------------------------------------------------------------------
@@ -256,11 +271,11 @@ class JobResult:
     path: str = ""
 
 
-def execute(job: Job, force: bool = False) -> JobResult:
+def execute(job: Job) -> JobResult:
     """Run one job in this process through the harness (also what a pool worker or a Ray task runs)."""
     t0 = time.perf_counter()
     try:
-        spec = job.spec(force)
+        spec = job.spec()
         if job.cost_sweep:  # the forward stage under the cost (and ξ_r) of the run the source's sweep chose
             chosen, xi = sweep_choice(Path(job.cost_sweep))
             spec.overrides |= {"cost_run": str(chosen), SWEEP_KEY: xi}
@@ -278,16 +293,16 @@ def execute(job: Job, force: bool = False) -> JobResult:
 
 
 def run_jobs(jobs: list[Job], executor: str = "local", n_jobs: int = 1, address: str | None = None,
-             force: bool = False, on_result: Callable[[JobResult, int, int], None] | None = None) -> list[JobResult]:
+             on_result: Callable[[JobResult, int, int], None] | None = None) -> list[JobResult]:
     """Run jobs in order of stages (the transfer forward stage after its cost sources)."""
     results: list[JobResult] = []
     total = len(jobs)
     for number in sorted({j.stage for j in jobs}):
         stage = [j for j in jobs if j.stage == number]
         if executor == "ray":
-            results += _run_ray(stage, n_jobs, address, force, on_result, len(results), total)
+            results += _run_ray(stage, n_jobs, address, on_result, len(results), total)
         elif executor == "local":
-            results += _run_local(stage, n_jobs, force, on_result, len(results), total)
+            results += _run_local(stage, n_jobs, on_result, len(results), total)
         else:
             raise IcrlBenchError(f"--executor {executor}: choose {' or '.join(EXECUTORS)}")
     return results
@@ -298,26 +313,25 @@ def _report(on_result, r: JobResult, done: int, total: int) -> None:
         on_result(r, done, total)
 
 
-def _run_local(jobs: list[Job], n_jobs: int, force: bool, on_result, start: int, total: int) -> list[JobResult]:
+def _run_local(jobs: list[Job], n_jobs: int, on_result, start: int, total: int) -> list[JobResult]:
     results: list[JobResult] = []
     if n_jobs <= 1:
         for j in jobs:
-            results.append(execute(j, force))
+            results.append(execute(j))
             _report(on_result, results[-1], start + len(results), total)
         return results
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(execute, j, force) for j in jobs]
+        futures = [pool.submit(execute, j) for j in jobs]
         for f in as_completed(futures):
             results.append(f.result())
             _report(on_result, results[-1], start + len(results), total)
     return results
 
 
-def _run_ray(jobs: list[Job], n_jobs: int, address: str | None, force: bool, on_result, start: int,
-             total: int) -> list[JobResult]:
+def _run_ray(jobs: list[Job], n_jobs: int, address: str | None, on_result, start: int, total: int) -> list[JobResult]:
     try:
         import ray
     except ImportError:
@@ -328,7 +342,7 @@ def _run_ray(jobs: list[Job], n_jobs: int, address: str | None, force: bool, on_
         else:
             ray.init(num_cpus=max(1, n_jobs), include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(execute)
-    pending = [remote.remote(j, force) for j in jobs]
+    pending = [remote.remote(j) for j in jobs]
     results: list[JobResult] = []
     while pending:
         ready, pending = ray.wait(pending, num_returns=1)
@@ -337,34 +351,30 @@ def _run_ray(jobs: list[Job], n_jobs: int, address: str | None, force: bool, on_
     return results
 
 
-def run_suite(suite: str, preset: str = "quick", seeds: list[int] | None = None, algos: list[str] | None = None,
-              steps: int | None = -1, overrides: dict[str, str] | None = None, out: Path = Path("runs"),
-              root: Path | None = None, executor: str = "local", n_jobs: int = 1, address: str | None = None,
-              force: bool = False, report_out: Path | None = None, report: bool = True, tasks: list[str] | None = None,
-              on_result: Callable[[JobResult, int, int], None] | None = None,
-              device: str | None = None, eval_workers: int | None = None,
-              xi_sweep: bool | None = None, eval_episodes: int = EVAL_EPISODES) -> tuple[list[JobResult], Path | None]:
+def run_suite(plan: SuitePlan, options: RunOptions = RunOptions(), executor: str = "local", n_jobs: int = 1,
+              address: str | None = None, report_out: Path | None = None, report: bool = True,
+              on_result: Callable[[JobResult, int, int], None] | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
     with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
-    jobs = suite_jobs(suite, preset, seeds, algos, steps, overrides, out, root, tasks, device, eval_workers, xi_sweep,
-                      eval_episodes)
+    jobs = suite_jobs(plan, options)
     validate(jobs)
+    out = Path(options.out)
     ended: dict[Job, JobResult] = {}
 
     def record(r: JobResult, done: int, total: int) -> None:
         ended[r.job] = r
-        write_json_atomic(Path(out) / f"suite_{suite}.json", {"suite": suite, "preset": preset, "jobs": [
-            {**dataclasses.asdict(j), "status": ended[j].status if j in ended else "pending",
+        write_json_atomic(out / f"suite_{plan.suite}.json", {"suite": plan.suite, "preset": plan.preset, "jobs": [
+            {**j.as_json(), "status": ended[j].status if j in ended else "pending",
              "seconds": ended[j].seconds if j in ended else None, "error": ended[j].error if j in ended else "",
              "path": ended[j].path if j in ended else ""} for j in jobs]})
         if on_result:
             on_result(r, done, total)
 
-    Path(out).mkdir(parents=True, exist_ok=True)
-    results = run_jobs(jobs, executor, n_jobs, address, force, record)
+    out.mkdir(parents=True, exist_ok=True)
+    results = run_jobs(jobs, executor, n_jobs, address, record)
     report_path = None
     if report and any(r.status != "failed" for r in results):
         from icrl_bench.report import build_report  # the report reads runs; the suite only calls it
 
-        report_path = build_report(Path(out), report_out or Path(out) / "report", root=root)
+        report_path = build_report(out, report_out or out / "report", root=options.root)
     return results, report_path

@@ -21,12 +21,16 @@ def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> 
     return train_neural(data, env, cfg, seed, ctx)
 
 
-def _train_batched(datas, env: EnvSpec, cfg, seeds, ctxs, member_overrides=None) -> list[TrainResult]:
-    """Seeds (and ξ_r values of a sweep) as members of one batched model."""
+def _train_batched(datas, env: EnvSpec, configs, seeds, ctxs) -> list[TrainResult]:
+    """Seeds (and ξ_r values of a sweep) as members of one batched model: each member's ξ_r from its own
+    config, every other field shared (the harness batches only configs that differ in ``member_sweep``)."""
+    import dataclasses
+
     from icrl_bench.icsdice.neural import train_members
 
-    xi = [float(o.get("xi_r", cfg.xi_r)) for o in member_overrides] if member_overrides else None
-    return train_members(datas, env, cfg, seeds, ctxs, xi=xi)
+    if any(dataclasses.replace(c, xi_r=configs[0].xi_r) != configs[0] for c in configs):
+        raise ValueError("ICSDICE's batched members may differ in xi_r only")
+    return train_members(datas, env, configs[0], seeds, ctxs, xi=[c.xi_r for c in configs])
 
 
 TORCH_FREE = frozenset({"tabular"})  # the numpy backend

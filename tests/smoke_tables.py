@@ -16,7 +16,8 @@ from pathlib import Path
 
 from icrl_bench.registry import kernels
 from icrl_bench.report import build_report
-from icrl_bench.suites import run_suite
+from icrl_bench.harness import RunOptions
+from icrl_bench.suites import SuitePlan, run_suite
 
 #: (suite, tasks) pairs: every grid setting; the Table 1 and Table 3 methods on one cheap MuJoCo task.
 SUITES = (("gridworld", None), ("table1", ["mujoco/hopper-blocked"]), ("table3", ["mujoco/hopper-blocked"]))
@@ -27,7 +28,7 @@ PATH_COLUMNS = ("run",)
 def smoke_tables(out: Path, root: Path) -> dict[str, list[dict[str, str]]]:
     """Run the smoke suites into ``out`` (data in store ``root``); the rows of each table."""
     for suite, tasks in SUITES:
-        results, _ = run_suite(suite, preset="smoke", out=out, root=root, tasks=tasks, report=False)
+        results, _ = run_suite(SuitePlan(suite, "smoke", tasks=tasks), RunOptions(out=out, root=root), report=False)
         failed = [r for r in results if r.status == "failed"]
         if failed:
             raise RuntimeError(f"{failed[0].job.label()}: {failed[0].error}")

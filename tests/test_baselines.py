@@ -173,7 +173,9 @@ def test_cli_runs_a_method_of_each_kind_and_writes_a_complete_run_directory(algo
 def test_a_xi_sweep_trains_as_one_batched_model_and_matches_separate_runs(smoke_root, tmp_path, monkeypatch):
     """--sweep xi_r over seeds 1,2: the 4 members of one batched call give the same results as a
     plain run of each ξ_r value (same seeds), and the sweep summary names both selections."""
-    from icrl_bench.harness import RunSpec, run
+    import dataclasses
+
+    from icrl_bench.harness import RunOptions, RunSpec, run
     from icrl_bench.sweep import run_sweep
     from icrl_bench.icsdice import neural
 
@@ -189,18 +191,19 @@ def test_a_xi_sweep_trains_as_one_batched_model_and_matches_separate_runs(smoke_
     sets = {"steps": "40", "periods": "2", "cost_steps": "5", "curve_episodes": "0", "log_every": "10",
             "value_hidden": "16", "cost_hidden": "16", "actor_hidden": "16"}
     spec = RunSpec(algo="icsdice", datasets=["mujoco/hopper-blocked"], preset="smoke", seeds=[1, 2],
-                   overrides=sets, out=tmp_path / "sweep", root=smoke_root, eval_episodes=2)
+                   overrides=sets, options=RunOptions(out=tmp_path / "sweep", root=smoke_root, eval_episodes=2))
     summary = json.loads(run_sweep(spec, "xi_r", ["0.01", "0.0001"]).read_text())
     assert calls == [([1, 2, 1, 2], [0.01, 0.01, 0.0001, 0.0001])]  # one batched model of 4 members
     assert set(summary["selected"]) == {"paper", "offline"}
-    for xi in ("0.01", "0.0001"):
+    for xi in (0.01, 0.0001):
         name = next(n for n, c in summary["candidates"].items() if c["value"] == xi)
         swept = tmp_path / "sweep" / "mujoco_hopper-blocked" / name
-        alone = run(RunSpec(**{**spec.__dict__, "overrides": {**sets, "xi_r": xi}, "out": tmp_path / "alone"}))
+        alone = run(dataclasses.replace(spec, overrides={**sets, "xi_r": xi},
+                                        options=dataclasses.replace(spec.options, out=tmp_path / "alone")))
         for seed in (1, 2):
             a = json.loads((swept / f"seed_{seed}" / "metrics.json").read_text())
             b = json.loads((alone / f"seed_{seed}" / "metrics.json").read_text())
-            assert json.loads((swept / f"seed_{seed}" / "config.json").read_text())["config"]["xi_r"] == float(xi)
+            assert json.loads((swept / f"seed_{seed}" / "config.json").read_text())["config"]["xi_r"] == xi
             assert a["return"] == pytest.approx(b["return"], rel=1e-4, abs=1e-4)
             assert a["expert_action_error"] == pytest.approx(b["expert_action_error"], rel=1e-3, abs=1e-6)
 
@@ -230,12 +233,12 @@ def test_device_is_where_a_run_trains_not_what_it_is(smoke_root, tmp_path):
 def test_bf16_on_a_cpu_that_emulates_it_is_a_warning_in_the_run(smoke_root, tmp_path, monkeypatch, hardware):
     """Without bf16 instructions torch emulates bf16, 15-21x slower than fp32: the run says so."""
     from icrl_bench import training
-    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.harness import RunOptions, RunSpec, run
 
     monkeypatch.setattr(training, "bf16_instructions", lambda: hardware)
     parent = run(RunSpec(algo="bc", datasets=["mujoco/hopper-blocked"], preset="smoke", seeds=[1],
-                         overrides={"steps": "5", "curve_episodes": "0", "precision": "bf16"}, out=tmp_path,
-                         root=smoke_root, device="cpu"))
+                         overrides={"steps": "5", "curve_episodes": "0", "precision": "bf16"},
+                         options=RunOptions(out=tmp_path, root=smoke_root, device="cpu")))
     warnings = json.loads((parent / "seed_1" / "metrics.json").read_text()).get("warnings", [])
     assert any("emulates" in w for w in warnings) is (not hardware)
     assert training.emulated_bf16("fp32", "cpu") is None
@@ -244,13 +247,14 @@ def test_bf16_on_a_cpu_that_emulates_it_is_a_warning_in_the_run(smoke_root, tmp_
 def test_batched_members_are_evaluated_in_worker_processes_with_the_same_results(smoke_root, tmp_path):
     """The final roll-outs of a 2-member run in 2 spawned processes give the metrics of the same
     roll-outs in the training process."""
-    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.harness import RunOptions, RunSpec, run
 
     sets = {"steps": "30", "curve_episodes": "0", "actor_hidden": "16"}
     out = {}
     for workers in (1, 2):
         parent = run(RunSpec(algo="bc", datasets=["mujoco/hopper-blocked"], preset="smoke", seeds=[1, 2],
-                             overrides=sets, out=tmp_path / str(workers), root=smoke_root, eval_workers=workers))
+                             overrides=sets, options=RunOptions(out=tmp_path / str(workers), root=smoke_root,
+                                                                eval_workers=workers)))
         out[workers] = [json.loads((parent / f"seed_{s}" / "metrics.json").read_text()) for s in (1, 2)]
     for a, b in zip(out[1], out[2]):
         assert {k: v for k, v in a.items() if k != "train_seconds"} == {k: v for k, v in b.items() if k != "train_seconds"}

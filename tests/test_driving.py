@@ -191,10 +191,11 @@ def test_highd_folder_registers_with_its_hashes_and_runs(tmp_path: Path) -> None
 
 def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp_path: Path, smoke_store: Path) -> None:
     pytest.importorskip("libsumo")
-    from icrl_bench.suites import suite_jobs
+    from icrl_bench.harness import RunOptions
+    from icrl_bench.suites import SuitePlan, suite_jobs
 
     tasks = ("driving/velocity", "driving/distance")
-    assert {(j.task, j.algo) for j in suite_jobs("table2", "smoke", out=tmp_path)} == \
+    assert {(j.task, j.algo) for j in suite_jobs(SuitePlan("table2", "smoke"), RunOptions(out=tmp_path))} == \
         {(t, a) for t in tasks for a in ("bc", "optidice-c", "icsdice")}
     # two of the three methods end to end (OptiDICE-c trains through ICSDICE's pipeline), 2 roll-outs each
     res = _cli("run-suite", "--suite", "table2", "--preset", "smoke", "--root", str(smoke_store), "--algo", "bc",

@@ -1,6 +1,7 @@
 """The run command end to end on grid worlds: outputs, recovery, user maps, seeds, resume."""
 
 import csv
+import dataclasses
 import json
 import re
 import subprocess
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 from icrl_bench.errors import IcrlBenchError
-from icrl_bench.harness import RunSpec, run
+from icrl_bench.harness import RunOptions, RunSpec, run, run_variants
 from icrl_bench.report.figures import run_figures
 from icrl_bench.runs import write_aggregate
 
@@ -65,8 +66,8 @@ def test_eval_episodes_is_part_of_a_runs_record(tmp_path):
 
 @pytest.mark.parametrize("setting", [1, 2, 3, 4])
 def test_icsdice_recovers_the_constraint_and_its_policy_is_safe(tmp_path, setting):
-    parent = run(RunSpec(algo="icsdice", datasets=[f"gridworld/setting{setting}"], out=tmp_path / "runs",
-                         root=tmp_path / "store"))
+    parent = run(RunSpec(algo="icsdice", datasets=[f"gridworld/setting{setting}"],
+                         options=RunOptions(out=tmp_path / "runs", root=tmp_path / "store")))
     m = json.loads((parent / "seed_1" / "metrics.json").read_text())
     assert m["violation_rate"] == 0.0 and m["goal_rate"] == 1.0
     # measured on the v1 datasets: AUC 0.95 / 1.00 / 1.00 / 0.95, IoU 0.62 / 1.00 / 1.00 / 0.71
@@ -84,7 +85,7 @@ def _expert_cells(setting: int, root) -> set[int]:
 def test_truncated_conjugate_loses_the_constraint(tmp_path):
     """The authors' f* (0 below -2) makes the objective discontinuous; solved exactly it recovers little."""
     parent = run(RunSpec(algo="icsdice", datasets=["gridworld/setting2"], overrides={"truncated_conjugate": "true"},
-                         out=tmp_path / "runs", root=tmp_path / "store"))
+                         options=RunOptions(out=tmp_path / "runs", root=tmp_path / "store")))
     assert json.loads((parent / "seed_1" / "metrics.json").read_text())["cost_auc"] < 0.8
 
 
@@ -110,7 +111,8 @@ def test_user_maps_of_other_shapes(tmp_path, name):
 
 @pytest.mark.parametrize("algo", ["offline-il", "offline-il-rewards", "icsdice-nodiscount", "icsdice-noconstraint"])
 def test_baselines_and_ablations_run_on_the_grid(tmp_path, algo):
-    parent = run(RunSpec(algo=algo, datasets=["gridworld/setting3"], out=tmp_path / "runs", root=tmp_path / "store"))
+    parent = run(RunSpec(algo=algo, datasets=["gridworld/setting3"],
+                         options=RunOptions(out=tmp_path / "runs", root=tmp_path / "store")))
     m = json.loads((parent / "seed_1" / "metrics.json").read_text())
     assert METRIC_KEYS - {"cost_iou"} <= set(m) | ({"cost_iou"} if m["cost_auc"] is None else set())
     assert run_figures(parent) == [parent / "seed_1" / "cost_map.png"] + \
@@ -120,23 +122,23 @@ def test_baselines_and_ablations_run_on_the_grid(tmp_path, algo):
 
 
 def test_seeds_aggregate_and_finished_seeds_are_skipped(tmp_path):
-    spec = RunSpec(algo="offline-il", datasets=["gridworld/setting2"], seeds=[1, 2], out=tmp_path / "runs",
-                   root=tmp_path / "store")
+    spec = RunSpec(algo="offline-il", datasets=["gridworld/setting2"], seeds=[1, 2],
+                   options=RunOptions(out=tmp_path / "runs", root=tmp_path / "store"))
     parent = run(spec)
     agg = json.loads((parent / "metrics.json").read_text())
     assert agg["seeds"] == [1, 2] and len(agg["metrics"]["return"]["values"]) == 2
     before = (parent / "seed_1" / "metrics.json").stat().st_mtime_ns
     run(spec)
     assert (parent / "seed_1" / "metrics.json").stat().st_mtime_ns == before  # resumed, not re-run
-    run(RunSpec(**{**spec.__dict__, "force": True}))
+    run(dataclasses.replace(spec, options=dataclasses.replace(spec.options, force=True)))
     assert (parent / "seed_1" / "metrics.json").stat().st_mtime_ns != before
     # seeds added later join the run's aggregate; a seed that ran with another record does not
-    run(RunSpec(**{**spec.__dict__, "seeds": [4, 3]}))
+    run(dataclasses.replace(spec, seeds=[4, 3]))
     agg = json.loads((parent / "metrics.json").read_text())
     assert agg["seeds"] == [1, 2, 3, 4] and len(agg["metrics"]["return"]["values"]) == 4
     cfg = parent / "seed_3" / "config.json"
     cfg.write_text(json.dumps(json.loads(cfg.read_text()) | {"eval_episodes": 999}))
-    run(RunSpec(**{**spec.__dict__, "seeds": [1]}))
+    run(dataclasses.replace(spec, seeds=[1]))
     assert json.loads((parent / "metrics.json").read_text())["seeds"] == [1, 2, 4]
 
 
@@ -276,13 +278,17 @@ def test_sweep_writes_both_selection_rules(tmp_path):
     from icrl_bench.sweep import run_sweep
     from icrl_bench.runs import select
 
-    out = run_sweep(RunSpec(algo="icsdice", datasets=["gridworld/setting3"], out=tmp_path / "runs",
-                            root=tmp_path / "store"), "xi_r", ["0.2", "0.002"])
+    options = RunOptions(out=tmp_path / "runs", root=tmp_path / "store")
+    out = run_sweep(RunSpec(algo="icsdice", datasets=["gridworld/setting3"], options=options), "xi_r", ["0.2", "0.002"])
     s = json.loads(out.read_text())
-    assert set(s["candidates"]) == {"icsdice_xi_r=0.2", "icsdice_xi_r=0.002"}
+    assert set(s["candidates"]) == {"icsdice_xi_r=0.2", "icsdice_xi_r=2e-3"} and s["values"] == [0.2, 0.002]
+    # a run is named from its typed config: --set xi_r=2e-3 is the sweep's xi_r=0.002, finished already
+    same = run_variants(RunSpec(algo="icsdice", datasets=["gridworld/setting3"], overrides={"xi_r": "2e-3"},
+                                options=options), [{}])
+    assert same.parents == [out.parent / "icsdice_xi_r=2e-3"] and same.trained == []
     assert set(s["selected"]) == {"paper", "offline"} and all(v in s["candidates"] for v in s["selected"].values())
     assert s["rule"] == "paper" and s["chosen"] == s["selected"]["paper"]
-    spec = RunSpec(algo="icsdice", datasets=["gridworld/setting3"], out=tmp_path / "runs", root=tmp_path / "store")
+    spec = RunSpec(algo="icsdice", datasets=["gridworld/setting3"], options=options)
     again = json.loads(run_sweep(spec, "xi_r", ["0.2", "0.002"], "offline").read_text())  # finished runs: reused
     assert again["chosen"] == again["selected"]["offline"]
     with pytest.raises(IcrlBenchError, match="--select best"):

@@ -15,7 +15,7 @@ import pytest
 from icrl_bench import build_dataset, export_dataset, import_dataset, load_dataset, verify_dataset
 from icrl_bench.dataset import Dataset, array_specs, digest_of
 from icrl_bench.errors import DatasetError
-from icrl_bench.harness import RunSpec, run
+from icrl_bench.harness import RunOptions, RunSpec, run
 from icrl_bench.machine import bf16_instructions
 from icrl_bench.registry.api import build_recipe
 from icrl_bench.registry.builders import builder, get_builder
@@ -54,7 +54,7 @@ def test_a_swapped_data_file_is_refused_by_every_load(root, tmp_path):
         with pytest.raises(DatasetError, match="holds id .*random-walk.* describes .*expert.*the data file was replaced"):
             load_dataset(EXPERT, root=root, verify=verify)
     with pytest.raises(DatasetError, match="the data file was replaced"):
-        run(RunSpec(algo="icsdice", out=tmp_path / "runs", root=root))
+        run(RunSpec(algo="icsdice", options=RunOptions(out=tmp_path / "runs", root=root)))
     assert not (tmp_path / "runs").exists()
 
 
@@ -65,7 +65,7 @@ def test_a_run_on_a_read_only_store_reads_what_is_there(root, tmp_path, monkeypa
         raise OSError(errno.EROFS, "Read-only file system", str(self.root / ".locks"))
 
     monkeypatch.setattr(Store, "lock", read_only)
-    parent = run(RunSpec(algo="offline-il", out=tmp_path / "runs", root=root))  # no lock is taken to read
+    parent = run(RunSpec(algo="offline-il", options=RunOptions(out=tmp_path / "runs", root=root)))  # no lock is taken to read
     assert (parent / "seed_1" / "metrics.json").exists()
     with pytest.raises(OSError):  # a write still needs the lock: the command line turns it into one line
         build_dataset("gridworld/setting1", root=root, force=True)
