@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.icsdice.tabular import TabularConfig
 from icrl_bench.icsdice.tabular import train as train_tabular
@@ -24,8 +26,6 @@ def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> 
 def _train_batched(datas, env: EnvSpec, configs, seeds, ctxs) -> list[TrainResult]:
     """Seeds (and ξ_r values of a sweep) as members of one batched model: each member's ξ_r from its own
     config, every other field shared (the harness batches only configs that differ in ``member_sweep``)."""
-    import dataclasses
-
     from icrl_bench.icsdice.neural import train_members
 
     if any(dataclasses.replace(c, xi_r=configs[0].xi_r) != configs[0] for c in configs):
