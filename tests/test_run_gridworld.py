@@ -206,6 +206,22 @@ def test_every_config_field_carries_its_range_rule_and_check_config_enforces_it(
     assert seen == set().union(*RANGED.values())  # every rule of before is still held by some config
 
 
+def test_a_run_is_named_from_its_typed_config_and_old_names_stay():
+    from icrl_bench.algorithms import get_method
+    from icrl_bench.runs import run_name
+
+    def name(sets, ef=1.0):
+        return run_name("icsdice", ef, get_method("icsdice").parse_sets("continuous", sets))
+
+    assert name({"xi_r": "1e-3"}) == name({"xi_r": "0.001"}) == name({"xi_r": 0.001}) == "icsdice_xi_r=1e-3"
+    assert name({"truncated_conjugate": "True", "value_hidden": "256, 256"}) == \
+        "icsdice_truncated_conjugate=true_value_hidden=256,256"
+    # the quick suite's name, as the string-keyed naming gave it before the typed one (runs on disk keep it)
+    quick = {"steps": "20000", "periods": "2", "cost_steps": "1000", "curve_episodes": "1", "log_every": "500"}
+    assert name(quick, 0.5) == "icsdice_ef0.5_53a05fbd"
+    assert [name({"xi_r": v}) for v in ("1e-2", "1e-5")] == ["icsdice_xi_r=1e-2", "icsdice_xi_r=1e-5"]
+
+
 BROKEN = "[icrl_bench.algorithms]\nbroken-plugin = no_such_module_xyz:METHOD\n"
 
 
