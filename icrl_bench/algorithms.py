@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
 import sys
 import typing
 from dataclasses import dataclass, field
@@ -26,6 +25,8 @@ from typing import Any, Callable, Literal, Protocol
 
 import numpy as np
 
+# non_negative, positive and unit_interval are here for a method's config (its fields' range rules)
+from icrl_bench.config_fields import check_config, non_negative, parse_overrides, positive, unit_interval  # noqa: F401
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.rundir import SeedDir
 
@@ -73,7 +74,6 @@ class OfflineData:
     timesteps: np.ndarray
     episode_ids: np.ndarray
     is_expert: np.ndarray
-    sources: list[str] = field(default_factory=list)  # per-transition source label, for logging
     costs: np.ndarray | None = None
     #: What a learned cost ĉ(s') reads where it is not the next-state features: images of the next
     #: states (N, C, H, W) uint8 (the driving gap constraint); None: ĉ reads ``next_observations``.
@@ -183,10 +183,10 @@ class Method:
     task_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)  # task prefix -> overrides
     fixed: dict[str, Any] = field(default_factory=dict)  # what makes a variant (e.g. discounted=False)
     #: Optional: train several members (seeds) as one batched model:
-    #: (datas, env, config, seeds, contexts) -> one TrainResult per member.
+    #: (datas, env, configs, seeds, contexts) -> one TrainResult per member; ``configs`` holds each
+    #: member's own config, all equal but in the fields of ``member_sweep``.
     train_batched: Callable[..., list[TrainResult]] | None = None
-    #: Config fields that may differ between the members of one batched call (passed to
-    #: ``train_batched`` as ``member_overrides``: one dict per member), e.g. {"xi_r"} for a sweep.
+    #: Config fields that may differ between the members of one batched call, e.g. {"xi_r"} for a sweep.
     member_sweep: frozenset[str] = frozenset()
     #: Optional: the files a run reads besides its datasets, (config, seed) -> {name: path}, e.g. a
     #: cost learned by another run. The harness checks they exist, records their digests (a changed
@@ -198,23 +198,30 @@ class Method:
     #: tabular one, so the grid-world main job starts 1.8 s sooner). Default: torch is seeded.
     torch_free: frozenset[str] = frozenset()
 
-    def config(self, kind: str, task: str, overrides: dict[str, str] | None = None) -> Any:
-        """The typed config for an env kind: defaults, then the task's defaults, then overrides."""
-        clash = sorted(set(overrides or {}) & set(self.fixed))
+    def parse_sets(self, kind: str, sets: dict[str, Any]) -> dict[str, Any]:
+        """``--set`` values as the typed values of the ``kind`` backend's config fields: strings converted
+        to the field's type, typed values kept; one-line error for a field the config lacks, one that is
+        fixed (it defines the variant) or one the method never reads."""
+        clash = sorted(set(sets) & set(self.fixed))
         if clash:
             raise IcrlBenchError(f"--set {clash[0]}: fixed to {self.fixed[clash[0]]!r} in '{self.name}' (it defines the variant)")
-        idle = sorted(set(overrides or {}) & self.unused)
+        idle = sorted(set(sets) & self.unused)
         if idle:
             raise IcrlBenchError(f"--set {idle[0]}: '{self.name}' does not use this option")
         if kind not in self.configs:
             raise IcrlBenchError(f"method '{self.name}' has no backend for {kind} environments "
                                  f"(it supports: {', '.join(self.configs)})")
-        cls = self.config_class(kind)
+        return parse_overrides(self.config_class(kind), sets, self.name)
+
+    def config(self, kind: str, task: str, sets: dict[str, Any] | None = None) -> Any:
+        """The typed config for an env kind: defaults, then the task's defaults, then ``sets``
+        (:meth:`parse_sets`), checked (:func:`check_config`)."""
         values: dict[str, Any] = {}
         for prefix, d in self.task_defaults.items():
             if task == prefix or task.startswith(prefix + "/"):
                 values.update(d)
-        values.update(parse_overrides(cls, overrides or {}, self.name))
+        values.update(self.parse_sets(kind, sets or {}))
+        cls = self.config_class(kind)
         values.update({k: v for k, v in self.fixed.items() if k in {f.name for f in dataclasses.fields(cls)}})
         return check_config(cls(**values), self.name)
 
@@ -233,40 +240,9 @@ class Method:
         return cls
 
 
-#: Range rules by field name, shared by every method's config (a field a config lacks is skipped).
-POSITIVE = {"steps", "periods", "outer_iterations", "batch", "batch_offline", "batch_expert", "log_every",  # ints ≥ 1
-            "xi_r", "lr", "critic_lr", "actor_lr", "tau", "alpha"}  # floats > 0
-NON_NEGATIVE = {"cost_steps", "curve_episodes", "cost_l2", "expert_weight", "weight_decay", "exp_clip"}
-UNIT_INTERVAL = {"gamma"}  # strictly between 0 and 1
-
-
-def check_config(cfg: Any, where: str) -> Any:
-    """One-line error unless every ``Literal`` field holds one of its values, every number is finite
-    and the fields named in POSITIVE, NON_NEGATIVE and UNIT_INTERVAL are in range."""
-    for name, tp in typing.get_type_hints(type(cfg)).items():
-        value = getattr(cfg, name)
-        if typing.get_origin(tp) is Literal and value not in typing.get_args(tp):
-            raise IcrlBenchError(f"--set {name}={value}: '{where}' allows {' | '.join(map(str, typing.get_args(tp)))}")
-        if isinstance(value, bool) or not isinstance(value, (int, float, tuple)):
-            continue
-        numbers = value if isinstance(value, tuple) else (value,)
-        if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
-            raise IcrlBenchError(f"--set {name}={value}: '{where}' needs a finite number")
-        if isinstance(value, tuple) and name.endswith("hidden") and (not value or min(value) < 1):
-            raise IcrlBenchError(f"--set {name}={','.join(map(str, value))}: layer sizes must be at least 1")
-        if isinstance(value, tuple):
-            continue
-        if name in POSITIVE and value <= 0:
-            raise IcrlBenchError(f"--set {name}={value}: must be positive")
-        if name in NON_NEGATIVE and value < 0:
-            raise IcrlBenchError(f"--set {name}={value}: must not be negative")
-        if name in UNIT_INTERVAL and not 0 < value < 1:
-            raise IcrlBenchError(f"--set {name}={value}: must be between 0 and 1 (exclusive)")
-    return cfg
-
-
 def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[..., TrainResult]:
-    """The per-seed ``train`` of a batched method: one member through the same code path."""
+    """The per-seed ``train`` of a batched method (``train_members(datas, env, config, seeds, contexts)``):
+    one member through the same code path."""
 
     def train(data: OfflineData, env: EnvSpec, cfg: Any, seed: int, ctx: RunContext) -> TrainResult:
         return train_members([data], env, cfg, [seed], [ctx])[0]
@@ -274,50 +250,26 @@ def one_member(train_members: Callable[..., list[TrainResult]]) -> Callable[...,
     return train
 
 
+def one_config(train_members: Callable[..., list[TrainResult]]) -> Callable[..., list[TrainResult]]:
+    """The ``train_batched`` of a method whose members share one config (no ``member_sweep``):
+    ``train_members`` given that config."""
+
+    def train_batched(datas: list[OfflineData], env: EnvSpec, configs: list[Any], seeds: list[int],
+                      ctxs: list[RunContext]) -> list[TrainResult]:
+        if any(c != configs[0] for c in configs):
+            raise IcrlBenchError("the members of one batched call differ in their configs; this method has "
+                                 "one config for all of them")
+        return train_members(datas, env, configs[0], seeds, ctxs)
+
+    return train_batched
+
+
 def continuous_method(name: str, description: str, config: type, train_members: Callable[..., list[TrainResult]],
                       **kwargs: Any) -> Method:
-    """A batched continuous-control method: ``train_members`` for M seeds, its one-seed ``train`` derived."""
-    return Method(name, description, {"continuous": config}, one_member(train_members), train_batched=train_members,
-                  **kwargs)
-
-
-def parse_overrides(cls: type, overrides: dict[str, str], where: str) -> dict[str, Any]:
-    """Convert ``--set key=value`` strings to the config field types (one-line error otherwise)."""
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    hints = typing.get_type_hints(cls)
-    out: dict[str, Any] = {}
-    for key, raw in overrides.items():
-        if key not in fields:
-            raise IcrlBenchError(f"--set {key}: '{where}' has no such option (options: {', '.join(fields)})")
-        out[key] = _convert(hints[key], raw, key)
-    return out
-
-
-def _convert(tp: Any, raw: Any, key: str) -> Any:
-    if not isinstance(raw, str):
-        return raw
-    origin = typing.get_origin(tp)
-    args = [a for a in typing.get_args(tp) if a is not type(None)]
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        if raw.lower() in ("none", "null"):
-            return None
-        return _convert(args[0], raw, key)
-    if origin is Literal:
-        return raw  # checked against its values by check_config
-    try:
-        if tp is bool:
-            if raw.lower() in ("1", "true", "yes", "on"):
-                return True
-            if raw.lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(raw)
-        if tp in (int, float, str):
-            return tp(float(raw)) if tp is int and "e" in raw.lower() else tp(raw)
-        if origin in (tuple, list):
-            return tuple(_convert(args[0], x.strip(), key) for x in raw.split(",") if x.strip())
-    except ValueError:
-        raise IcrlBenchError(f"--set {key}={raw}: expected {getattr(tp, '__name__', tp)}") from None
-    return raw
+    """A batched continuous-control method: ``train_members(datas, env, config, seeds, contexts)`` for M
+    seeds under one config, its one-seed ``train`` derived."""
+    return Method(name, description, {"continuous": config}, one_member(train_members),
+                  train_batched=one_config(train_members), **kwargs)
 
 
 @lru_cache(maxsize=1)

@@ -5,6 +5,7 @@ thread limits a run's process sets before it trains. :mod:`icrl_bench.harness` c
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import random
@@ -19,6 +20,12 @@ from icrl_bench.errors import IcrlBenchError
 
 
 DEFAULT_TASK = "gridworld/setting1"
+
+
+def kind_of(task: str) -> str:
+    """The environment kind of a suite, task or dataset id: ``tabular`` for grid worlds, else ``continuous``
+    (which of a method's config classes applies)."""
+    return "tabular" if task.split("/")[0] == "gridworld" else "continuous"
 
 
 def resolve_recipes(datasets: list[str], map_path: str | None, preset: str, root: Path | None) -> list:
@@ -155,8 +162,15 @@ def offline_data(arrays: dict[str, np.ndarray], expert: np.ndarray, norm: Normal
     return OfflineData(observations=norm(arrays["observations"]), actions=arrays["actions"], rewards=arrays["rewards"],
                        next_observations=norm(arrays["next_observations"]), terminals=arrays["terminals"],
                        timeouts=arrays["timeouts"], timesteps=arrays["timesteps"], episode_ids=arrays["episode_ids"],
-                       is_expert=expert, sources=list(arrays["source_label"]), obs_mean=norm.mean, obs_std=norm.std,
+                       is_expert=expert, obs_mean=norm.mean, obs_std=norm.std,
                        cost_observations=cost_observations)
+
+
+def with_device(config: Any, device: str | None) -> Any:
+    """``config`` with its ``device`` field set (configs without one, the tabular methods', run on the CPU)."""
+    if device is None or not any(f.name == "device" for f in dataclasses.fields(config)):
+        return config
+    return dataclasses.replace(config, device=device)
 
 
 # --- the process ---------------------------------------------------------------------------------
@@ -184,3 +198,11 @@ def seed_everything(seed: int, torch_too: bool) -> None:
         import torch
 
         torch.manual_seed(seed)
+
+
+def data_summary(dataset: Dataset) -> dict[str, Any]:
+    """What the report needs of a dataset, from its manifest, kept in the run's config.json so that a report
+    reads run directories only: its id, digest, sources, reference returns and coverage."""
+    m = dataset.manifest
+    return {"id": dataset.id, "sha256": m["sha256"], "source_names": list(m.get("source_names", [])),
+            "reference_returns": m.get("reference_returns") or {}, "coverage": (m.get("extra") or {}).get("coverage")}

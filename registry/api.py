@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from icrl_bench.dataset import MANIFEST_FORMAT_VERSION, Dataset, array_sha256, array_specs, check_transitions, digest_of
-from icrl_bench.envs.mujoco import TASKS, make_env, observation_labels
+from icrl_bench.envs.mujoco_tasks import TASKS
 from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import file_sha256, strict_json
 from icrl_bench.provenance import git_commit, library_versions, now_utc, package_version
@@ -161,6 +161,8 @@ def step_seconds(manifest: dict[str, Any]) -> float:
     if isinstance(spec.get("dt"), (int, float)) and spec["dt"] > 0:
         return float(spec["dt"])
     if spec.get("task") in TASKS:
+        from icrl_bench.envs.mujoco import make_env  # MuJoCo only where a MuJoCo dataset needs it
+
         return float(make_env(spec["task"]).unwrapped.dt)
     return 1.0
 
@@ -229,14 +231,18 @@ def select_recipes(selectors: list[str], preset: str | None = None, root: str | 
 
 def build_and_load(recipes: list[Recipe], root: str | Path | None = None,
                    progress: Progress | None = None) -> list[Dataset]:
-    """Build whatever is missing, then load every dataset with its hashes verified. A dataset only the
-    store holds (an import, a subset) is never rebuilt: its recipe is its source's."""
+    """Build whatever is missing, then load every dataset. A dataset only the store holds (an import, a
+    subset) is never rebuilt: its recipe is its source's.
+
+    The array hashes are not recomputed here: data enters the store only through a build (which hashes
+    the arrays it writes) or an import (which checks them), and every HDF5 chunk carries a Fletcher-32
+    checksum, so a changed byte still fails the read. ``icrl-bench data verify`` recomputes them."""
     catalogue, store = {r.id for r in CATALOGUE}, Store(root)
     out = []
     for r in recipes:
         if r.id in catalogue or not store.exists(r.id):  # catalogue ids, and a user map's new recipes
             build_recipe(r, root=root, progress=progress)
-        out.append(load_dataset(r.id, root=root, verify=True))
+        out.append(load_dataset(r.id, root=root))
     return out
 
 
@@ -324,6 +330,8 @@ def upgrade_dataset(dataset_id: str, root: str | Path | None = None) -> bool:
     manifest["action_space"] = _stored_dtype(manifest.get("action_space", {}), ds.arrays["actions"])
     task = (manifest.get("env_spec") or {}).get("task")
     if manifest["observation_space"].get("type") == "Box" and task and "labels" not in manifest["observation_space"]:
+        from icrl_bench.envs.mujoco import observation_labels
+
         manifest["observation_space"] = {**manifest["observation_space"], "labels": observation_labels(task)}
     with store.lock(dataset_id):
         scratch = store.scratch(dataset_id)

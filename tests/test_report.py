@@ -472,13 +472,13 @@ def test_a_report_reads_the_run_directories_only(tmp_path):
     travels in the run's config.json, and building a report imports nothing of the registry."""
     import shutil
 
-    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.harness import RunOptions, RunSpec, run
 
     layout = ["S.#.G", "..#..", "....."]
     map_file = tmp_path / "user.toml"
     map_file.write_text("layout = [" + ", ".join(f'"{r}"' for r in layout) + "]\nn_expert_trajectories = 5\n")
     out, store = tmp_path / "runs", tmp_path / "store"
-    run(RunSpec(algo="icsdice", map_path=str(map_file), out=out, root=store, eval_episodes=2))
+    run(RunSpec(algo="icsdice", map_path=str(map_file), options=RunOptions(out=out, root=store, eval_episodes=2)))
     first = build_report(out, tmp_path / "a", reps=50, figures=True).read_text()
     shutil.rmtree(store)
     map_file.unlink()
