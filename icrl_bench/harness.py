@@ -235,8 +235,6 @@ class Prepared:
         return metrics
 
 
-# --- helpers -------------------------------------------------------------------------------------
-
 def with_finished_siblings(ps: list["Prepared"]) -> list["Prepared"]:
     """``ps`` and every other seed of their run directory that finished with the same record but for the
     seed (e.g. seeds 3,4 added to a run of 1,2), by seed: the aggregate covers all of the run's seeds."""
