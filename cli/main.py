@@ -238,7 +238,7 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   executor: Executor = typer.Option("local", "--executor", help="Where runs run: local processes or Ray."),
                   address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join (e.g. auto or ray://host:10001)."),
                   out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),
-                  report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report)."),
+                  report_out: Optional[Path] = typer.Option(None, "--report-out", help="Report folder (default OUT/report; the release suite: results/quick-v1)."),
                   force: bool = typer.Option(False, "--force", help="Re-run runs that already finished."),
                   device: Optional[DeviceName] = DeviceOpt, eval_workers: Optional[int] = EvalWorkersOpt,
                   eval_episodes: int = EvalEpisodesOpt,

@@ -20,12 +20,11 @@ from icrl_bench.evaluate import cost_metrics, evaluate, evaluate_members, expert
 from icrl_bench.files import file_sha256
 from icrl_bench.prepare import (data_summary, env_spec_of, hold_out, kind_of, limit_threads, method_view,
                                 resolve_recipes, seed_everything, split_expert, uses_torch, with_device)
-from icrl_bench.rundir import EVAL_FEATURE, RunDir, SeedDir
+from icrl_bench.rundir import EVAL_FEATURE, RunDir, SeedDir, code_commit
 from icrl_bench.runs import run_name, write_aggregate
 
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
-#: Config fields that say where and how a run computes, not what it is: left out of the record that
-#: decides whether a seed already ran (the device used, and whether the step was compiled, are in metrics.json).
+#: Config fields of how a run computes, not what it is: not in the record (metrics.json says what was used).
 RUNTIME_FIELDS = frozenset({"device", "compile"})
 
 
@@ -43,6 +42,7 @@ class RunOptions:
     eval_workers: int | None = None
     eval_episodes: int = EVAL_EPISODES  # roll-outs of each seed's final evaluation (part of its record)
     threads: int = 1  # torch and BLAS threads: measured here, 1 is fastest for these small networks
+    same_commit: bool = False  # the commit in each seed's record: a seed of another commit runs again (a release)
 
 
 @dataclass
@@ -64,9 +64,8 @@ class RunSpec:
 
 @dataclass
 class Outcome:
-    """What :func:`run_variants` did: one parent run directory per variant with the variant's typed
-    values, the seeds it trained (the others had finished already) and the name of the run without
-    the variants (a sweep's summary is named after it)."""
+    """What :func:`run_variants` did: a parent run directory per variant, its typed values, the seeds it
+    trained (the others had finished) and the run's name without the variants (a sweep's summary's)."""
 
     parents: list[Path]
     variants: list[dict[str, Any]]
@@ -181,7 +180,8 @@ class Prepared:
                        "datasets": [{"id": d.id, "sha256": d.manifest["sha256"]} for d in datasets],
                        "inputs": {n: {"path": str(p), "sha256": file_sha256(p)} for n, p in sorted(self.inputs.items())},
                        "expert_fraction": spec.expert_fraction, "eval_episodes": spec.options.eval_episodes,
-                       "map_path": spec.map_path, "preset": spec.preset}
+                       "map_path": spec.map_path, "preset": spec.preset,
+                       **({"git_commit": code_commit()} if spec.options.same_commit else {})}
 
     def finished(self) -> bool:
         """True when this seed already ran with the same record (then it is skipped: resumable)."""

@@ -64,6 +64,11 @@ ARRAYS = (LEARNED_COST, TRUE_COST, HELD_OUT_COST, EVAL_FEATURE, EVAL_LEARNED_COS
 FILES = (METRICS, CONFIG, TRAIN_LOG, COST_NET, COST_MAP_FIGURE, SUPPORT_FIGURE, *(f"{a}.npy" for a in ARRAYS))
 
 
+def code_commit() -> str | None:
+    """The commit a run made now records (``<sha>-dirty`` for uncommitted changes; None outside a checkout)."""
+    return git_commit()
+
+
 def read_json(path: Path) -> dict[str, Any]:
     """A run file's JSON object; a one-line error naming the file otherwise."""
     try:
@@ -177,7 +182,7 @@ class SeedDir:
         """Write a trained seed: ``config.json`` (its record, ``extra`` beside it and provenance),
         ``train_log.csv``, one ``<name>.npy`` per array, ``metrics.json`` last."""
         write_json_atomic(self.config_file, record | extra | {
-            "package_version": package_version(), "git_commit": git_commit(), "libraries": library_versions(),
+            "package_version": package_version(), "git_commit": code_commit(), "libraries": library_versions(),
             "command": sys.argv, "created_at": now_utc()})
         write_csv(self.train_log_file, log)
         for name, arr in arrays.items():

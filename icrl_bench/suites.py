@@ -31,7 +31,7 @@ from icrl_bench.errors import IcrlBenchError
 from icrl_bench.files import write_json_atomic
 from icrl_bench.harness import RunOptions, RunSpec, run_variants
 from icrl_bench.prepare import kind_of
-from icrl_bench.rundir import RunDir
+from icrl_bench.rundir import RunDir, code_commit
 from icrl_bench.runs import (FORWARD_METHOD, TRANSFER_COSTS, TRANSFER_SOURCE_TASK, TRANSFER_TASK, forward_run_name,
                              run_name, spell, sweep_choice)
 from icrl_bench.sweep import sweep
@@ -55,6 +55,7 @@ class Suite:
     fractions: tuple[float, ...] = (1.0,)
     budget: bool = True
     description: str = ""
+    parts: tuple[str, ...] = ()  # a suite of suites: the union of their runs (the release)
 
 
 SUITES: dict[str, Suite] = {s.name: s for s in [
@@ -74,6 +75,9 @@ SUITES: dict[str, Suite] = {s.name: s for s in [
           description="Table 2 on real HighD recordings (run-suite --suite table2 --highd DIR registers them)"),
     Suite("transfer", ("icsdice", "optidice-c"), lambda: [TRANSFER_SOURCE_TASK],
           description="Figure 4: costs learned on the Ant under v_x < 1, reused on the -45 deg Ant data"),
+    Suite("release", (), lambda: [*_mujoco_tasks(), TRANSFER_SOURCE_TASK], parts=("table1", "table3", "table4", "transfer"),
+          description="a results release: Tables 1 (both fractions), 3, 4 and the transfer, every method, from one "
+                      "clean commit, then results/quick-v1 (icrl_bench/results.py)"),
 ]}
 
 @dataclass(frozen=True)
@@ -106,6 +110,9 @@ SUITE_PRESETS: dict[str, SuitePreset] = {p.name: p for p in [
                                                           "log_every": "500"},
                 description="minutes a run on this 2-core machine: 20 000 steps, ICSDICE's schedule 2 periods of "
                             "10 000 steps with 1000 cost steps (see support_unlabelled in each run's train_log.csv)"),
+    SuitePreset("release", "quick", (1, 2, 3, 4, 5), (1, 2, 3, 4, 5), 20_000,
+                {"periods": "2", "cost_steps": "1000", "curve_episodes": "1", "log_every": "500"},
+                description="the quick schedule at the release's 5 seeds (results/quick-v1)"),
     SuitePreset("reference", "quick", (1, 2, 3), (1, 2, 3), 100_000,
                 {"periods": "5", "cost_steps": "1000", "curve_episodes": "3", "log_every": "1000"},
                 description="a tenth of the paper's budget: 3 seeds, 100 000 steps, 5 periods of 20 000 steps "
@@ -193,10 +200,23 @@ class Job:
 
 
 def suite_jobs(plan: SuitePlan, options: RunOptions = RunOptions()) -> list[Job]:
-    """The runs of a suite, each with its ``--set`` values parsed once into its method's types."""
+    """The runs of a suite, each with its ``--set`` values parsed once into its method's types (a suite of
+    suites: the union of its parts' runs, each run once)."""
     suite, preset = plan.suite, plan.preset
     if suite not in SUITES:
         raise IcrlBenchError(f"--suite {suite}: unknown; choose one of {', '.join(SUITES)}")
+    if SUITES[suite].parts:
+        unknown = sorted(set(plan.tasks or []) - set(SUITES[suite].tasks()))
+        if unknown:
+            raise IcrlBenchError(f"--task {unknown[0]}: not in suite '{suite}' (its tasks: "
+                                 f"{', '.join(SUITES[suite].tasks())})")
+        jobs: dict[tuple, Job] = {}
+        for part in SUITES[suite].parts:
+            tasks = [t for t in SUITES[part].tasks() if not plan.tasks or t in plan.tasks]
+            if tasks:
+                for j in suite_jobs(dataclasses.replace(plan, suite=part, tasks=tasks), options):
+                    jobs.setdefault((j.parent, j.task, j.algo, j.stage), j)
+        return list(jobs.values())
     if preset not in SUITE_PRESETS:
         raise IcrlBenchError(f"--preset {preset}: unknown; choose one of {', '.join(SUITE_PRESETS)}")
     s, p = SUITES[suite], SUITE_PRESETS[preset]
@@ -356,7 +376,17 @@ def run_suite(plan: SuitePlan, options: RunOptions = RunOptions(), executor: str
               address: str | None = None, report_out: Path | None = None, report: bool = True,
               on_result: Callable[[JobResult, int, int], None] | None = None) -> tuple[list[JobResult], Path | None]:
     """Run (or resume) every run of a suite, then the report. ``OUT/suite_<name>.json`` lists every job
-    with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one."""
+    with its status, rewritten as each one ends (``pending`` until then), so a killed suite leaves one.
+
+    The ``release`` suite runs from a clean checkout only, re-runs seeds another commit made, and ends
+    with the results release (``report_out``, default results/quick-v1) instead of a report in OUT."""
+    release = plan.suite == "release"
+    if release:
+        commit = code_commit()
+        if commit is None or commit.endswith("-dirty"):
+            raise IcrlBenchError(f"--suite release: a release is made from one clean commit, and this checkout "
+                                 f"{'has uncommitted changes' if commit else 'is not a git checkout'}; commit them first")
+        options = dataclasses.replace(options, same_commit=True)
     jobs = suite_jobs(plan, options)
     validate(jobs)
     out = Path(options.out)
@@ -374,7 +404,13 @@ def run_suite(plan: SuitePlan, options: RunOptions = RunOptions(), executor: str
     out.mkdir(parents=True, exist_ok=True)
     results = run_jobs(jobs, executor, n_jobs, address, record)
     report_path = None
-    if report and any(r.status != "failed" for r in results):
+    if release and report and all(r.status != "failed" for r in results):
+        from icrl_bench import results as release_files  # the release reads runs; the suite only calls it
+
+        folder = Path(report_out or release_files.RESULTS_ROOT / release_files.DEFAULT_RELEASE)
+        release_files.collect(out, folder)
+        return results, release_files.build(folder)
+    if report and not release and any(r.status != "failed" for r in results):
         from icrl_bench.report import build_report  # the report reads runs; the suite only calls it
 
         # the suite's own report may sit beside runs of earlier commits (resumed or reused): built, and said

@@ -69,3 +69,37 @@ def test_the_leaderboard_reads_the_release_beside_a_users_runs(runs, tmp_path, m
     assert "[" in invoke("leaderboard", mine, env={"COLUMNS": "200"}).stdout  # intervals printed
     p = invoke("leaderboard", "--release", "nope")
     assert p.returncode == 1 and "no results release" in p.stderr
+
+
+def test_the_release_suite_is_the_union_of_the_tables_and_the_transfer_each_run_once():
+    from icrl_bench.suites import SuitePlan, suite_jobs
+
+    parts = [suite_jobs(SuitePlan(s, "release")) for s in ("table1", "table3", "table4", "transfer")]
+    release = suite_jobs(SuitePlan("release", "release"))
+    union = {j.parent for js in parts for j in js}
+    assert {j.parent for j in release} == union and len(release) == len(union)  # icsdice: once, not thrice
+    assert {j.expert_fraction for j in release} == {1.0, 0.5} and {j.seeds for j in release} == {(1, 2, 3, 4, 5)}
+    assert sum(j.algo == "icsdice-forward" for j in release) == 3
+    only = suite_jobs(SuitePlan("release", "release", tasks=["mujoco/walker-ls"]))
+    assert {j.task for j in only} == {"mujoco/walker-ls"}
+
+
+def test_a_release_is_made_from_a_clean_commit_and_reruns_seeds_of_other_commits(tmp_path, monkeypatch):
+    from icrl_bench.harness import RunOptions, RunSpec, run
+    from icrl_bench.rundir import RunDir
+    from icrl_bench.suites import SuitePlan, run_suite
+
+    monkeypatch.setattr("icrl_bench.rundir.git_commit", lambda: "a" * 40 + "-dirty")
+    with pytest.raises(IcrlBenchError, match="one clean commit, and this checkout has uncommitted changes"):
+        run_suite(SuitePlan("release", "smoke"), RunOptions(out=tmp_path / "runs"))
+    assert not (tmp_path / "runs").exists()
+    spec = lambda same: RunSpec(algo="offline-il", datasets=["gridworld/setting2"],  # noqa: E731
+                                options=RunOptions(out=tmp_path / "runs", root=tmp_path / "store", eval_episodes=1,
+                                                   same_commit=same))
+    seed = RunDir(run(spec(True))).seed(1)
+    before = seed.metrics_file.stat().st_mtime_ns
+    monkeypatch.setattr("icrl_bench.rundir.git_commit", lambda: "b" * 40)
+    run(spec(False))
+    assert seed.metrics_file.stat().st_mtime_ns == before  # another commit, reused: a plain run
+    run(spec(True))
+    assert seed.metrics_file.stat().st_mtime_ns != before and seed.config()["git_commit"] == "b" * 40
