@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,8 @@ import numpy as np
 from icrl_bench.dataset import FIELD_DOCS, Dataset, MANIFEST_FORMAT_VERSION, check_manifest
 from icrl_bench.errors import DatasetError
 from icrl_bench.files import dumps, fsync_path
+from icrl_bench.registry.validate import (MAX_MANIFEST_BYTES, check_declared_arrays, check_manifest_bounds,
+                                          check_regular_file, hdf5_objects, loads_bounded)
 
 FORMAT_TAG = "icrl-bench-dataset"
 CHUNK_ROWS = 65_536
@@ -93,9 +94,9 @@ def file_format(path: Path) -> dict[str, Any]:
         head = raw.read(9)
     superblock = head[8] if head[:8] == b"\x89HDF\r\n\x1a\n" else None
     filters: set[str] = set()
-    with _open(path) as f:
-        if "data" in f:
-            for ds in f["data"].values():
+    with _open(path) as opened:
+        for name, ds in opened.arrays.items():
+            if name.startswith("/data/"):
                 filters |= {str(k) for k in ds._filters}
     portable = superblock is not None and superblock <= 2 and filters <= PORTABLE_FILTERS
     return {"format": "hdf5", "superblock_version": superblock, "filters": sorted(filters), "portable": portable}
@@ -107,8 +108,8 @@ PORTABLE_FILTERS = {"gzip", "shuffle", "fletcher32"}
 
 def read_manifest_hdf5(path: Path) -> dict[str, Any]:
     """The manifest embedded in an HDF5 dataset file."""
-    with _open(path) as f:
-        return _manifest(f, path)
+    with _open(path) as opened:
+        return _manifest(opened.f, path)
 
 
 def read_hdf5(path: Path, names: list[str] | None = None) -> Dataset:
@@ -123,40 +124,42 @@ def read_hdf5(path: Path, names: list[str] | None = None) -> Dataset:
 
 
 def _read(path: Path, names: list[str] | None) -> Dataset:
-    with _open(path) as f:
-        manifest = _manifest(f, path)
-        specs = manifest.get("arrays", {})
-        if "data" not in f:
+    with _open(path) as opened:
+        manifest = _manifest(opened.f, path)
+        if "data" not in opened.f:
             raise DatasetError(f"{path}: no '/data' group; not an icrl-bench dataset file")
-        g = f["data"]
+        specs = manifest["arrays"]
+        check_declared_arrays(opened.arrays, "data", specs, path)  # shapes and dtypes, before a byte is read
         arrays: dict[str, np.ndarray] = {}
         for name in names or list(specs):
-            if name not in g:
-                raise DatasetError(f"{path}: missing array '{name}' listed in the manifest")
-            spec = specs.get(name)
-            ds = g[name]
-            if spec and (list(ds.shape) != spec["shape"] or np.dtype(ds.dtype).str != spec["dtype"]):
-                raise DatasetError(f"{path}: array '{name}' has shape {list(ds.shape)} {ds.dtype}, "
-                                   f"manifest says {spec['shape']} {spec['dtype']}")
+            if name not in specs:
+                raise DatasetError(f"{path}: no array '{name}' in the manifest")
             try:
-                arrays[name] = ds[()]
+                arrays[name] = opened.arrays[f"/data/{name}"][()]
             except OSError as e:
                 raise DatasetError(f"{path}: array '{name}' cannot be read ({e}); the file is corrupt, rebuild it") from None
     return Dataset(arrays, manifest)
 
 
 class _open:
+    """An HDF5 file opened for reading, refused (one line) unless it is a regular file whose every object is a
+    plain group or array stored in it; ``arrays`` holds its arrays by path (:func:`hdf5_objects`)."""
+
     def __init__(self, path: Path):
         self.path = path
 
-    def __enter__(self) -> h5py.File:
-        if not Path(self.path).exists():
-            raise DatasetError(f"{self.path}: file not found")
+    def __enter__(self) -> "_open":
+        check_regular_file(Path(self.path), "dataset file")
         try:
             self.f = h5py.File(self.path, "r")
         except OSError as e:
             raise DatasetError(f"{self.path}: not a readable HDF5 file ({str(e).split('(')[0].strip()}); truncated or corrupt") from None
-        return self.f
+        try:
+            self.arrays = hdf5_objects(self.f, Path(self.path))
+        except BaseException:
+            self.f.close()
+            raise
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.f.close()
@@ -165,11 +168,19 @@ class _open:
 def _manifest(f: h5py.File, path: Path) -> dict[str, Any]:
     if "format" not in f.attrs or text_attr(f, "format") != FORMAT_TAG:
         raise DatasetError(f"{path}: attribute 'format' is not '{FORMAT_TAG}'; not an icrl-bench dataset file")
+    if "manifest" not in f.attrs:
+        raise DatasetError(f"{path}: attribute 'manifest' is missing or not JSON")
+    size = f.attrs.get_id("manifest").get_storage_size()
+    if size > MAX_MANIFEST_BYTES:
+        raise DatasetError(f"{path}: attribute 'manifest' holds {size} bytes, more than the {MAX_MANIFEST_BYTES} "
+                           f"a manifest may; not a file icrl-bench wrote")
     try:
-        manifest = json.loads(text_attr(f, "manifest"))
+        text = text_attr(f, "manifest")
     except (KeyError, ValueError, UnicodeDecodeError):
         raise DatasetError(f"{path}: attribute 'manifest' is missing or not JSON") from None
+    manifest = loads_bounded(text, path, "attribute 'manifest'")
     check_manifest_version(manifest, path)
+    check_manifest_bounds(manifest, path)
     return manifest
 
 
@@ -197,10 +208,13 @@ def add_files_hdf5(path: Path, files: dict[str, bytes]) -> None:
 def read_files_hdf5(path: Path) -> dict[str, bytes]:
     """The side files an exported HDF5 dataset file carries (name -> bytes); {} for a store file."""
     try:
-        with _open(path) as f:
-            if FILES_GROUP not in f:
-                return {}
-            return {name: f[FILES_GROUP][name][()].tobytes() for name in f[FILES_GROUP]}
+        with _open(path) as opened:
+            carried = {k[len(FILES_GROUP) + 2:]: ds for k, ds in opened.arrays.items() if k.startswith(f"/{FILES_GROUP}/")}
+            for name, ds in carried.items():
+                if "/" in name or ds.dtype != np.uint8 or len(ds.shape or ()) != 1:
+                    raise DatasetError(f"{path}: '/{FILES_GROUP}/{name}' is not a side file (a 1-D uint8 array "
+                                       f"directly under /{FILES_GROUP})")
+            return {name: ds[()].tobytes() for name, ds in carried.items()}
     except DatasetError:
         raise
     except Exception as e:  # noqa: BLE001 - as in read_hdf5

@@ -1,0 +1,165 @@
+"""What a file must be before the registry reads it: no HDF5 indirection, bounded sizes and nesting, a plain
+regular file. Each check raises a one-line :class:`DatasetError` naming the file, the object and the fix.
+
+Nothing here reads array data: :func:`check_hdf5_objects` walks the file's links and object headers only,
+so a file that would pull another file in (external links, virtual datasets, external raw storage) or
+inflate to gigabytes (declared shapes far beyond what the file stores) is refused before a byte is read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from icrl_bench.errors import DatasetError
+
+#: Objects (groups, arrays) a dataset file may hold; ours hold a few dozen.
+MAX_OBJECTS = 1_000
+#: Bytes of the embedded manifest (a MuJoCo manifest is about 20 kB; a driving one with its egos under 1 MB).
+MAX_MANIFEST_BYTES = 8 << 20
+#: Characters of a manifest's description (ours are one sentence).
+MAX_DESCRIPTION_CHARS = 10_000
+#: Nesting of JSON objects and lists in a manifest or run file (ours: 6).
+MAX_DEPTH = 32
+#: Deflate cannot shrink data more than 1032:1; an array that declares more bytes than this times what the
+#: file stores for it would be made up by HDF5's fill value (unwritten chunks), not read from the file.
+MAX_RATIO = 1100
+#: Bytes of any one array (and of the side files together): far above the paper's data (1M rows × 27 floats).
+MAX_ARRAY_BYTES = 16 << 30
+
+
+def check_regular_file(path: Path, what: str = "file") -> None:
+    """Refuse a path that is not a regular file (a FIFO would block the read forever, a device never end)."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: {what} not found") from None
+    if stat.S_ISDIR(mode):
+        raise DatasetError(f"{path}: a directory, not a {what} (give a file)")
+    if not stat.S_ISREG(mode):
+        raise DatasetError(f"{path}: not a regular file (a FIFO, socket or device); give a {what} on disk")
+
+
+def depth(value: Any, limit: int = MAX_DEPTH) -> int:
+    """Nesting depth of lists and dicts in ``value``, counted without recursion (stops past ``limit``)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, (dict, list)):
+            deepest = max(deepest, d)
+            if d > limit:
+                return d
+            stack.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
+def loads_bounded(text: str | bytes, where: object, what: str = "JSON", max_bytes: int = MAX_MANIFEST_BYTES) -> Any:
+    """``json.loads`` of a file's text with its size and nesting bounded (one line, never a RecursionError)."""
+    if len(text) > max_bytes:
+        raise DatasetError(f"{where}: {what} of {len(text)} bytes, more than the {max_bytes} this reads; "
+                           f"not a file icrl-bench wrote")
+    try:
+        value = json.loads(text)
+    except RecursionError:
+        raise DatasetError(f"{where}: {what} nested deeper than {MAX_DEPTH} levels; not a file icrl-bench wrote") from None
+    except (ValueError, UnicodeDecodeError):
+        raise DatasetError(f"{where}: {what} is not valid JSON") from None
+    if depth(value) > MAX_DEPTH:
+        raise DatasetError(f"{where}: {what} nested deeper than {MAX_DEPTH} levels; not a file icrl-bench wrote")
+    return value
+
+
+def check_manifest_bounds(manifest: dict[str, Any], where: object) -> None:
+    """A description of bounded length (it is stored with every copy of the data)."""
+    d = manifest.get("description")
+    if d is not None and not isinstance(d, str):
+        raise DatasetError(f"{where}: manifest field 'description' must be a string")
+    if isinstance(d, str) and len(d) > MAX_DESCRIPTION_CHARS:
+        raise DatasetError(f"{where}: manifest field 'description' has {len(d)} characters, more than "
+                           f"{MAX_DESCRIPTION_CHARS}; shorten it")
+
+
+def _indirection(ds: h5py.Dataset) -> str | None:
+    """How ``ds`` would read another file's data, if it would: a virtual dataset or external raw storage."""
+    if ds.is_virtual:
+        return "a virtual dataset (its data lives in other files)"
+    if ds.id.get_create_plist().get_external_count() > 0:
+        return "stored in external raw files"
+    return None
+
+
+def hdf5_objects(f: h5py.File, path: Path) -> dict[str, h5py.Dataset]:
+    """Every array of an open file by its path, after refusing any link but a hard one and any array whose
+    data is outside the file (external links, soft links, virtual datasets, external storage) or that
+    declares far more bytes than the file stores for it. Reads no array data."""
+    out: dict[str, h5py.Dataset] = {}
+    seen: set[int] = set()
+    stack: list[tuple[str, h5py.Group]] = [("", f)]
+    while stack:
+        prefix, group = stack.pop()
+        addr = h5py.h5o.get_info(group.id).addr
+        if addr in seen:  # a hard link back to a group already walked
+            raise DatasetError(f"{path}: group '{prefix or '/'}' is linked twice (a cycle); not a file icrl-bench wrote")
+        seen.add(addr)
+        for name in group:
+            full = f"{prefix}/{name}"
+            link = group.get(name, getlink=True)
+            if isinstance(link, h5py.ExternalLink):
+                raise DatasetError(f"{path}: object '{full}' is an external link to {link.filename}; icrl-bench reads "
+                                   f"no data from other files (export the data into one file)")
+            if not isinstance(link, h5py.HardLink):
+                raise DatasetError(f"{path}: object '{full}' is a {type(link).__name__}; icrl-bench files hold only "
+                                   f"plain arrays and groups")
+            if len(seen) + len(out) > MAX_OBJECTS:
+                raise DatasetError(f"{path}: more than {MAX_OBJECTS} objects; not a file icrl-bench wrote")
+            obj = group[name]
+            if isinstance(obj, h5py.Group):
+                stack.append((full, obj))
+            elif isinstance(obj, h5py.Dataset):
+                if (why := _indirection(obj)) is not None:
+                    raise DatasetError(f"{path}: array '{full}' is {why}; icrl-bench reads no data from other "
+                                       f"files (export the data into one file)")
+                _check_size(obj, full, path)
+                out[full] = obj
+            else:
+                raise DatasetError(f"{path}: object '{full}' is a {type(obj).__name__}, not an array or group")
+    return out
+
+
+def _check_size(ds: h5py.Dataset, name: str, path: Path) -> None:
+    """Refuse an array that declares more bytes than the file can hold for it (before it is read)."""
+    if ds.dtype.kind not in "biufcS" or h5py.check_vlen_dtype(ds.dtype) is not None:
+        raise DatasetError(f"{path}: array '{name}' has dtype {ds.dtype}, not a number, flag or fixed-width text type")
+    nbytes = int(np.prod(ds.shape, dtype=np.int64)) * ds.dtype.itemsize if ds.shape is not None else 0
+    stored = ds.id.get_storage_size()
+    if nbytes > MAX_ARRAY_BYTES or nbytes > MAX_RATIO * stored + 4096:
+        raise DatasetError(f"{path}: array '{name}' declares shape {list(ds.shape)} ({nbytes} bytes) but the file "
+                           f"stores {stored} bytes of it; the file is forged or truncated")
+
+
+def check_declared_arrays(arrays: dict[str, h5py.Dataset], group: str, specs: dict[str, Any], path: Path) -> None:
+    """The arrays of ``group`` are those the manifest lists, with its shapes and dtypes and one row count
+    (checked on the headers, before any array is read)."""
+    have = {k[len(group) + 2:] for k in arrays if k.startswith(f"/{group}/")}
+    if extra := sorted(have - set(specs)):
+        raise DatasetError(f"{path}: array '/{group}/{extra[0]}' is not listed in the manifest")
+    rows = {}
+    for name, spec in specs.items():
+        ds = arrays.get(f"/{group}/{name}")
+        if ds is None:
+            raise DatasetError(f"{path}: missing array '{name}' listed in the manifest")
+        if list(ds.shape or ()) != spec["shape"] or np.dtype(ds.dtype).str != spec["dtype"]:
+            raise DatasetError(f"{path}: array '{name}' has shape {list(ds.shape or ())} {ds.dtype}, "
+                               f"manifest says {spec['shape']} {spec['dtype']}")
+        rows[name] = spec["shape"][0] if spec["shape"] else None
+    counts = set(rows.values())
+    if len(counts) > 1:
+        name = min(rows, key=lambda k: (rows[k] == rows.get("rewards"), k))
+        raise DatasetError(f"{path}: array '{name}' has {rows[name]} rows, the manifest's 'rewards' "
+                           f"{rows.get('rewards')}; every array has one row per transition")

@@ -1,0 +1,169 @@
+"""A registry safe to import strangers' data into (issue 32): no HDF5 indirection, manifests as data, no symlink
+followed out of the store, semantic checks, bounds. Every case is small and in-process (the fast tier)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from icrl_bench import build_dataset, export_dataset, import_dataset, load_dataset, verify_dataset
+from icrl_bench.dataset import Dataset, array_specs, digest_of
+from icrl_bench.errors import DatasetError, IcrlBenchError
+from icrl_bench.registry.hdf5 import write_hdf5
+from icrl_bench.registry.store import Store
+
+EXPERT = "gridworld/setting1/expert-v1"
+PROBE = "test/probe/x-v1"
+
+# --- watching for reads outside the store ----------------------------------------------------------------
+_OPENED: list[str] | None = None  # the paths Python opened while a test watches, else None
+
+
+def _audit(event: str, args: tuple) -> None:
+    if _OPENED is not None and event == "open" and isinstance(args[0], (str, bytes, os.PathLike)):
+        _OPENED.append(os.fsdecode(args[0]))
+
+
+sys.addaudithook(_audit)  # one hook for the process (hooks cannot be removed); idle unless a test watches
+
+
+class watch_opens:
+    """Collect every file Python opens inside the block (``sys.addaudithook``'s "open" event)."""
+
+    def __enter__(self) -> list[str]:
+        global _OPENED
+        _OPENED = []
+        return _OPENED
+
+    def __exit__(self, *exc: object) -> None:
+        global _OPENED
+        _OPENED = None
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A store holding setting 1's expert set, and that set exported as one HDF5 file (built once)."""
+    d = tmp_path_factory.mktemp("safety")
+    build_dataset(EXPERT, root=d / "store")
+    return {"store": d / "store", "h5": export_dataset(EXPERT, "hdf5", d / "e.h5", root=d / "store")}
+
+
+def _copy(built, tmp_path, name="in.h5") -> Path:
+    p = tmp_path / name
+    shutil.copyfile(built["h5"], p)
+    return p
+
+
+def _refused(path: Path, root: Path, needle: str) -> str:
+    """Import ``path``: a one-line error holding ``needle`` and no store written."""
+    with pytest.raises(IcrlBenchError) as e:
+        import_dataset(path, root=root)
+    msg = str(e.value)
+    assert "\n" not in msg and needle in msg, msg
+    assert not (root / "datasets").exists()
+    return msg
+
+
+# --- 2. HDF5 indirection and declared sizes -----------------------------------------------------------------
+def _outside(tmp_path: Path, arr: np.ndarray) -> Path:
+    """A file outside any store holding a copy of one array (what an indirection would pull in)."""
+    p = tmp_path / "outside" / "secret.h5"
+    p.parent.mkdir(exist_ok=True)
+    with h5py.File(p, "w") as f:
+        f.create_dataset("rewards", data=arr)
+    return p
+
+
+def _external_link(f: h5py.File, outside: Path, arr: np.ndarray) -> None:
+    del f["data/rewards"]
+    f["data/rewards"] = h5py.ExternalLink(str(outside), "/rewards")
+
+
+def _virtual(f: h5py.File, outside: Path, arr: np.ndarray) -> None:
+    del f["data/rewards"]
+    layout = h5py.VirtualLayout(shape=arr.shape, dtype=arr.dtype)
+    layout[:] = h5py.VirtualSource(str(outside), "rewards", shape=arr.shape)
+    f["data"].create_virtual_dataset("rewards", layout)
+
+
+def _external_storage(f: h5py.File, outside: Path, arr: np.ndarray) -> None:
+    raw = outside.with_suffix(".bin")
+    raw.write_bytes(arr.tobytes())
+    del f["data/rewards"]
+    f["data"].create_dataset("rewards", shape=arr.shape, dtype=arr.dtype, external=[(str(raw), 0, arr.nbytes)])
+
+
+def _soft_link(f: h5py.File, outside: Path, arr: np.ndarray) -> None:
+    f["data"].create_dataset("spare", data=arr)
+    del f["data/rewards"]
+    f["data/rewards"] = h5py.SoftLink("/data/spare")
+
+
+@pytest.mark.parametrize("make, needle", [
+    (_external_link, "object '/data/rewards' is an external link"),
+    (_virtual, "array '/data/rewards' is a virtual dataset"),
+    (_external_storage, "array '/data/rewards' is stored in external raw files"),
+    (_soft_link, "object '/data/rewards' is a SoftLink"),
+])
+def test_hdf5_indirections_are_refused_in_imports_and_in_the_store(built, tmp_path, make, needle):
+    rewards = load_dataset(EXPERT, root=built["store"])["rewards"]
+    outside = _outside(tmp_path, rewards)
+    path = _copy(built, tmp_path)
+    with h5py.File(path, "r+") as f:
+        make(f, outside, rewards)
+    _refused(path, tmp_path / "other", needle)
+    store = tmp_path / "store"  # the same file placed in a store by hand: every read refuses it too
+    shutil.copytree(built["store"], store)
+    shutil.copyfile(path, Store(store).data_path(EXPERT))
+    for read in (lambda: load_dataset(EXPERT, root=store), lambda: verify_dataset(EXPERT, root=store)):
+        with pytest.raises(DatasetError, match=re.escape(needle)):
+            read()
+
+
+def test_a_declared_shape_beyond_the_stored_bytes_is_refused_before_it_is_read(built, tmp_path):
+    """A chunked array of 10^9 rows whose chunks were never written reads as gigabytes of fill value."""
+    path = _copy(built, tmp_path)
+    n = 10 ** 9
+    with h5py.File(path, "r+") as f:
+        del f["data/costs"]
+        f["data"].create_dataset("costs", shape=(n,), dtype="float32", chunks=(65_536,))
+        manifest = json.loads(f.attrs["manifest"])
+    manifest["arrays"]["costs"]["shape"] = [n]
+    with h5py.File(path, "r+") as f:
+        f.attrs["manifest"] = json.dumps(manifest)
+    _refused(path, tmp_path / "other", "array '/data/costs' declares shape [1000000000]")
+
+
+def test_arrays_are_checked_against_the_manifest_before_they_are_read(built, tmp_path, monkeypatch):
+    path = _copy(built, tmp_path)
+    with h5py.File(path, "r+") as f:
+        f["data"].create_dataset("unlisted", data=np.zeros(3))
+    _refused(path, tmp_path / "other", "array '/data/unlisted' is not listed in the manifest")
+    path = _copy(built, tmp_path, "short.h5")  # one array a row short, its spec (and every hash) to match
+    with h5py.File(path, "r+") as f:
+        manifest = json.loads(f.attrs["manifest"])
+        short = f["data/costs"][()][:-1]
+        del f["data/costs"]
+        f["data"].create_dataset("costs", data=short)
+    manifest["arrays"]["costs"] = array_specs({"costs": short})["costs"]
+    with h5py.File(path, "r+") as f:
+        f.attrs["manifest"] = json.dumps(manifest)
+    reads: list[str] = []
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", lambda self, key: reads.append(self.name))
+    _refused(path, tmp_path / "other", "array 'costs' has")
+    assert reads == []  # refused on the headers, no array read
+
+
+def test_side_files_that_are_not_byte_arrays_are_refused(built, tmp_path):
+    path = _copy(built, tmp_path)
+    with h5py.File(path, "r+") as f:
+        f.require_group("files").create_group("nested").create_dataset("x", data=np.zeros(2, np.uint8))
+    _refused(path, tmp_path / "other", "is not a side file")
