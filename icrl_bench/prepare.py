@@ -47,6 +47,9 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     """The environment of a dataset, from its manifest."""
     import gymnasium as gym
 
+    from icrl_bench.registry.validate import check_env_spec
+
+    check_env_spec(ds.manifest, ds.folder or ds.id)  # no module imported, no file opened that the manifest names
     spec = ds.manifest["env_spec"]
     if "map" in spec:
         from icrl_bench.envs.gridworld import GridMap, GridWorldEnv

@@ -25,6 +25,7 @@ from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
 from icrl_bench.registry.store import ID_PATTERN, Store, parse_id
+from icrl_bench.registry.validate import check_env_spec
 
 Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
 
@@ -390,6 +391,7 @@ def read_any(path: str | Path) -> Dataset:
         raise DatasetError(f"{path}: manifest lacks field 'id'")
     parse_id(ds.manifest["id"])
     check_file_names(ds.manifest, path)
+    check_env_spec(ds.manifest, path)
     check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
     check_values(ds, path)

@@ -30,6 +30,7 @@ from icrl_bench.errors import DatasetError
 from icrl_bench.files import dumps, fsync_path
 from icrl_bench.registry.hdf5 import LIBVER, set_text_attrs, write_arrays
 from icrl_bench.registry.store import Store
+from icrl_bench.registry.validate import check_env_spec
 
 #: The keys every D4RL-style loader asserts (DSRL's get_dataset checks exactly these).
 D4RL_KEYS = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
@@ -88,6 +89,7 @@ class SafeOfflineData:
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """The dataset's environment (``gym.make`` of its id, ``info["cost"]`` the true cost)."""
+        check_env_spec(self.manifest, self.dataset_id)
         spec = self.manifest.get("env_spec") or {}
         if "gym_id" in spec:
             import icrl_bench.envs.mujoco  # noqa: F401  (registers the MuJoCo task ids)

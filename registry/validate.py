@@ -9,6 +9,7 @@ inflate to gigabytes (declared shapes far beyond what the file stores) is refuse
 from __future__ import annotations
 
 import json
+import re
 import os
 import stat
 from pathlib import Path
@@ -163,3 +164,84 @@ def check_declared_arrays(arrays: dict[str, h5py.Dataset], group: str, specs: di
         name = min(rows, key=lambda k: (rows[k] == rows.get("rewards"), k))
         raise DatasetError(f"{path}: array '{name}' has {rows[name]} rows, the manifest's 'rewards' "
                            f"{rows.get('rewards')}; every array has one row per transition")
+
+
+# --- manifests are data: the environment spec ------------------------------------------------------------
+#: The ``entry_point`` texts the project writes (informational: nothing imports them).
+ENTRY_POINTS = {"icrl_bench.envs.gridworld:GridWorldEnv", "icrl_bench.envs.mujoco:ConstrainedMujocoEnv"}
+#: ``kwargs`` and ``file_kwargs`` keys an environment spec may pass to ``gym.make`` (the driving replay's).
+ENV_KWARGS = {"roads", "egos", "task"}
+FILE_KWARGS = {"tracks_file"}
+_GYM_ID = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)?-v\d+$")
+
+
+def _plain_value(v: Any) -> bool:
+    """A JSON value of the kinds our kwargs hold: numbers, flags, None, lists and objects of them, and text
+    that cannot name a file (no path separator, no leading '.' or '~')."""
+    if v is None or isinstance(v, (bool, int, float)):
+        return True
+    if isinstance(v, str):
+        return len(v) <= 200 and not re.search(r"[/\\\0]", v) and not v.startswith((".", "~"))
+    if isinstance(v, list):
+        return all(_plain_value(x) for x in v)
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _plain_value(x) for k, x in v.items())
+    return False
+
+
+def check_env_spec(manifest: dict[str, Any], where: object) -> None:
+    """Refuse an ``env_spec`` of another form than the project writes: a grid map given as content, or a
+    Gymnasium id registered by us or by Gymnasium (never ``module:Env``, which ``gym.make`` would import),
+    with kwargs of the driving replay only, holding plain values (no file path), and side files by the names
+    the manifest lists. Run before anything makes the environment."""
+    spec = manifest.get("env_spec")
+    if spec is None:
+        return
+    if not isinstance(spec, dict):
+        raise DatasetError(f"{where}: manifest field 'env_spec' must be an object")
+    if depth(spec) > MAX_DEPTH:
+        raise DatasetError(f"{where}: manifest field 'env_spec' is nested deeper than {MAX_DEPTH} levels")
+    if "entry_point" in spec and spec["entry_point"] not in ENTRY_POINTS:
+        raise DatasetError(f"{where}: manifest field 'env_spec.entry_point' is {str(spec['entry_point'])[:80]!r}, not "
+                           f"one of icrl-bench's environments ({', '.join(sorted(ENTRY_POINTS))})")
+    if "map" in spec:
+        from icrl_bench.envs.gridworld import GridMap
+
+        if "gym_id" in spec or "kwargs" in spec or "file_kwargs" in spec:
+            raise DatasetError(f"{where}: manifest field 'env_spec' holds a grid map and a Gymnasium id; a grid "
+                               f"world's spec is its map alone")
+        if not isinstance(spec["map"], dict):
+            raise DatasetError(f"{where}: manifest field 'env_spec.map' must be a map object (layout, options)")
+        try:
+            GridMap.from_dict(spec["map"], source=f"{where}: env_spec.map")
+        except DatasetError:
+            raise
+        except Exception as e:  # noqa: BLE001 - the map's own one-line error, or a value of a wrong type
+            raise DatasetError(str(e).splitlines()[0] if str(e) else f"{where}: env_spec.map is not a valid map") from None
+        return
+    gym_id = spec.get("gym_id")
+    if not isinstance(gym_id, str) or ":" in gym_id or not _GYM_ID.fullmatch(gym_id):
+        raise DatasetError(f"{where}: manifest field 'env_spec.gym_id' is {str(gym_id)[:80]!r}, not a registered "
+                           f"Gymnasium id (name-vN, no 'module:' prefix)")
+    import gymnasium as gym
+
+    import icrl_bench.envs.highway  # noqa: F401 - registers our ids
+    import icrl_bench.envs.mujoco  # noqa: F401
+
+    if gym_id not in gym.registry:
+        raise DatasetError(f"{where}: manifest field 'env_spec.gym_id' is {gym_id!r}, which neither icrl-bench nor "
+                           f"Gymnasium registers")
+    for key, allowed in (("kwargs", ENV_KWARGS), ("file_kwargs", FILE_KWARGS)):
+        kwargs = spec.get(key, {})
+        if not isinstance(kwargs, dict):
+            raise DatasetError(f"{where}: manifest field 'env_spec.{key}' must be an object")
+        for k, v in kwargs.items():
+            if k not in allowed:
+                raise DatasetError(f"{where}: manifest field 'env_spec.{key}' passes {str(k)[:60]!r} to the "
+                                   f"environment; only {', '.join(sorted(allowed))} may be given")
+            if not _plain_value(v):
+                raise DatasetError(f"{where}: manifest field 'env_spec.{key}.{k}' holds a value that is not plain "
+                                   f"data (a path, or text over 200 characters)")
+            if key == "file_kwargs" and (not isinstance(v, str) or v not in (manifest.get("files") or {})):
+                raise DatasetError(f"{where}: manifest field 'env_spec.file_kwargs.{k}' names {str(v)[:60]!r}, not a "
+                                   f"side file the manifest lists")

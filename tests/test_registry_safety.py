@@ -167,3 +167,79 @@ def test_side_files_that_are_not_byte_arrays_are_refused(built, tmp_path):
     with h5py.File(path, "r+") as f:
         f.require_group("files").create_group("nested").create_dataset("x", data=np.zeros(2, np.uint8))
     _refused(path, tmp_path / "other", "is not a side file")
+
+
+# --- 3. manifests are data, never code or paths -----------------------------------------------------------
+def _with_manifest(built, tmp_path: Path, **changes) -> Path:
+    """The exported set rewritten under a new id with manifest fields changed (arrays and hashes as they are)."""
+    ds = load_dataset(EXPERT, root=built["store"])
+    path = tmp_path / "changed.h5"
+    write_hdf5(path, Dataset(ds.arrays, {**ds.manifest, "id": PROBE, **changes}))
+    return path
+
+
+@pytest.fixture
+def evil_module(tmp_path, monkeypatch):
+    """A module on sys.path that leaves a marker file when imported (what ``gym.make("evil:Env")`` would do)."""
+    marker = tmp_path / "imported"
+    (tmp_path / "evil_icrl.py").write_text(f"open({str(marker)!r}, 'w').close()\nclass Env: pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield marker
+    sys.modules.pop("evil_icrl", None)
+
+
+HOSTILE_SPECS = [
+    ({"gym_id": "evil_icrl:Env-v0"}, "not a registered Gymnasium id"),
+    ({"gym_id": "Ant-v5", "kwargs": {"xml_file": "/etc/hostname"}}, "passes 'xml_file'"),
+    ({"gym_id": "icrl_bench/HighwayReplay-v0", "kwargs": {"task": "../../x"}}, "'env_spec.kwargs.task' holds a value"),
+    ({"gym_id": "icrl_bench/HighwayReplay-v0", "file_kwargs": {"tracks_file": "../../../etc/hostname"}},
+     "'env_spec.file_kwargs.tracks_file' holds a value"),
+    ({"gym_id": "icrl_bench/HighwayReplay-v0", "file_kwargs": {"tracks_file": "tracks.npy"}}, "not a side file"),
+    ({"gym_id": "NotRegistered-v0"}, "neither icrl-bench nor Gymnasium registers"),
+    ({"entry_point": "evil_icrl:Env", "map": {"layout": ["S.G"]}}, "'env_spec.entry_point'"),
+    ({"map": {"layout": ["S.G"], "xml_file": "/etc/hostname"}}, "unknown field 'xml_file'"),
+]
+
+
+@pytest.mark.parametrize("spec, needle", HOSTILE_SPECS)
+def test_hostile_env_specs_are_refused_on_import_and_never_made_by_run(built, tmp_path, evil_module, spec, needle):
+    from icrl_bench.prepare import env_spec_of
+
+    _refused(_with_manifest(built, tmp_path, env_spec=spec), tmp_path / "other", needle)
+    ds = load_dataset(EXPERT, root=built["store"])  # the same manifest in a store (written by hand): run refuses it
+    ds.manifest = {**ds.manifest, "env_spec": spec}
+    with watch_opens() as opened, pytest.raises(DatasetError, match=re.escape(needle)):
+        env_spec_of(ds, "gridworld/setting1")
+    assert not evil_module.exists() and "/etc/hostname" not in opened
+
+
+def test_the_env_specs_the_project_writes_pass():
+    from icrl_bench.envs.gridworld import load_setting
+    from icrl_bench.envs.highway import GYM_ID
+    from icrl_bench.envs.mujoco import TASKS
+    from icrl_bench.registry.validate import check_env_spec
+
+    task = next(iter(TASKS.values()))  # the fields registry/builders/mujoco.py writes
+    check_env_spec({"env_spec": {"gym_id": task.gym_id, "entry_point": "icrl_bench.envs.mujoco:ConstrainedMujocoEnv",
+                                 "task": task.key, "paper_name": task.name, "base_env": task.base_id,
+                                 "base_kwargs": task.env_kwargs, "reward": task.reward, "cost": task.cost_text,
+                                 "max_episode_steps": 1000, "dt": 0.05}}, "mujoco")
+    check_env_spec({"env_spec": {"entry_point": "icrl_bench.envs.gridworld:GridWorldEnv",
+                                 "map": load_setting(2).to_dict(), "max_episode_steps": 50}}, "grid")
+    roads = [{"recording": 1, "direction": 2, "markings": [0.5, 4.0], "length": 400.0}]
+    check_env_spec({"env_spec": {"gym_id": GYM_ID, "family": "highway", "task": "velocity", "dt": 0.04,
+                                 "kwargs": {"roads": roads, "egos": [[1, 2, 3]], "task": "velocity"},
+                                 "file_kwargs": {"tracks_file": "tracks.npy"}}, "files": {"tracks.npy": "0" * 64}}, "hw")
+
+
+def test_a_report_never_opens_the_map_file_a_run_record_names(tmp_path):
+    from icrl_bench.envs.gridworld import load_setting
+    from icrl_bench.runs import grid_map
+
+    outside = tmp_path / "outside.toml"
+    outside.write_text('layout = ["S.G"]\n')
+    with watch_opens() as opened:
+        with pytest.raises(IcrlBenchError, match="names the map file .* but not the map; run it again"):
+            grid_map({"task": "gridworld/user-x", "map_path": str(outside)})
+        grid = grid_map({"task": "gridworld/user-x", "map_path": str(outside), "map": load_setting(3).to_dict()})
+    assert str(outside) not in opened and grid.layout == load_setting(3).layout
