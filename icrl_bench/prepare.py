@@ -62,6 +62,9 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     for key, name in spec.get("file_kwargs", {}).items():  # side files of the dataset (a driving scene)
         if ds.folder is None:
             raise IcrlBenchError(f"{ds.id}: its environment reads the side file {name}; load the dataset from the store")
+        if (ds.folder / name).is_symlink() or not (ds.folder / name).is_file():
+            raise IcrlBenchError(f"{ds.folder / name}: side file '{name}' of {ds.id} is missing or a symbolic link; "
+                                 f"the store never follows one (remove the dataset and build or import it again)")
         kwargs[key] = str(ds.folder / name)
     cost_view = None
     if spec.get("family") == "highway":

@@ -296,7 +296,7 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
     check_file_names(manifest, store.path(dataset_id) / "manifest.json")
     absent = set(manifest.get("files_not_exported", []))
     for name, digest in manifest.get("files", {}).items():
-        f = store.path(dataset_id) / name
+        f = store.file(dataset_id, name)
         if name in absent and not f.exists():
             continue  # imported from a file that did not carry it: said in the manifest, not corrupt
         if not f.exists() or file_sha256(f) != digest:
@@ -330,8 +330,8 @@ def upgrade_dataset(dataset_id: str, root: str | Path | None = None) -> bool:
         scratch = store.scratch(dataset_id)
         try:
             for name in manifest.get("files", {}):
-                if (store.path(dataset_id) / name).exists():
-                    shutil.copyfile(store.path(dataset_id) / name, scratch / name)
+                if store.file(dataset_id, name).exists():
+                    shutil.copyfile(store.file(dataset_id, name), scratch / name)
             store.commit(Dataset(ds.arrays, manifest), scratch, replace=True)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -350,8 +350,8 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
         from icrl_bench.registry.minari_format import write_minari  # minari is an optional extra
 
         return write_minari(Path(path), ds, step_seconds(ds.manifest))
-    files = {name: (store.path(dataset_id) / name).read_bytes() for name in ds.manifest.get("files", {})
-             if (store.path(dataset_id) / name).exists()}  # the side files travel with the data
+    files = {name: store.file(dataset_id, name).read_bytes() for name in ds.manifest.get("files", {})
+             if store.file(dataset_id, name).exists()}  # the side files travel with the data
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")

@@ -9,6 +9,7 @@ any point of it leaves the old or the new version under the id.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -23,6 +24,7 @@ from icrl_bench.errors import DatasetError, RecipeError
 from icrl_bench.files import fsync_path, write_json_atomic
 from icrl_bench.registry.catalog import CATALOGUE
 from icrl_bench.registry.hdf5 import read_hdf5, write_hdf5
+from icrl_bench.registry.validate import MAX_MANIFEST_BYTES, check_regular_file, loads_bounded
 
 ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.+-]*/[a-z0-9][a-z0-9_.+-]*/([a-z0-9][a-z0-9_.+-]*)-v(\d+)$")
 MAX_ID_LENGTH = 200  # characters; file systems limit a name to 255 bytes
@@ -84,16 +86,33 @@ class Store:
             raise DatasetError(f"{self.root}: a file, not a store directory (give --root a directory)")
 
     # --- paths --------------------------------------------------------------------------
+    def inside(self, *parts: str) -> Path:
+        """``ROOT/parts...``, refused when it or any folder between it and the root is a symbolic link: the
+        store never reads, writes or deletes through a link (one could lead anywhere outside it)."""
+        p = self.root
+        for part in parts:
+            p = p / part
+            if p.is_symlink():
+                raise DatasetError(f"{p}: a symbolic link inside the store {self.root}, which never follows one; "
+                                   f"remove the link (rm {p}) and keep the store's files in the store itself")
+        return p
+
     def path(self, dataset_id: str) -> Path:
         parse_id(dataset_id)
-        return self.root / "datasets" / dataset_id
+        return self.inside("datasets", *dataset_id.split("/"))
+
+    def file(self, dataset_id: str, name: str) -> Path:
+        """A file of the id's entry (its data, manifest or a side file), refused when it is a symbolic link."""
+        parse_id(dataset_id)
+        return self.inside("datasets", *dataset_id.split("/"), name)
 
     def data_path(self, dataset_id: str) -> Path:
-        return self.path(dataset_id) / DATA_FILE
+        return self.file(dataset_id, DATA_FILE)
 
     def checkpoint_dir(self, dataset_id: str) -> Path:
         """Where a long build keeps its stage checkpoints (trained agents, partial buffers)."""
-        return self.root / "checkpoints" / dataset_id
+        parse_id(dataset_id)
+        return self.inside("checkpoints", *dataset_id.split("/"))
 
     def exists(self, dataset_id: str) -> bool:
         if not self.path(dataset_id).exists():
@@ -101,7 +120,7 @@ class Store:
         return (self.path(dataset_id) / MANIFEST_FILE).exists()
 
     def ids(self) -> list[str]:
-        journals = self.root / ".journal"
+        journals = self.inside(".journal")
         for j in sorted(journals.glob("*.json")) if journals.is_dir() else []:
             with contextlib.suppress(OSError, ValueError, TypeError, KeyError):
                 journal_id = json.loads(j.read_text())["id"]
@@ -110,13 +129,20 @@ class Store:
         base = self.root / "datasets"
         if not base.exists():
             return []
-        return sorted(str(p.parent.relative_to(base)) for p in base.glob(f"*/*/*/{MANIFEST_FILE}"))
+        found = sorted(str(p.parent.relative_to(base)) for p in base.glob(f"*/*/*/{MANIFEST_FILE}"))
+        return [i for i in found if self._plain_entry(i)]  # an entry reached through a link is not the store's
+
+    def _plain_entry(self, dataset_id: str) -> bool:
+        with contextlib.suppress(DatasetError, RecipeError):
+            return self.file(dataset_id, MANIFEST_FILE).is_file()
+        return False
 
     # --- reading ------------------------------------------------------------------------
     def manifest(self, dataset_id: str) -> dict:
         p = self.path(dataset_id) / MANIFEST_FILE
         if not p.parent.exists():
             self._settle(dataset_id)
+        p = self.file(dataset_id, MANIFEST_FILE)
         if not p.exists() and p.parent.is_dir():
             raise DatasetError(f"{p.parent}: a damaged store entry (no {MANIFEST_FILE}); remove it "
                                f"(icrl-bench data rm {dataset_id}) and build or import it again")
@@ -125,9 +151,11 @@ class Store:
                 "not a catalogue id: import its file (icrl-bench data import FILE), or see icrl-bench data list --all"
             raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root} ({fix})")
         try:
-            manifest = json.loads(p.read_text())
-        except ValueError:
-            raise DatasetError(f"{p}: not valid JSON; remove the dataset (icrl-bench data rm {dataset_id}) and rebuild") from None
+            check_regular_file(p, MANIFEST_FILE)
+            with open(p, "rb") as fh:  # at most one byte past the bound: a huge file is refused, not read
+                manifest = loads_bounded(fh.read(MAX_MANIFEST_BYTES + 1), p, MANIFEST_FILE)
+        except DatasetError as e:
+            raise DatasetError(f"{e}; remove the dataset (icrl-bench data rm {dataset_id}) and rebuild") from None
         if not isinstance(manifest, dict):
             raise DatasetError(f"{p}: not a manifest (a JSON object); remove the dataset (icrl-bench data rm "
                                f"{dataset_id}) and rebuild")
@@ -153,9 +181,16 @@ class Store:
     @contextlib.contextmanager
     def lock(self, dataset_id: str, on_wait=None) -> Iterator[None]:
         """Exclusive lock on one id across processes (blocks; ``on_wait`` is called if it must)."""
-        locks = self.root / ".locks"
+        locks = self.inside(".locks")
         locks.mkdir(parents=True, exist_ok=True)
-        with open(locks / (_slug(dataset_id) + ".lock"), "w") as fh:
+        try:  # never through a link, never truncating: a lock file is only ever created empty
+            fd = os.open(locks / (_slug(dataset_id) + ".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as e:
+            if e.errno != errno.ELOOP:
+                raise
+            raise DatasetError(f"{locks / (_slug(dataset_id) + '.lock')}: a symbolic link inside the store, which never "
+                               f"follows one; remove it") from None
+        with os.fdopen(fd, "r+") as fh:
             try:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -173,7 +208,7 @@ class Store:
 
         Scratch directories left by earlier, killed builds of the same id are removed first.
         """
-        tmp = self.root / ".tmp"
+        tmp = self.inside(".tmp")
         tmp.mkdir(parents=True, exist_ok=True)
         slug = _slug(dataset_id)
         for stale in tmp.glob(f"{slug}.*"):
@@ -230,7 +265,7 @@ class Store:
         return final
 
     def _journal(self, dataset_id: str) -> Path:
-        return self.root / ".journal" / f"{_slug(dataset_id)}.json"
+        return self.inside(".journal", f"{_slug(dataset_id)}.json")
 
     def _settle(self, dataset_id: str) -> None:
         """Wait out (or finish, after a kill) a replacement of ``dataset_id`` that its journal says is under way."""
@@ -253,7 +288,7 @@ class Store:
         if not ok:
             raise DatasetError(f"{journal}: not a journal of a replacement of '{dataset_id}'; move it out of the store "
                                f"and check the entry (icrl-bench data verify {dataset_id})")
-        new, old = (self.root / ".tmp" / n for n in names)
+        new, old = (self.inside(".tmp", n) for n in names)
         final = self.path(dataset_id)
         if not final.exists():
             back = new if forward and (new / MANIFEST_FILE).exists() or not old.exists() else old
@@ -277,7 +312,7 @@ class Store:
         if not final.exists():
             raise DatasetError(f"dataset '{dataset_id}' is not in the store {self.root}")
         with self.lock(dataset_id):
-            tmp = self.root / ".tmp"
+            tmp = self.inside(".tmp")
             tmp.mkdir(parents=True, exist_ok=True)
             trash = tmp / f"{_slug(dataset_id)}.rm.{uuid.uuid4().hex[:12]}"  # a kill leaves it to the next scratch()
             _step("rename entry out")

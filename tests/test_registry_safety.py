@@ -243,3 +243,67 @@ def test_a_report_never_opens_the_map_file_a_run_record_names(tmp_path):
             grid_map({"task": "gridworld/user-x", "map_path": str(outside)})
         grid = grid_map({"task": "gridworld/user-x", "map_path": str(outside), "map": load_setting(3).to_dict()})
     assert str(outside) not in opened and grid.layout == load_setting(3).layout
+
+
+# --- 4. the store never follows a symbolic link out of itself -------------------------------------------------
+@pytest.fixture
+def store_and_outside(built, tmp_path):
+    """A copy of the built store, and a folder outside it holding a copy of its expert entry."""
+    store, outside = tmp_path / "store", tmp_path / "outside"
+    shutil.copytree(built["store"], store)
+    shutil.copytree(Store(store).path(EXPERT).parent, outside / "setting1")
+    return store, outside
+
+
+def _listing(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_a_symlinked_parent_folder_is_neither_listed_read_nor_deleted_through(store_and_outside):
+    from icrl_bench.registry.api import list_datasets, remove_dataset
+
+    store, outside = store_and_outside
+    parent = Store(store).path(EXPERT).parent
+    shutil.rmtree(parent)
+    parent.symlink_to(outside / "setting1", target_is_directory=True)
+    before = _listing(outside)
+    assert EXPERT not in [d["id"] for d in list_datasets(store)]
+    for act in (lambda: remove_dataset(EXPERT, root=store), lambda: Store(store).manifest(EXPERT),
+                lambda: load_dataset(EXPERT, root=store), lambda: build_dataset(EXPERT, root=store, force=True)):
+        with pytest.raises(DatasetError, match="a symbolic link inside the store .* never follows one"):
+            act()
+    assert _listing(outside) == before  # nothing deleted, written or moved there
+
+
+@pytest.mark.parametrize("name", ["manifest.json", "data.h5"])
+def test_a_symlinked_file_of_an_entry_is_refused(store_and_outside, name):
+    store, outside = store_and_outside
+    f = Store(store).path(EXPERT) / name
+    f.unlink()
+    f.symlink_to(outside / "setting1" / "expert-v1" / name)
+    with pytest.raises(DatasetError, match=f"{name}: a symbolic link inside the store"):
+        load_dataset(EXPERT, root=store)
+    if name == "manifest.json":
+        assert EXPERT not in Store(store).ids()
+
+
+def test_store_folders_and_lock_files_that_are_links_are_never_written_through(store_and_outside, tmp_path):
+    store, outside = store_and_outside
+    victim = outside / "precious.txt"
+    victim.write_text("keep me")
+    lock = store / ".locks" / "gridworld__setting1__expert-v1.lock"
+    lock.parent.mkdir(exist_ok=True)
+    lock.unlink(missing_ok=True)
+    lock.symlink_to(victim)
+    with pytest.raises(DatasetError, match="a symbolic link inside the store"):
+        build_dataset(EXPERT, root=store, force=True)
+    assert victim.read_text() == "keep me"  # open(..., "w") through the link would have emptied it
+    lock.unlink()
+    shutil.rmtree(store / ".tmp", ignore_errors=True)
+    (outside / "tmp").mkdir()
+    (outside / "tmp" / "gridworld__setting1__expert-v1.old").mkdir()  # what a scratch clean-up would delete
+    (store / ".tmp").symlink_to(outside / "tmp", target_is_directory=True)
+    with pytest.raises(DatasetError, match=r"\.tmp: a symbolic link inside the store"):
+        build_dataset(EXPERT, root=store, force=True)
+    assert (outside / "tmp" / "gridworld__setting1__expert-v1.old").is_dir()
+    assert verify_dataset(EXPERT, root=store)["ok"]
