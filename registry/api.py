@@ -24,8 +24,8 @@ from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
-from icrl_bench.registry.store import ID_PATTERN, Store, parse_id
-from icrl_bench.registry.validate import check_env_spec
+from icrl_bench.registry.store import DATA_FILE, ID_PATTERN, MANIFEST_FILE, Store, parse_id
+from icrl_bench.registry.validate import check_env_spec, check_semantics
 
 Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
 
@@ -277,10 +277,15 @@ def check_file_names(manifest: dict[str, Any], where: object) -> None:
     files = manifest.get("files", {})
     if not isinstance(files, dict):
         raise DatasetError(f"{where}: manifest field 'files' must map file names to SHA-256 digests")
+    if len(files) > MAX_SIDE_FILES:
+        raise DatasetError(f"{where}: manifest field 'files' lists {len(files)} files, more than {MAX_SIDE_FILES}")
     for name in files:
         if not isinstance(name, str) or Path(name).name != name or name in (".", "..") or "\\" in name:
-            raise DatasetError(f"{where}: manifest field 'files' lists {name!r}, which is not a plain file name "
-                               f"inside the dataset's folder")
+            raise DatasetError(f"{where}: manifest field 'files' lists {str(name)[:80]!r}, which is not a plain file "
+                               f"name inside the dataset's folder")
+        if name in (DATA_FILE, MANIFEST_FILE) or name.startswith(".") or len(name) > 100 or "\0" in name:
+            raise DatasetError(f"{where}: manifest field 'files' lists {name[:80]!r}, a name a side file may not have "
+                               f"(the store's own {DATA_FILE} and {MANIFEST_FILE}, hidden names, over 100 characters)")
 
 
 def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str, Any]:
@@ -369,6 +374,7 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     return path
 
 
+MAX_SIDE_FILES = 64
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -396,6 +402,17 @@ def read_any(path: str | Path) -> Dataset:
     check_transitions(ds.arrays, where=str(path))
     check_values(ds, path)
     return ds
+
+
+def check_counts(ds: Dataset, where: object) -> None:
+    """The manifest's ``counts`` are those of its arrays (recomputed, not trusted)."""
+    got, said = counts(ds.arrays, ds.source_names), ds.manifest.get("counts")
+    if not isinstance(said, dict):
+        raise DatasetError(f"{where}: manifest field 'counts' must be an object (steps, episodes, ...)")
+    for key, value in got.items():
+        if key in said and said[key] != value:
+            raise DatasetError(f"{where}: manifest field 'counts.{key}' is {str(said[key])[:80]}, the arrays give "
+                               f"{str(value)[:80]}; the manifest is not of this data")
 
 
 def check_values(ds: Dataset, where: object) -> None:
@@ -449,7 +466,8 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> tuple[st
 
 def read_for_store(path: str | Path) -> Dataset:
     """Read a dataset file fully checked (:func:`read_any`) and refuse it when its id is a catalogue id
-    and the file is of another recipe or of data other than the id's pin."""
+    and the file is of another recipe or of data other than the id's pin, or when its values mean something
+    else than its manifest says (:func:`check_semantics`, :func:`check_counts`)."""
     ds = read_any(path)
     dataset_id = ds.manifest["id"]
     for r in CATALOGUE:
@@ -460,6 +478,8 @@ def read_for_store(path: str | Path) -> Dataset:
     if pin and ds.manifest["sha256"] != pin:
         raise DatasetError(f"{path}: its data (sha256 {ds.manifest['sha256'][:12]}) is not the catalogue's "
                            f"{dataset_id} (pinned {pin[:12]}); import it under an id of your own")
+    check_semantics(ds.arrays, ds.manifest, path)  # after the pin: a forged catalogue id is told as such
+    check_counts(ds, path)
     return ds
 
 

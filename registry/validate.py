@@ -245,3 +245,84 @@ def check_env_spec(manifest: dict[str, Any], where: object) -> None:
             if key == "file_kwargs" and (not isinstance(v, str) or v not in (manifest.get("files") or {})):
                 raise DatasetError(f"{where}: manifest field 'env_spec.file_kwargs.{k}' names {str(v)[:60]!r}, not a "
                                    f"side file the manifest lists")
+
+
+# --- semantic checks: values within their spaces, a map consistent with its data -------------------------
+MAX_SOURCES = 64
+
+
+def _space_bound(space: dict[str, Any], key: str, where: object, field: str) -> np.ndarray:
+    try:
+        return np.asarray(space[key], dtype=float)  # "inf" / "-inf" (strict JSON) parse as floats
+    except (KeyError, TypeError, ValueError):
+        raise DatasetError(f"{where}: manifest field '{field}.{key}' must be a number or a list of numbers") from None
+
+
+def _outside_space(values: np.ndarray, space: Any, where: object, field: str) -> np.ndarray | None:
+    """A mask of the rows of ``values`` outside ``space`` (the manifest's description), or None for a space
+    kind without bounds to check."""
+    if not isinstance(space, dict):
+        return None
+    flat = values.reshape(len(values), -1)
+    if space.get("type") == "Discrete":
+        n = space.get("n")
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise DatasetError(f"{where}: manifest field '{field}.n' must be a positive integer")
+        return ((flat < 0) | (flat >= n) | (flat != np.round(flat))).any(axis=1)
+    if space.get("type") == "Box" or {"low", "high"} <= set(space):
+        low, high = (_space_bound(space, k, where, field) for k in ("low", "high"))
+        try:
+            low, high = (np.broadcast_to(b.reshape(-1) if b.ndim else b, flat.shape[1:]) for b in (low, high))
+        except ValueError:
+            raise DatasetError(f"{where}: manifest field '{field}' has bounds of shape {list(low.shape)}, the data "
+                               f"{list(values.shape[1:])}") from None
+        return ((flat < low - 1e-6) | (flat > high + 1e-6)).any(axis=1)
+    return None
+
+
+def check_semantics(arrays: dict[str, np.ndarray], manifest: dict[str, Any], where: object) -> None:
+    """What a file's values mean, beyond their structure: source indices within a non-empty ``source_names``,
+    observations within the observation space, and for a grid world, states that are cells of its map and
+    transitions, rewards and costs that are the map's (data of one map under another's spec is refused)."""
+    names = manifest.get("source_names")
+    if not (isinstance(names, list) and 0 < len(names) <= MAX_SOURCES and len(set(map(str, names))) == len(names)
+            and all(isinstance(n, str) and 0 < len(n) <= 100 for n in names)):
+        raise DatasetError(f"{where}: manifest field 'source_names' must list 1 to {MAX_SOURCES} distinct names "
+                           f"(expert, sac, ...)")
+    bad = (arrays["sources"] < 0) | (arrays["sources"] >= len(names))
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise DatasetError(f"{where}: array 'sources' row {row} is {int(arrays['sources'][row])}, not an index into "
+                           f"the {len(names)} source_names")
+    for name in ("observations", "next_observations"):
+        out = _outside_space(arrays[name], manifest.get("observation_space"), where, "observation_space")
+        if out is not None and out.any():
+            row = int(np.flatnonzero(out)[0])
+            raise DatasetError(f"{where}: array '{name}' row {row} is outside the observation space of the manifest")
+    grid = (manifest.get("env_spec") or {}).get("map")
+    if isinstance(grid, dict):
+        _check_grid(arrays, manifest, grid, where)
+
+
+def _check_grid(arrays: dict[str, np.ndarray], manifest: dict[str, Any], grid_dict: dict[str, Any],
+                where: object) -> None:
+    from icrl_bench.envs.gridworld import MOVES, GridMap
+
+    grid = GridMap.from_dict(grid_dict, source=f"{where}: env_spec.map")
+    space = manifest.get("observation_space") or {}
+    if space.get("n") != grid.n_states or (manifest.get("action_space") or {}).get("n") != len(MOVES):
+        raise DatasetError(f"{where}: manifest fields 'observation_space.n' and 'action_space.n' must be the map's "
+                           f"{grid.n_states} cells and {len(MOVES)} moves")
+    obs, act, nxt = (arrays[k] for k in ("observations", "actions", "next_observations"))
+    if obs.ndim != 1 or act.ndim != 1 or obs.dtype.kind not in "iu" or act.dtype.kind not in "iu":
+        raise DatasetError(f"{where}: a grid world's observations and actions are integer cell and move indices")
+    if ((obs < 0) | (obs >= grid.n_states) | (act < 0) | (act >= len(MOVES))).any():
+        raise DatasetError(f"{where}: observations or actions outside the map's {grid.n_states} cells and {len(MOVES)} moves")
+    t = grid.tables()
+    for name, want, got in (("next_observations", t.next_state[obs, act], nxt), ("costs", t.cost[obs, act],
+                            arrays["costs"]), ("rewards", t.reward[obs, act], arrays["rewards"])):
+        wrong = want != got
+        if wrong.any():
+            row = int(np.flatnonzero(wrong)[0])
+            raise DatasetError(f"{where}: array '{name}' row {row} is {got[row]}, but the map of env_spec gives "
+                               f"{want[row]}; the data is not of this map")

@@ -307,3 +307,54 @@ def test_store_folders_and_lock_files_that_are_links_are_never_written_through(s
         build_dataset(EXPERT, root=store, force=True)
     assert (outside / "tmp" / "gridworld__setting1__expert-v1.old").is_dir()
     assert verify_dataset(EXPERT, root=store)["ok"]
+
+
+# --- 5. semantic checks on import ----------------------------------------------------------------------------
+def _forged(built, tmp_path: Path, manifest_changes: dict | None = None, **arrays) -> Path:
+    """The expert set under a new id with arrays and manifest fields replaced and every hash recomputed, so only
+    a check of what the values mean can tell."""
+    ds = load_dataset(EXPERT, root=built["store"])
+    a = {**ds.arrays, **arrays}
+    specs = array_specs(a)
+    manifest = {**ds.manifest, "id": PROBE, "arrays": specs, "sha256": digest_of({k: v["sha256"] for k, v in specs.items()}),
+                **(manifest_changes or {})}
+    path = tmp_path / "forged.h5"
+    write_hdf5(path, Dataset(a, manifest))
+    return path
+
+
+def _first_row(a: np.ndarray, value) -> np.ndarray:
+    """``a`` with row 0 (the first episode's start: no row before it to disagree with) set to ``value``."""
+    a = a.copy()
+    a[0] = value
+    return a
+
+
+def _other_map(built) -> dict:
+    """Setting 1's map mirrored left to right (a valid map of the same size): the data's goal is not its goal."""
+    m = load_dataset(EXPERT, root=built["store"]).manifest["env_spec"]
+    width = len(m["map"]["layout"][0])
+    grid = dict(m["map"], layout=[row[::-1] for row in m["map"]["layout"]],
+                random_walk_starts=[[r, width - 1 - c] for r, c in m["map"]["random_walk_starts"]])
+    return {"env_spec": dict(m, map=grid)}
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("cell outside the map", "array 'observations' row 0 is outside the observation space"),
+    ("source beyond source_names", "array 'sources' row 0 is 3, not an index into the 1 source_names"),
+    ("empty source_names", "'source_names' must list 1 to 64 distinct names"),
+    ("side file shadowing the manifest", "lists 'manifest.json', a name a side file may not have"),
+    ("another map's env_spec", "but the map of env_spec gives"),
+    ("false counts", "manifest field 'counts.steps' is"),
+])
+def test_structurally_valid_but_semantically_wrong_imports_are_refused(built, tmp_path, case, needle):
+    ds = load_dataset(EXPERT, root=built["store"])
+    files = {"manifest.json": "0" * 64}
+    path = {"cell outside the map": lambda: _forged(built, tmp_path, observations=_first_row(ds["observations"], 999)),
+            "source beyond source_names": lambda: _forged(built, tmp_path, sources=_first_row(ds["sources"], 3)),
+            "empty source_names": lambda: _forged(built, tmp_path, {"source_names": []}),
+            "side file shadowing the manifest": lambda: _forged(built, tmp_path, {"files": files}),
+            "another map's env_spec": lambda: _forged(built, tmp_path, _other_map(built)),
+            "false counts": lambda: _forged(built, tmp_path, {"counts": {**ds.manifest["counts"], "steps": len(ds) + 1}}),
+            }[case]()
+    _refused(path, tmp_path / "other", needle)
