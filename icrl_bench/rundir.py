@@ -66,6 +66,9 @@ FILES = (METRICS, CONFIG, TRAIN_LOG, COST_NET, COST_MAP_FIGURE, SUPPORT_FIGURE, 
 
 def read_json(path: Path) -> dict[str, Any]:
     """A run file's JSON object; a one-line error naming the file otherwise."""
+    if Path(path).exists() and not Path(path).is_file():  # a FIFO or a device would block the read forever
+        raise IcrlBenchError(f"{path}: not a regular file (a FIFO, socket or device); re-run the seed (--force) "
+                             f"or remove the folder")
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:

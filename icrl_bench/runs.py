@@ -215,6 +215,7 @@ def load_runs(runs_dir: Path) -> list[RunRecord]:
         data = read_json(path)
         if not {"algo", "task", "seeds", "metrics"} <= set(data):
             continue  # a per-seed metrics.json, or something else
+        check_run_fields(data, path)
         run = RunDir(path.parent)
         config = next((d.config() for d in (run.seed(s) for s in data["seeds"]) if d.config_file.is_file()), {})
         metrics = data["metrics"]
@@ -242,6 +243,29 @@ def provenance_problem(runs: list[RunRecord]) -> str | None:
     if dirty:
         parts.append(f"{len(dirty)} of {len(runs)} runs made from an uncommitted tree (e.g. {dirty[0].path})")
     return " and ".join(parts)
+
+
+def check_run_fields(data: dict[str, Any], path: Path) -> None:
+    """The fields of a run's aggregate metrics.json that the report and the leaderboard read have their types."""
+    def bad(field: str, want: str) -> IcrlBenchError:
+        return IcrlBenchError(f"{path}: field '{field}' must be {want}; the run's files are damaged (run it again "
+                              f"with --force)")
+
+    for key in ("algo", "task"):
+        if not isinstance(data[key], str):
+            raise bad(key, "a string")
+    if not (isinstance(data["seeds"], list) and data["seeds"] and
+            all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in data["seeds"])):
+        raise bad("seeds", "a non-empty list of seeds (integers ≥ 0)")
+    ef = data.get("expert_fraction", 1.0)
+    if not isinstance(ef, (int, float)) or isinstance(ef, bool) or not 0 < ef <= 1:
+        raise bad("expert_fraction", "a number in (0, 1]")
+    if not isinstance(data["metrics"], dict):
+        raise bad("metrics", "an object of metric name -> {mean, std, values}")
+    for name, m in data["metrics"].items():
+        if m is not None and not (isinstance(m, dict) and all(isinstance(m.get(k), (int, float, str, type(None)))
+                                                              for k in ("mean", "std"))):
+            raise bad(f"metrics.{name}", "null or an object with numbers 'mean' and 'std'")
 
 
 # --- selection ------------------------------------------------------------------------------------

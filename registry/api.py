@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import os
 import shutil
@@ -25,7 +26,7 @@ from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
 from icrl_bench.registry.store import DATA_FILE, ID_PATTERN, MANIFEST_FILE, Store, parse_id
-from icrl_bench.registry.validate import check_env_spec, check_semantics
+from icrl_bench.registry.validate import check_env_spec, check_regular_file, check_semantics
 
 Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
 
@@ -358,7 +359,12 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     files = {name: store.file(dataset_id, name).read_bytes() for name in ds.manifest.get("files", {})
              if store.file(dataset_id, name).exists()}  # the side files travel with the data
     path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory: give a file path (e.g. --out {path / f'data.{format}'})")
     path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # left by an export that was killed
+        if stale.is_file() and not stale.is_symlink():
+            stale.unlink(missing_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         if format == "hdf5":
@@ -383,8 +389,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 def read_any(path: str | Path) -> Dataset:
     """Read an HDF5 or MCAP dataset file (format told by its magic bytes) and check it fully."""
     path = Path(path)
-    if not path.exists():
-        raise DatasetError(f"{path}: file not found")
+    check_regular_file(path, "dataset file")  # a FIFO would block the read forever
     with open(path, "rb") as f:
         head = f.read(8)
     if head == HDF5_MAGIC:
@@ -544,9 +549,11 @@ def subset_dataset(source_id: str, new_id: str, drop: list[int] | None = None, d
     specs = array_specs(arrays)
     refs = dict(m.get("reference_returns") or {})
     if m["source_names"] == ["expert"]:  # elsewhere the expert's references are of another set
+        ep = arrays["episode_ids"]  # contiguous blocks: one slice per episode, so linear in the rows
+        bounds = np.r_[np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]]), len(ep)]
         refs["expert"] = episode_stats(
-            [{"return": float(arrays["rewards"][sel].sum()), "cost": int((arrays["costs"][sel] > 0).sum()),
-              "length": int(sel.sum())} for sel in (arrays["episode_ids"] == e for e in np.unique(arrays["episode_ids"]))])
+            [{"return": float(arrays["rewards"][i:j].sum()), "cost": int((arrays["costs"][i:j] > 0).sum()),
+              "length": int(j - i)} for i, j in zip(bounds[:-1].tolist(), bounds[1:].tolist())])
     extra = {k: v for k, v in (m.get("extra") or {}).items() if k != "coverage"}  # coverage: of the whole source
     extra["derived"] = {"from": source_id, "from_sha256": m["sha256"], "dropped_episodes": sorted(dropped)}
     manifest = {k: v for k, v in m.items() if k not in ("recipe_fingerprint", "imported")}

@@ -34,6 +34,7 @@ from icrl_bench.dataset import Dataset, FIELDS
 from icrl_bench.errors import DatasetError
 from icrl_bench.files import dumps
 from icrl_bench.registry.hdf5 import check_manifest_version
+from icrl_bench.registry.validate import check_manifest_bounds, check_regular_file, loads_bounded
 
 SCHEMA_NAME = "icrl_bench.Transition"
 TOPIC = "/icrl_bench/transitions"
@@ -129,7 +130,7 @@ def _scan(path: Path) -> tuple[dict[str, Any] | None, list[bytes]]:
             elif isinstance(record, Channel):
                 channels[record.id] = record
             elif isinstance(record, Metadata) and record.name == METADATA_NAME:
-                manifest = orjson.loads(record.metadata["json"])
+                manifest = loads_bounded(record.metadata["json"], path, f"metadata '{METADATA_NAME}'")
     ours = {cid for cid, c in channels.items() if c.topic == TOPIC and c.message_encoding == "json"
             and c.schema_id in schemas and schemas[c.schema_id].name == SCHEMA_NAME}
     return manifest, [d for cid, d in data if cid in ours]
@@ -137,14 +138,14 @@ def _scan(path: Path) -> tuple[dict[str, Any] | None, list[bytes]]:
 
 def read_mcap(path: Path) -> Dataset:
     """Import an MCAP file written by :func:`write_mcap` (or by anyone using the same schema)."""
-    if not Path(path).exists():
-        raise DatasetError(f"{path}: file not found")
+    check_regular_file(Path(path), "dataset file")
     try:
         manifest, texts = _scan(path)
         if manifest is None:
             raise DatasetError(f"{path}: no '{METADATA_NAME}' metadata; not an icrl-bench dataset "
                                f"(export one with `icrl-bench data export ID --format mcap`)")
         check_manifest_version(manifest, path)
+        check_manifest_bounds(manifest, path)
         specs = manifest.get("arrays") or {}
         missing = [k for k in FIELDS if k not in specs]
         if missing:

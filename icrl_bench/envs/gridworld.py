@@ -31,6 +31,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 MOVES: tuple[tuple[int, int], ...] = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
 ACTION_NAMES = ("up", "down", "left", "right", "up-left", "up-right", "down-left", "down-right")
 MAX_SIZE = 15
+MAX_MAP_BYTES = 1 << 20  # a map file; a 15x15 map with its options is well under 1 kB
 GAMMA = 0.99
 
 
@@ -75,14 +76,23 @@ class GridMap:
         path = Path(path)
         if path.is_dir():
             raise IcrlBenchError(f"{path}: a directory, not a map file (give a .toml file)")
+        if path.exists() and not path.is_file():  # a FIFO or a device would block the read forever
+            raise IcrlBenchError(f"{path}: not a regular file (a FIFO, socket or device); give a .toml map file")
         try:
-            data = tomllib.loads(path.read_text())
+            with open(path, "rb") as fh:
+                raw = fh.read(MAX_MAP_BYTES + 1)
+            if len(raw) > MAX_MAP_BYTES:
+                raise IcrlBenchError(f"{path}: over {MAX_MAP_BYTES} bytes; a map of at most {MAX_SIZE}x{MAX_SIZE} "
+                                     f"cells is a few hundred")
+            data = tomllib.loads(raw.decode())
         except FileNotFoundError:
             raise IcrlBenchError(f"{path}: map file not found") from None
         except UnicodeDecodeError:
             raise IcrlBenchError(f"{path}: not a text file (a map is TOML text)") from None
         except tomllib.TOMLDecodeError as e:
             raise IcrlBenchError(f"{path}: not valid TOML ({e})") from None
+        except RecursionError:
+            raise IcrlBenchError(f"{path}: nested too deeply to be a map (a map is a layout and a few options)") from None
         return cls.from_dict(data, source=str(path), default_name=path.stem)
 
     @classmethod
