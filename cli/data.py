@@ -50,7 +50,7 @@ def build_data(ids: list[str] = typer.Argument(None, help="Dataset ids or task p
                preset: DataPreset = typer.Option("quick", help="Sizes of the MuJoCo data."),
                root: Optional[Path] = RootOpt,
                force: bool = typer.Option(False, "--force", help="Rebuild even if present (same recipe only)."),
-               jobs: int = typer.Option(1, "--jobs", help="Parallel build processes (MuJoCo tasks)."),
+               jobs: int = typer.Option(1, "--jobs", min=1, help="Parallel build processes (MuJoCo tasks)."),
                highd: Optional[Path] = typer.Option(None, "--highd", help="With --suite driving: a folder of real "
                                                     "HighD recordings (XX_tracks.csv, ...), registered as highd/<task>/...")
                ) -> None:

@@ -47,6 +47,9 @@ def _parse_sets(items: list[str] | None) -> dict[str, str]:
 
 def _parse_seeds(seed: Optional[int], seeds: Optional[str]) -> list[int]:
     if seeds is not None:
+        if any(not x.strip() for x in seeds.split(",")) and seeds.strip():
+            raise IcrlBenchError(f"--seeds {seeds}: an empty item between commas; expected distinct integers "
+                                 f"separated by commas, e.g. 1,2,3")
         try:
             out = [int(x) for x in seeds.split(",") if x.strip()]
         except ValueError:
@@ -204,7 +207,7 @@ def algos_cmd(as_json: bool = JsonOpt) -> None:
 @app.command("report")
 def report_cmd(runs_dir: Path = typer.Argument(..., help="Folder of run directories (any methods, tasks, seeds)."),
                out: Path = typer.Option(Path("report"), "--out", help="Folder for report.md, tables/ and figures/."),
-               reps: int = typer.Option(2000, "--reps", help="Bootstrap replicates of the confidence intervals."),
+               reps: int = typer.Option(2000, "--reps", min=1, help="Bootstrap replicates of the confidence intervals."),
                figures: bool = typer.Option(True, "--figures/--no-figures",
                                             help="Draw the figures (--no-figures: the tables alone, faster)."),
                allow_mixed: bool = typer.Option(False, "--allow-mixed",
@@ -231,7 +234,7 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   task: list[str] = typer.Option(None, "--task", help="Only these tasks of the suite (e.g. mujoco/ant-ls); repeatable."),
                   steps: int = typer.Option(-1, "--steps", help="Gradient steps of neural runs (-1: the preset's, 0: each method's default); the preset's schedule stays."),
                   sets: list[str] = typer.Option(None, "--set", help="Config override key=value for every run; repeatable."),
-                  jobs: int = typer.Option(1, "--jobs", help="Runs at once (local processes, or Ray CPUs of a local instance)."),
+                  jobs: int = typer.Option(1, "--jobs", min=1, help="Runs at once (local processes, or Ray CPUs of a local instance)."),
                   executor: Executor = typer.Option("local", "--executor", help="Where runs run: local processes or Ray."),
                   address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join (e.g. auto or ray://host:10001)."),
                   out: Path = typer.Option(Path("runs"), "--out", help="Parent folder of run directories."),

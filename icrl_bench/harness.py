@@ -24,6 +24,7 @@ from icrl_bench.rundir import EVAL_FEATURE, RunDir, SeedDir
 from icrl_bench.runs import run_name, write_aggregate
 
 EVAL_EPISODES = 10  # paper §6.2: 10 evaluation episodes per seed (the final evaluation of a run)
+MAX_SEED = 2**31 - 1  # np.random.seed takes seeds below 2**32, and evaluation seeds add the episode index
 #: Config fields that say where and how a run computes, not what it is: left out of the record that
 #: decides whether a seed already ran (the device used, and whether the step was compiled, are in metrics.json).
 RUNTIME_FIELDS = frozenset({"device", "compile"})
@@ -80,8 +81,8 @@ def run_variants(spec: RunSpec, variants: list[dict[str, str]],
     if not 0.0 < spec.expert_fraction <= 1.0:
         raise IcrlBenchError(f"--expert-fraction {spec.expert_fraction}: must be in (0, 1]")
     if not spec.seeds or len(set(spec.seeds)) != len(spec.seeds) or \
-            not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in spec.seeds):
-        raise IcrlBenchError(f"--seeds {','.join(map(str, spec.seeds))}: expected distinct integers ≥ 0")
+            not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= MAX_SEED for s in spec.seeds):
+        raise IcrlBenchError(f"--seeds {','.join(map(str, spec.seeds))}: expected distinct integers from 0 to {MAX_SEED}")
     if spec.device is not None:  # a machine without CUDA fails here, before any data is built
         from icrl_bench.training import resolve_device
 
@@ -178,9 +179,9 @@ class Prepared:
         return self.folder.metrics()
 
     def setup(self) -> None:
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         seed_everything(self.seed, uses_torch(self.method, self.env.kind))
         self.arrays, expert = split_expert(self.datasets, self.spec.expert_fraction, self.seed)
+        self.run_dir.mkdir(parents=True, exist_ok=True)  # after the checks of the data: a refusal leaves no folder
         self.arrays, self.held_out, expert = hold_out(self.arrays, expert)
         view = self.env.cost_view
         self.cost_inputs = (view(self.arrays), view(self.held_out) if self.held_out is not None else None) \

@@ -116,8 +116,12 @@ def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> 
     expert = arrays["source_label"] == "expert"
     if expert_fraction < 1.0 and expert.any():
         episodes = np.unique(arrays["episode_ids"][expert])
+        size = int(round(expert_fraction * len(episodes)))
+        if size < 1:  # a run with no labelled expert would learn nothing, yet count as valid
+            raise IcrlBenchError(f"--expert-fraction {expert_fraction:g}: labels no expert episode of the "
+                                 f"{len(episodes)}; give at least {1 / len(episodes):.3g} (one episode)")
         rng = np.random.default_rng(10_000 + seed)
-        keep = rng.choice(episodes, size=int(round(expert_fraction * len(episodes))), replace=False)
+        keep = rng.choice(episodes, size=size, replace=False)
         expert &= np.isin(arrays["episode_ids"], keep)
     return arrays, expert
 

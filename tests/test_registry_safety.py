@@ -358,3 +358,129 @@ def test_structurally_valid_but_semantically_wrong_imports_are_refused(built, tm
             "false counts": lambda: _forged(built, tmp_path, {"counts": {**ds.manifest["counts"], "steps": len(ds) + 1}}),
             }[case]()
     _refused(path, tmp_path / "other", needle)
+
+
+# --- 6. bounds and one-line errors ---------------------------------------------------------------------------
+def test_long_descriptions_and_deep_nesting_are_one_line(built, tmp_path):
+    from icrl_bench.envs.gridworld import GridMap
+    from icrl_bench.runs import load_runs
+
+    _refused(_with_manifest(built, tmp_path, description="x" * 20_000), tmp_path / "other",
+             "'description' has 20000 characters")
+    deep = "[" * 100_000 + "]" * 100_000  # json.loads and tomllib raise RecursionError on this
+    _refused(_with_manifest(built, tmp_path, extra={"deep": [[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]}),
+             tmp_path / "other", "nested deeper than 32 levels")
+    store = tmp_path / "store"
+    shutil.copytree(built["store"], store)
+    (Store(store).path(EXPERT) / "manifest.json").write_text(deep)
+    with pytest.raises(DatasetError, match="nested deeper than 32 levels; .*; remove the dataset"):
+        Store(store).manifest(EXPERT)
+    (tmp_path / "deep.toml").write_text(f"layout = {deep}\n")
+    with pytest.raises(IcrlBenchError, match="deep.toml: nested too deeply to be a map"):
+        GridMap.from_toml(tmp_path / "deep.toml")
+    run = tmp_path / "runs" / "gridworld_setting1" / "icsdice"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(deep)
+    with pytest.raises(IcrlBenchError, match=r"metrics.json: metrics.json nested deeper than 32 levels"):
+        load_runs(tmp_path / "runs")
+
+
+@pytest.mark.parametrize("field, value, needle", [
+    ("seeds", "1,2", "field 'seeds' must be a non-empty list of seeds"),
+    ("metrics", [1], "field 'metrics' must be an object"),
+    ("expert_fraction", "all", "field 'expert_fraction' must be a number in (0, 1]"),
+    ("metrics", {"return": [1, 2]}, "field 'metrics.return' must be null or an object"),
+])
+def test_malformed_run_files_name_the_file_and_the_field(tmp_path, field, value, needle):
+    from icrl_bench.runs import load_runs
+
+    run = tmp_path / "runs" / "gridworld_setting1" / "icsdice"
+    run.mkdir(parents=True)
+    good = {"algo": "icsdice", "task": "gridworld/setting1", "seeds": [1], "expert_fraction": 1.0,
+            "metrics": {"return": {"mean": -10.0, "std": 0.0}}}
+    (run / "metrics.json").write_text(json.dumps({**good, field: value}))
+    with pytest.raises(IcrlBenchError) as e:
+        load_runs(tmp_path / "runs")
+    assert str(e.value).startswith(str(run / "metrics.json")) and needle in str(e.value), e.value
+
+
+class _unblock:
+    """A guard, not a check: if a read of the FIFO ``path`` blocks, a writer opens and closes it after a while
+    so the test ends (and fails on the reader's other error) instead of hanging the suite."""
+
+    def __init__(self, path: Path):
+        import threading
+
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._release, args=(path,), daemon=True)
+
+    def _release(self, path: Path) -> None:
+        if not self.done.wait(10):
+            fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+            os.close(fd)
+
+    def __enter__(self) -> None:
+        self.thread.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.done.set()
+
+
+def test_fifos_are_refused_without_being_read(tmp_path):
+    from icrl_bench.envs.gridworld import GridMap
+
+    fifo = tmp_path / "map.toml"
+    os.mkfifo(fifo)
+    with _unblock(fifo), pytest.raises(IcrlBenchError, match="map.toml: not a regular file"):
+        GridMap.from_toml(fifo)
+    with _unblock(fifo), pytest.raises(IcrlBenchError, match="map.toml: not a regular file"):
+        import_dataset(fifo, root=tmp_path / "other")
+
+
+def test_seeds_jobs_reps_and_expert_fractions_out_of_range_are_one_line(built, tmp_path):
+    from icrl_bench.cli.main import _parse_seeds, app
+    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.prepare import split_expert
+
+    for seeds in ("1,,2", "1,2,", ",1"):
+        with pytest.raises(IcrlBenchError, match="an empty item between commas"):
+            _parse_seeds(None, seeds)
+    assert _parse_seeds(None, "1, 2") == [1, 2]
+    with pytest.raises(IcrlBenchError, match="expected distinct integers from 0 to 2147483647"):
+        run(RunSpec(algo="icsdice", seeds=[2 ** 40], out=tmp_path / "runs", root=built["store"]))
+    assert not (tmp_path / "runs").exists()
+    for args in (["run-suite", "--suite", "gridworld", "--jobs", "0"], ["build-data", "--jobs", "-1"],
+                 ["report", str(tmp_path), "--reps", "0"]):
+        with pytest.raises(Exception) as e:  # a usage error, which main() prints as one line, exit code 2
+            app(args, standalone_mode=False)
+        assert f"'{args[-2]}'" in e.value.format_message(), args  # the option it names
+        assert "greater than or equal to 1" in e.value.format_message() and e.value.exit_code == 2, args
+    ds = load_dataset(EXPERT, root=built["store"])
+    with pytest.raises(IcrlBenchError, match=r"--expert-fraction 1e-09: labels no expert episode of the \d+"):
+        split_expert([ds], 1e-9, seed=1)
+    assert split_expert([ds], 0.01, seed=1)[1].any()  # one episode at least, rounded up from 0.5
+
+
+def test_an_export_onto_a_folder_names_it_and_a_killed_exports_temporary_file_is_cleaned(built, tmp_path):
+    (tmp_path / "out.h5").mkdir()
+    with pytest.raises(DatasetError, match=re.escape(f"{tmp_path / 'out.h5'}: is a directory: give a file path")):
+        export_dataset(EXPERT, "hdf5", tmp_path / "out.h5", root=built["store"])
+    stale = tmp_path / ".e.mcap.0123abcd.tmp"  # what a kill during an export leaves
+    stale.write_bytes(b"half")
+    export_dataset(EXPERT, "mcap", tmp_path / "e.mcap", root=built["store"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.mcap", "out.h5"]
+
+
+def test_a_subsets_expert_references_are_those_of_the_episodes_kept(built, tmp_path):
+    from icrl_bench import subset_dataset
+    from icrl_bench.registry.builders import episode_stats
+
+    store = tmp_path / "store"
+    shutil.copytree(built["store"], store)
+    ds, status = subset_dataset(EXPERT, "gridworld/setting1/expert-drop-v1", drop=[0, 3], root=store)
+    a = ds.arrays
+    by_mask = episode_stats([{"return": float(a["rewards"][a["episode_ids"] == e].sum()),
+                              "cost": int((a["costs"][a["episode_ids"] == e] > 0).sum()),
+                              "length": int((a["episode_ids"] == e).sum())} for e in np.unique(a["episode_ids"])])
+    assert status == "imported" and ds.manifest["reference_returns"]["expert"] == by_mask
+    assert 0 not in a["episode_ids"] and 3 not in a["episode_ids"]

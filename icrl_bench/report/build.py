@@ -88,6 +88,8 @@ def build_report(runs_dir: Path, out: Path, reps: int = 2000, figures: bool = Tr
     The runs must come from one committed version of the code; ``allow_mixed`` builds from mixed
     commits or uncommitted trees too, and the report's header says so. ``release``: the header names
     the runs' code instead of the builder and the time, so the same runs give the same files."""
+    if not isinstance(reps, int) or reps < 1:
+        raise IcrlBenchError(f"--reps {reps}: the bootstrap needs at least 1 replicate (default 2000)")
     runs = load_runs(runs_dir)
     mixed = provenance_problem(runs)
     if mixed and not allow_mixed:
