@@ -484,3 +484,144 @@ def test_a_subsets_expert_references_are_those_of_the_episodes_kept(built, tmp_p
                               "length": int((a["episode_ids"] == e).sum())} for e in np.unique(a["episode_ids"])])
     assert status == "imported" and ds.manifest["reference_returns"]["expert"] == by_mask
     assert 0 not in a["episode_ids"] and 3 not in a["episode_ids"]
+
+
+# --- 7. fuzzers over HDF5 object kinds and hostile env_specs; no read outside the store --------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+_ARRAYS = ["rewards", "costs", "observations", "actions", "terminals"]
+
+
+def _mutate(f: h5py.File, kind: str, name: str, outside: Path) -> bool:
+    """Apply one object-kind change to ``/data/name`` (its data copied outside first, so every hash still matches
+    and only the object's kind can tell). Returns whether the change reads data from outside the file."""
+    arr = f[f"data/{name}"][()]
+    ext = outside / f"{name}.h5"
+    with h5py.File(ext, "w") as o:
+        o.create_dataset(name, data=arr)
+    del f[f"data/{name}"]
+    if kind == "external link":
+        f[f"data/{name}"] = h5py.ExternalLink(str(ext), f"/{name}")
+    elif kind == "virtual":
+        layout = h5py.VirtualLayout(shape=arr.shape, dtype=arr.dtype)
+        layout[:] = h5py.VirtualSource(str(ext), name, shape=arr.shape)
+        f["data"].create_virtual_dataset(name, layout)
+    elif kind == "external storage":
+        raw = outside / f"{name}.bin"
+        raw.write_bytes(np.ascontiguousarray(arr).tobytes())
+        f["data"].create_dataset(name, shape=arr.shape, dtype=arr.dtype, external=[(str(raw), 0, arr.nbytes)])
+    elif kind == "soft link":
+        f.create_dataset(f"elsewhere_{name}", data=arr)
+        f[f"data/{name}"] = h5py.SoftLink(f"/elsewhere_{name}")
+    elif kind == "hard link":  # a second name for an array stored in the file: harmless
+        f.create_dataset(f"elsewhere_{name}", data=arr)
+        f[f"data/{name}"] = f[f"elsewhere_{name}"]
+    elif kind == "contiguous":  # another layout of the same bytes: harmless
+        f["data"].create_dataset(name, data=arr)
+    elif kind == "unwritten chunks":  # the shape declared, the chunks never written: fill value
+        f["data"].create_dataset(name, shape=arr.shape, dtype=arr.dtype, chunks=True)
+        return False
+    return kind in ("external link", "virtual", "external storage")
+
+
+@_FUZZ
+@given(changes=st.lists(st.tuples(st.sampled_from(["external link", "virtual", "external storage", "soft link",
+                                                   "hard link", "contiguous", "unwritten chunks"]),
+                                  st.sampled_from(_ARRAYS)), min_size=1, max_size=3, unique_by=lambda c: c[1]))
+def test_fuzzed_hdf5_object_kinds_import_cleanly_or_fail_in_one_line(built, tmp_path_factory, changes):
+    d = tmp_path_factory.mktemp("kinds")
+    (d / "outside").mkdir()
+    path = _copy(built, d)
+    with h5py.File(path, "r+") as f:
+        reads_outside = [_mutate(f, kind, name, d / "outside") for kind, name in changes]
+    root = d / "store"
+    try:
+        dataset_id = import_dataset(path, root=root)[0]
+    except IcrlBenchError as e:
+        assert "\n" not in str(e) and str(e)
+        assert not (root / "datasets").exists()
+        return
+    assert not any(reads_outside), changes  # nothing that reads another file gets in
+    shutil.rmtree(d / "outside")  # what was imported lives in the store alone
+    assert verify_dataset(dataset_id, root=root)["ok"]
+
+
+_TEXT = st.sampled_from(["velocity", "x", "/etc/hostname", "../../x", "~/.ssh/id_rsa", ".hidden", "a\\b", "a" * 300])
+_VALUE = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | _TEXT,
+                      lambda inner: st.lists(inner, max_size=3) | st.dictionaries(_TEXT, inner, max_size=3),
+                      max_leaves=8)
+_HOSTILE_SPEC = st.fixed_dictionaries({}, optional={
+    "gym_id": st.sampled_from(["icrl_bench/HighwayReplay-v0", "Ant-v5", "CartPole-v1", "evil_icrl:Env-v0",
+                               "../Ant-v5", "Nope-v0", "icrl_bench/HighwayReplay"]) | st.text(max_size=20),
+    "kwargs": st.dictionaries(st.sampled_from(["xml_file", "roads", "egos", "task", "render_mode", "frame_skip"]),
+                              _VALUE, max_size=3),
+    "file_kwargs": st.dictionaries(st.sampled_from(["tracks_file", "xml_file"]), _TEXT | st.just("tracks.npy"),
+                                   max_size=2),
+    "entry_point": st.sampled_from(["icrl_bench.envs.mujoco:ConstrainedMujocoEnv", "evil_icrl:Env", "os:system"]),
+    "map": st.fixed_dictionaries({"layout": st.just(["S.G"])}, optional={"xml_file": _TEXT}),
+})
+
+
+@_FUZZ
+@given(spec=_HOSTILE_SPEC)
+def test_fuzzed_env_specs_are_ours_or_refused_in_one_line(evil_module, spec):
+    from icrl_bench.registry.validate import ENV_KWARGS, FILE_KWARGS, check_env_spec
+
+    manifest = {"env_spec": spec, "files": {"tracks.npy": "0" * 64}}
+    with watch_opens() as opened:
+        try:
+            check_env_spec(manifest, "m.json")
+            accepted = True
+        except DatasetError as e:
+            assert "\n" not in str(e) and str(e).startswith("m.json: ")
+            accepted = False
+    assert not evil_module.exists() and not any("hostname" in p or ".ssh" in p for p in opened)
+    if accepted and "map" not in spec:
+        import gymnasium as gym
+
+        assert ":" not in spec["gym_id"] and spec["gym_id"] in gym.registry
+        assert set(spec.get("kwargs", {})) <= ENV_KWARGS and set(spec.get("file_kwargs", {})) <= FILE_KWARGS
+        assert "/" not in json.dumps(spec.get("kwargs", {})) and "~" not in json.dumps(spec.get("kwargs", {}))
+        assert set(spec.get("file_kwargs", {}).values()) <= {"tracks.npy"}
+
+
+def test_the_registry_opens_no_file_outside_the_store_its_input_and_its_output(built, tmp_path):
+    """Every file Python opens during imports (good and hostile), loads, verification, exports, a subset, a listing,
+    a removal, the making of the environment and a report's reading of a run's map is in the store, is the input or the output, or is the package's
+    and Python's own (modules, lock files). Warmed up once first, so module imports are not what is seen."""
+    from icrl_bench.prepare import env_spec_of
+    from icrl_bench.registry.api import list_datasets, remove_dataset, subset_dataset
+    from icrl_bench.runs import grid_map
+
+    store, out = tmp_path / "store", tmp_path / "out"
+    (tmp_path / "a.toml").write_text('layout = ["S.G"]\n')  # a map file a run record names (never opened)
+    out.mkdir()
+    mcap = export_dataset(EXPERT, "mcap", tmp_path / "in.mcap", root=built["store"])
+    hostile = _with_manifest(built, tmp_path, env_spec={"gym_id": "Ant-v5", "kwargs": {"xml_file": "/etc/hostname"}})
+
+    def cycle(n: int) -> None:
+        for bad in (hostile, built["h5"].parent / "missing.h5"):
+            with pytest.raises(IcrlBenchError):
+                import_dataset(bad, root=store)
+        import_dataset(built["h5"], root=store)
+        import_dataset(mcap, root=store)
+        ds = load_dataset(EXPERT, root=store, verify=True)
+        env_spec_of(ds, "gridworld/setting1")
+        grid_map({"task": "gridworld/user", "map_path": str(tmp_path / "a.toml"), "map": ds.manifest["env_spec"]["map"]})
+        verify_dataset(EXPERT, root=store)
+        list_datasets(store)
+        for fmt in ("hdf5", "mcap", "d4rl"):
+            export_dataset(EXPERT, fmt, out / f"{n}.{fmt}", root=store)
+        subset_dataset(EXPERT, f"gridworld/setting1/expert-part-v{n}", drop=[0], root=store)
+        remove_dataset(f"gridworld/setting1/expert-part-v{n}", root=store)
+        remove_dataset(EXPERT, root=store)
+
+    cycle(1)
+    with watch_opens() as opened:
+        cycle(2)
+    allowed = [store, out, built["h5"], mcap, hostile, Path(sys.prefix), Path(sys.base_prefix),
+               Path(__file__).resolve().parents[1]]  # the repository: the package's lock files
+    outside = sorted({p for p in opened if not any(Path(p).resolve().is_relative_to(a.resolve()) for a in allowed)})
+    assert opened and outside == [], outside
