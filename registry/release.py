@@ -58,7 +58,7 @@ def read_lock(path: str | Path) -> dict[str, Any]:
         raise IcrlBenchError(f"{path}: no release lock there (give --lock the release.lock.json of a release)")
     try:
         lock = json.loads(path.read_text())
-    except ValueError:
+    except (ValueError, RecursionError):  # RecursionError: nested deeper than any lock
         raise IcrlBenchError(f"{path}: not valid JSON; take the release.lock.json of a release") from None
     if not isinstance(lock, dict) or lock.get("format") != LOCK_FORMAT:
         raise IcrlBenchError(f"{path}: field 'format' is not {LOCK_FORMAT}; not a release lock of this version "
