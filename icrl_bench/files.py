@@ -51,12 +51,15 @@ def write_json_atomic(path: Path, data: object) -> None:
     """Write strict JSON to ``path`` through a temporary file, fsync and a rename (never half a file)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "w") as f:
-        f.write(dumps(data, indent=2, sort_keys=True))
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(dumps(data, indent=2, sort_keys=True))
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:  # an error or Ctrl-C (a full disk, a value that is not JSON) leaves no hidden file behind
+        tmp.unlink(missing_ok=True)
 
 
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:

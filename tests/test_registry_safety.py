@@ -625,3 +625,16 @@ def test_the_registry_opens_no_file_outside_the_store_its_input_and_its_output(b
                Path(__file__).resolve().parents[1]]  # the repository: the package's lock files
     outside = sorted({p for p in opened if not any(Path(p).resolve().is_relative_to(a.resolve()) for a in allowed)})
     assert opened and outside == [], outside
+
+
+# --- 6, continued: temporary files ----------------------------------------------------------------------------
+def test_an_interrupted_json_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    from icrl_bench import files
+
+    def interrupted(fd):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(files.os, "fsync", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        files.write_json_atomic(tmp_path / "metrics.json", {"a": 1})
+    assert list(tmp_path.iterdir()) == []
