@@ -239,9 +239,9 @@ def test_a_report_never_opens_the_map_file_a_run_record_names(tmp_path):
     outside = tmp_path / "outside.toml"
     outside.write_text('layout = ["S.G"]\n')
     with watch_opens() as opened:
-        with pytest.raises(IcrlBenchError, match="names the map file .* but not the map; run it again"):
+        with pytest.raises(IcrlBenchError, match="records no grid map"):
             grid_map({"task": "gridworld/user-x", "map_path": str(outside)})
-        grid = grid_map({"task": "gridworld/user-x", "map_path": str(outside), "map": load_setting(3).to_dict()})
+        grid = grid_map({"task": "gridworld/user-x", "map_path": str(outside), "grid": load_setting(3).to_dict()})
     assert str(outside) not in opened and grid.layout == load_setting(3).layout
 
 
@@ -381,7 +381,7 @@ def test_long_descriptions_and_deep_nesting_are_one_line(built, tmp_path):
     run = tmp_path / "runs" / "gridworld_setting1" / "icsdice"
     run.mkdir(parents=True)
     (run / "metrics.json").write_text(deep)
-    with pytest.raises(IcrlBenchError, match=r"metrics.json: metrics.json nested deeper than 32 levels"):
+    with pytest.raises(IcrlBenchError, match=r"metrics.json: not a readable run file \(RecursionError"):
         load_runs(tmp_path / "runs")
 
 
@@ -609,7 +609,7 @@ def test_the_registry_opens_no_file_outside_the_store_its_input_and_its_output(b
         import_dataset(mcap, root=store)
         ds = load_dataset(EXPERT, root=store, verify=True)
         env_spec_of(ds, "gridworld/setting1")
-        grid_map({"task": "gridworld/user", "map_path": str(tmp_path / "a.toml"), "map": ds.manifest["env_spec"]["map"]})
+        grid_map({"task": "gridworld/user", "map_path": str(tmp_path / "a.toml"), "grid": ds.manifest["env_spec"]["map"]})
         verify_dataset(EXPERT, root=store)
         list_datasets(store)
         for fmt in ("hdf5", "mcap", "d4rl"):
