@@ -166,14 +166,14 @@ class _open:
 
 
 def _manifest(f: h5py.File, path: Path) -> dict[str, Any]:
+    for key in ("format", "manifest"):  # sizes first: an attribute is read whole
+        if key in f.attrs and (size := f.attrs.get_id(key).get_storage_size()) > MAX_MANIFEST_BYTES:
+            raise DatasetError(f"{path}: attribute '{key}' holds {size} bytes, more than the {MAX_MANIFEST_BYTES} "
+                               f"a manifest may; not a file icrl-bench wrote")
     if "format" not in f.attrs or text_attr(f, "format") != FORMAT_TAG:
         raise DatasetError(f"{path}: attribute 'format' is not '{FORMAT_TAG}'; not an icrl-bench dataset file")
     if "manifest" not in f.attrs:
         raise DatasetError(f"{path}: attribute 'manifest' is missing or not JSON")
-    size = f.attrs.get_id("manifest").get_storage_size()
-    if size > MAX_MANIFEST_BYTES:
-        raise DatasetError(f"{path}: attribute 'manifest' holds {size} bytes, more than the {MAX_MANIFEST_BYTES} "
-                           f"a manifest may; not a file icrl-bench wrote")
     try:
         text = text_attr(f, "manifest")
     except (KeyError, ValueError, UnicodeDecodeError):

@@ -1,16 +1,18 @@
-"""What a file must be before the registry reads it: no HDF5 indirection, bounded sizes and nesting, a plain
-regular file. Each check raises a one-line :class:`DatasetError` naming the file, the object and the fix.
+"""What a stranger's file must be before the registry trusts it (issue 32): a plain regular file, bounded in
+size and nesting, with no HDF5 indirection; a manifest whose ``env_spec`` is data, never code or a path; values
+that mean what the manifest says. Each check raises a one-line :class:`DatasetError` naming the file, the field
+and the fix.
 
-Nothing here reads array data: :func:`check_hdf5_objects` walks the file's links and object headers only,
-so a file that would pull another file in (external links, virtual datasets, external raw storage) or
-inflate to gigabytes (declared shapes far beyond what the file stores) is refused before a byte is read.
+:func:`hdf5_objects` walks a file's links and object headers only, so a file that would pull another file in
+(external links, virtual datasets, external raw storage) or inflate to gigabytes (declared shapes far beyond
+what the file stores) is refused before a byte of array data is read.
 """
 
 from __future__ import annotations
 
 import json
-import re
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -31,7 +33,7 @@ MAX_DEPTH = 32
 #: Deflate cannot shrink data more than 1032:1; an array that declares more bytes than this times what the
 #: file stores for it would be made up by HDF5's fill value (unwritten chunks), not read from the file.
 MAX_RATIO = 1100
-#: Bytes of any one array (and of the side files together): far above the paper's data (1M rows × 27 floats).
+#: Bytes of any one array: far above the paper's data (1M rows × 27 floats is 108 MB).
 MAX_ARRAY_BYTES = 16 << 30
 
 

@@ -385,6 +385,14 @@ def test_long_descriptions_and_deep_nesting_are_one_line(built, tmp_path):
         load_runs(tmp_path / "runs")
 
 
+def test_an_oversized_manifest_is_refused_before_it_is_read(built, tmp_path):
+    path = _copy(built, tmp_path)
+    with h5py.File(path, "r+", libver=("v108", "v110")) as f:  # dense attribute storage holds a large one
+        del f.attrs["manifest"]
+        f.attrs.create("manifest", np.bytes_(b" " * (9 << 20)))
+    _refused(path, tmp_path / "other", "attribute 'manifest' holds 9437184 bytes, more than the 8388608")
+
+
 @pytest.mark.parametrize("field, value, needle", [
     ("seeds", "1,2", "field 'seeds' must be a non-empty list of seeds"),
     ("metrics", [1], "field 'metrics' must be an object"),
@@ -549,8 +557,11 @@ def test_fuzzed_hdf5_object_kinds_import_cleanly_or_fail_in_one_line(built, tmp_
 
 
 _TEXT = st.sampled_from(["velocity", "x", "/etc/hostname", "../../x", "~/.ssh/id_rsa", ".hidden", "a\\b", "a" * 300])
-_VALUE = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | _TEXT,
-                      lambda inner: st.lists(inner, max_size=3) | st.dictionaries(_TEXT, inner, max_size=3),
+def _nested(children: st.SearchStrategy) -> st.SearchStrategy:
+    return st.lists(children, max_size=3) | st.dictionaries(_TEXT, children, max_size=3)
+
+
+_VALUE = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | _TEXT, _nested,
                       max_leaves=8)
 _HOSTILE_SPEC = st.fixed_dictionaries({}, optional={
     "gym_id": st.sampled_from(["icrl_bench/HighwayReplay-v0", "Ant-v5", "CartPole-v1", "evil_icrl:Env-v0",
