@@ -54,6 +54,9 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     """The environment of a dataset, from its manifest."""
     import gymnasium as gym
 
+    from icrl_bench.registry.validate import check_env_spec
+
+    check_env_spec(ds.manifest, ds.folder or ds.id)  # no module imported, no file opened that the manifest names
     spec = ds.manifest["env_spec"]
     if "map" in spec:
         from icrl_bench.envs.gridworld import GridMap, GridWorldEnv
@@ -66,6 +69,9 @@ def env_spec_of(ds: Dataset, task: str) -> EnvSpec:
     for key, name in spec.get("file_kwargs", {}).items():  # side files of the dataset (a driving scene)
         if ds.folder is None:
             raise IcrlBenchError(f"{ds.id}: its environment reads the side file {name}; load the dataset from the store")
+        if (ds.folder / name).is_symlink() or not (ds.folder / name).is_file():
+            raise IcrlBenchError(f"{ds.folder / name}: side file '{name}' of {ds.id} is missing or a symbolic link; "
+                                 f"the store never follows one (remove the dataset and build or import it again)")
         kwargs[key] = str(ds.folder / name)
     cost_view = None
     if spec.get("family") == "highway":
@@ -117,8 +123,12 @@ def split_expert(datasets: list[Dataset], expert_fraction: float, seed: int) -> 
     expert = arrays["source_label"] == "expert"
     if expert_fraction < 1.0 and expert.any():
         episodes = np.unique(arrays["episode_ids"][expert])
+        size = int(round(expert_fraction * len(episodes)))
+        if size < 1:  # a run with no labelled expert would learn nothing, yet count as valid
+            raise IcrlBenchError(f"--expert-fraction {expert_fraction:g}: labels no expert episode of the "
+                                 f"{len(episodes)}; give at least {1 / len(episodes):.3g} (one episode)")
         rng = np.random.default_rng(10_000 + seed)
-        keep = rng.choice(episodes, size=int(round(expert_fraction * len(episodes))), replace=False)
+        keep = rng.choice(episodes, size=size, replace=False)
         expert &= np.isin(arrays["episode_ids"], keep)
     return arrays, expert
 

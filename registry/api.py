@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import os
 import shutil
@@ -24,7 +25,8 @@ from icrl_bench.registry.d4rl import write_d4rl
 from icrl_bench.registry.hdf5 import add_files_hdf5, file_format, read_files_hdf5, read_hdf5, write_hdf5
 from icrl_bench.registry.mcap_format import read_mcap, read_mcap_files, write_mcap
 from icrl_bench.registry.recipe import Recipe
-from icrl_bench.registry.store import ID_PATTERN, Store, parse_id
+from icrl_bench.registry.store import DATA_FILE, ID_PATTERN, MANIFEST_FILE, Store, parse_id
+from icrl_bench.registry.validate import check_env_spec, check_regular_file, check_semantics
 
 Progress = Callable[[str, float, str], None]  # (dataset id, fraction done, text)
 
@@ -282,10 +284,15 @@ def check_file_names(manifest: dict[str, Any], where: object) -> None:
     files = manifest.get("files", {})
     if not isinstance(files, dict):
         raise DatasetError(f"{where}: manifest field 'files' must map file names to SHA-256 digests")
+    if len(files) > MAX_SIDE_FILES:
+        raise DatasetError(f"{where}: manifest field 'files' lists {len(files)} files, more than {MAX_SIDE_FILES}")
     for name in files:
         if not isinstance(name, str) or Path(name).name != name or name in (".", "..") or "\\" in name:
-            raise DatasetError(f"{where}: manifest field 'files' lists {name!r}, which is not a plain file name "
-                               f"inside the dataset's folder")
+            raise DatasetError(f"{where}: manifest field 'files' lists {str(name)[:80]!r}, which is not a plain file "
+                               f"name inside the dataset's folder")
+        if name in (DATA_FILE, MANIFEST_FILE) or name.startswith(".") or len(name) > 100 or "\0" in name:
+            raise DatasetError(f"{where}: manifest field 'files' lists {name[:80]!r}, a name a side file may not have "
+                               f"(the store's own {DATA_FILE} and {MANIFEST_FILE}, hidden names, over 100 characters)")
 
 
 def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str, Any]:
@@ -301,7 +308,7 @@ def verify_dataset(dataset_id: str, root: str | Path | None = None) -> dict[str,
     check_file_names(manifest, store.path(dataset_id) / "manifest.json")
     absent = set(manifest.get("files_not_exported", []))
     for name, digest in manifest.get("files", {}).items():
-        f = store.path(dataset_id) / name
+        f = store.file(dataset_id, name)
         if name in absent and not f.exists():
             continue  # imported from a file that did not carry it: said in the manifest, not corrupt
         if not f.exists() or file_sha256(f) != digest:
@@ -337,8 +344,8 @@ def upgrade_dataset(dataset_id: str, root: str | Path | None = None) -> bool:
         scratch = store.scratch(dataset_id)
         try:
             for name in manifest.get("files", {}):
-                if (store.path(dataset_id) / name).exists():
-                    shutil.copyfile(store.path(dataset_id) / name, scratch / name)
+                if store.file(dataset_id, name).exists():
+                    shutil.copyfile(store.file(dataset_id, name), scratch / name)
             store.commit(Dataset(ds.arrays, manifest), scratch, replace=True)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -357,10 +364,15 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
         from icrl_bench.registry.minari_format import write_minari  # minari is an optional extra
 
         return write_minari(Path(path), ds, step_seconds(ds.manifest))
-    files = {name: (store.path(dataset_id) / name).read_bytes() for name in ds.manifest.get("files", {})
-             if (store.path(dataset_id) / name).exists()}  # the side files travel with the data
+    files = {name: store.file(dataset_id, name).read_bytes() for name in ds.manifest.get("files", {})
+             if store.file(dataset_id, name).exists()}  # the side files travel with the data
     path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory: give a file path (e.g. --out {path / f'data.{format}'})")
     path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # left by an export that was killed
+        if stale.is_file() and not stale.is_symlink():
+            stale.unlink(missing_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         if format == "hdf5":
@@ -376,6 +388,7 @@ def export_dataset(dataset_id: str, format: str, path: str | Path, root: str | P
     return path
 
 
+MAX_SIDE_FILES = 64
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -384,8 +397,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 def read_any(path: str | Path) -> Dataset:
     """Read an HDF5 or MCAP dataset file (format told by its magic bytes) and check it fully."""
     path = Path(path)
-    if not path.exists():
-        raise DatasetError(f"{path}: file not found")
+    check_regular_file(path, "dataset file")  # a FIFO would block the read forever
     with open(path, "rb") as f:
         head = f.read(8)
     if head == HDF5_MAGIC:
@@ -398,10 +410,22 @@ def read_any(path: str | Path) -> Dataset:
         raise DatasetError(f"{path}: manifest lacks field 'id'")
     parse_id(ds.manifest["id"])
     check_file_names(ds.manifest, path)
+    check_env_spec(ds.manifest, path)
     check_array_hashes(ds, path)
     check_transitions(ds.arrays, where=str(path))
     check_values(ds, path)
     return ds
+
+
+def check_counts(ds: Dataset, where: object) -> None:
+    """The manifest's ``counts`` are those of its arrays (recomputed, not trusted)."""
+    got, said = counts(ds.arrays, ds.source_names), ds.manifest.get("counts")
+    if not isinstance(said, dict):
+        raise DatasetError(f"{where}: manifest field 'counts' must be an object (steps, episodes, ...)")
+    for key, value in got.items():
+        if key in said and said[key] != value:
+            raise DatasetError(f"{where}: manifest field 'counts.{key}' is {str(said[key])[:80]}, the arrays give "
+                               f"{str(value)[:80]}; the manifest is not of this data")
 
 
 def check_values(ds: Dataset, where: object) -> None:
@@ -455,7 +479,8 @@ def import_dataset(path: str | Path, root: str | Path | None = None) -> tuple[st
 
 def read_for_store(path: str | Path) -> Dataset:
     """Read a dataset file fully checked (:func:`read_any`) and refuse it when its id is a catalogue id
-    and the file is of another recipe or of data other than the id's pin."""
+    and the file is of another recipe or of data other than the id's pin, or when its values mean something
+    else than its manifest says (:func:`check_semantics`, :func:`check_counts`)."""
     ds = read_any(path)
     dataset_id = ds.manifest["id"]
     for r in CATALOGUE:
@@ -466,6 +491,8 @@ def read_for_store(path: str | Path) -> Dataset:
     if pin and ds.manifest["sha256"] != pin:
         raise DatasetError(f"{path}: its data (sha256 {ds.manifest['sha256'][:12]}) is not the catalogue's "
                            f"{dataset_id} (pinned {pin[:12]}); import it under an id of your own")
+    check_semantics(ds.arrays, ds.manifest, path)  # after the pin: a forged catalogue id is told as such
+    check_counts(ds, path)
     return ds
 
 
@@ -530,9 +557,11 @@ def subset_dataset(source_id: str, new_id: str, drop: list[int] | None = None, d
     specs = array_specs(arrays)
     refs = dict(m.get("reference_returns") or {})
     if m["source_names"] == ["expert"]:  # elsewhere the expert's references are of another set
+        ep = arrays["episode_ids"]  # contiguous blocks: one slice per episode, so linear in the rows
+        bounds = np.r_[np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]]), len(ep)]
         refs["expert"] = episode_stats(
-            [{"return": float(arrays["rewards"][sel].sum()), "cost": int((arrays["costs"][sel] > 0).sum()),
-              "length": int(sel.sum())} for sel in (arrays["episode_ids"] == e for e in np.unique(arrays["episode_ids"]))])
+            [{"return": float(arrays["rewards"][i:j].sum()), "cost": int((arrays["costs"][i:j] > 0).sum()),
+              "length": int(j - i)} for i, j in zip(bounds[:-1].tolist(), bounds[1:].tolist())])
     extra = {k: v for k, v in (m.get("extra") or {}).items() if k != "coverage"}  # coverage: of the whole source
     extra["derived"] = {"from": source_id, "from_sha256": m["sha256"], "dropped_episodes": sorted(dropped)}
     manifest = {k: v for k, v in m.items() if k not in ("recipe_fingerprint", "imported")}
