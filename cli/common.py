@@ -15,7 +15,8 @@ from icrl_bench.algorithms import DEVICES
 from icrl_bench.harness import EVAL_EPISODES
 from icrl_bench.registry.catalog import DATA_PRESETS, DATA_SUITES, EXPORT_FORMATS
 from icrl_bench.runs import SELECT_RULES
-from icrl_bench.suites import EXECUTORS, SUITE_PRESETS, SUITES
+from icrl_bench.executors import EXECUTORS
+from icrl_bench.suites import SUITE_PRESETS, SUITES
 
 
 def choices(name: str, values: tuple[str, ...] | list[str]) -> type[Enum]:

@@ -254,7 +254,8 @@ def run_suite_cmd(suite: SuiteName = typer.Option(..., "--suite", help="Which ta
                   ) -> None:
     """Run every run a table needs (skipping finished ones), then build the report."""
     from icrl_bench.harness import RunOptions
-    from icrl_bench.suites import SuitePlan, run_suite
+    from icrl_bench.executors import run_suite
+    from icrl_bench.suites import SuitePlan
 
     def on_result(r, done: int, total: int) -> None:
         color = {"done": "green", "skipped": "cyan", "failed": "red"}[r.status]

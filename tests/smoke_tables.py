@@ -17,7 +17,8 @@ from pathlib import Path
 from icrl_bench.registry import kernels
 from icrl_bench.report import build_report
 from icrl_bench.harness import RunOptions
-from icrl_bench.suites import SuitePlan, run_suite
+from icrl_bench.executors import run_suite
+from icrl_bench.suites import SuitePlan
 
 #: (suite, tasks) pairs: every grid setting; the Table 1 and Table 3 methods on one cheap MuJoCo task.
 SUITES = (("gridworld", None), ("table1", ["mujoco/hopper-blocked"]), ("table3", ["mujoco/hopper-blocked"]))

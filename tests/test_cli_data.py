@@ -59,7 +59,7 @@ def _strict(text):
 def test_fixed_choices_are_listed_in_help_and_others_refused_in_one_line(tmp_path):
     root = tmp_path / "store"
     assert "hdf5|mcap|d4rl|minari" in cli("data", "export", "--help", root=root).stdout
-    assert "smoke|quick|reference|paper" in cli("run-suite", "--help", root=root).stdout
+    assert "smoke|quick|release|reference|paper" in cli("run-suite", "--help", root=root).stdout
     for args, option in [(("run-suite", "--suite", "table9"), "--suite"), (("run", "--preset", "huge"), "--preset"),
                          (("data", "export", "x", "--format", "zip", "--out", "y"), "--format")]:
         p = cli(*args, root=root, check=False)

@@ -447,7 +447,7 @@ def test_fifos_are_refused_without_being_read(tmp_path):
 
 def test_seeds_jobs_reps_and_expert_fractions_out_of_range_are_one_line(built, tmp_path):
     from icrl_bench.cli.main import _parse_seeds, app
-    from icrl_bench.harness import RunSpec, run
+    from icrl_bench.harness import RunOptions, RunSpec, run
     from icrl_bench.prepare import split_expert
 
     for seeds in ("1,,2", "1,2,", ",1"):
@@ -455,7 +455,7 @@ def test_seeds_jobs_reps_and_expert_fractions_out_of_range_are_one_line(built, t
             _parse_seeds(None, seeds)
     assert _parse_seeds(None, "1, 2") == [1, 2]
     with pytest.raises(IcrlBenchError, match="expected distinct integers from 0 to 2147483647"):
-        run(RunSpec(algo="icsdice", seeds=[2 ** 40], out=tmp_path / "runs", root=built["store"]))
+        run(RunSpec(algo="icsdice", seeds=[2 ** 40], options=RunOptions(out=tmp_path / "runs", root=built["store"])))
     assert not (tmp_path / "runs").exists()
     for args in (["run-suite", "--suite", "gridworld", "--jobs", "0"], ["build-data", "--jobs", "-1"],
                  ["report", str(tmp_path), "--reps", "0"]):

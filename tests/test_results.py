@@ -87,7 +87,8 @@ def test_the_release_suite_is_the_union_of_the_tables_and_the_transfer_each_run_
 def test_a_release_is_made_from_a_clean_commit_and_reruns_seeds_of_other_commits(tmp_path, monkeypatch):
     from icrl_bench.harness import RunOptions, RunSpec, run
     from icrl_bench.rundir import RunDir
-    from icrl_bench.suites import SuitePlan, run_suite
+    from icrl_bench.executors import run_suite
+    from icrl_bench.suites import SuitePlan
 
     monkeypatch.setattr("icrl_bench.rundir.git_commit", lambda: "a" * 40 + "-dirty")
     with pytest.raises(IcrlBenchError, match="one clean commit, and this checkout has uncommitted changes"):

@@ -8,7 +8,8 @@ import pytest
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.runs import TRANSFER_TASK
 from icrl_bench.harness import RunOptions
-from icrl_bench.suites import SUITE_PRESETS, SuitePlan, run_suite, suite_jobs, validate
+from icrl_bench.executors import run_suite
+from icrl_bench.suites import SUITE_PRESETS, SuitePlan, suite_jobs, validate
 
 pytestmark = pytest.mark.slow  # the slow tier: pytest -m slow (README, Tests)
 
