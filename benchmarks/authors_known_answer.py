@@ -13,8 +13,8 @@ build it (20k labelled expert, 5k fast unsafe, 5k slow safe transitions, standar
 sees them), the schedule of a suite preset (``icrl_bench.suites.SUITE_PRESETS``; quick: 20 000
 steps in 2 periods, 1000 cost steps an update) and our config's ξ_r, cost_l2, γ, learning rate and
 batch (384 unlabelled + 128 expert rows = their batch 256 with β 0.5). Each side trains its actor
-beside V. Runs go one at a time, every seed of ours, then every seed of theirs, each on one thread;
-the table is rewritten after each, so a stopped benchmark keeps what finished.
+beside V. Runs go one at a time, per seed ours then theirs (``--sides`` picks one), each on one
+thread; the table is rewritten after each, so a stopped benchmark keeps what finished.
 
 Per seed and side: the cost AUC over the non-expert next-states, the share of safe (and unsafe)
 non-expert next-states masked (ĉ ≥ 0.9: their cost threshold, our MASK_THRESHOLD; theirs is the raw
@@ -132,6 +132,7 @@ def main() -> None:
     ap.add_argument("--preset", default="quick", choices=sorted(SUITE_PRESETS), help="the schedule's suite preset")
     ap.add_argument("--steps", type=int, default=None, help="value/actor steps in all (default: the preset's)")
     ap.add_argument("--cost-steps", type=int, default=None, help="cost steps an update (default: the preset's)")
+    ap.add_argument("--sides", default="ours,theirs", help="which to run (theirs needs --authors and --jax-python)")
     ap.add_argument("--out", type=Path, default=None, help="write the table (markdown) here, and OUT.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -140,19 +141,21 @@ def main() -> None:
         overrides["cost_steps"] = str(args.cost_steps)
     cfg = get_method("icsdice").config("continuous", TASK, overrides)
     theirs = bool(args.authors and args.jax_python)
+    sides = [x for x in args.sides.split(",") if x == "ours" or (x == "theirs" and theirs)]
     header = [f"# {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.node()} "
               f"({platform.processor() or platform.machine()}, {os.cpu_count()} cores), python {platform.python_version()}, "
               f"torch {torch.__version__}",
               f"# schedule: preset {args.preset}, {cfg.periods} x {cfg.steps // cfg.periods} steps / "
               f"{cfg.cost_steps} cost steps; ξ_r {cfg.xi_r}, cost_l2 {cfg.cost_l2}; ours value {cfg.value_hidden}, "
               f"cost {cfg.cost_hidden}",
-              f"# ours: {commit(HERE.parent)}",
-              f"# theirs: {commit(args.authors) if theirs else 'not run (give --authors and --jax-python)'}"]
+              f"# ours: {commit(HERE.parent)}" + ("" if "ours" in sides else " (not run: --sides)"),
+              f"# theirs: {commit(args.authors) if theirs else 'not run (give --authors and --jax-python)'}"
+              + ("" if "theirs" in sides or not theirs else " (not run: --sides)")]
     print("\n".join(header), flush=True)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
-        for side in ("ours", "theirs") if theirs else ("ours",):  # every seed of ours first: ours is the faster
-            for seed in (int(s) for s in args.seeds.split(",")):
+        for seed in (int(s) for s in args.seeds.split(",")):
+            for side in sides:
                 got = run_ours(cfg, seed) if side == "ours" else \
                     run_theirs(cfg, seed, args.authors, args.jax_python, Path(tmp))
                 rows.append({"seed": seed, "side": side} | got)
