@@ -169,6 +169,7 @@ def write(out: Path | None, header: list[str], rows: list[dict]) -> None:
     if out is None:
         return
     jax = next((r["jax"] for r in rows if "jax" in r), None)
+    out.parent.mkdir(parents=True, exist_ok=True)
     lines = header[:-1] + [header[-1] + (f" (jax {jax})" if jax else "")]
     out.write_text("\n".join(lines) + "\n\n" + table(rows))
     out.with_suffix(".json").write_text(json.dumps({"header": lines, "rows": rows}, indent=1) + "\n")
