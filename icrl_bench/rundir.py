@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -84,20 +85,27 @@ def read_json(path: Path) -> dict[str, Any]:
     return data
 
 
+def _file(name: str) -> property:
+    """The path of the file ``name`` in the folder (a read-only attribute of SeedDir and RunDir)."""
+    return property(lambda self: self.path / name, doc=f"``{name}`` in the folder")
+
+
+@dataclass(frozen=True)
 class SeedDir:
     """One seed's folder of a run directory."""
 
-    def __init__(self, path: Path):
-        self.path = Path(path)
+    path: Path
 
-    def __repr__(self) -> str:
-        return f"SeedDir({str(self.path)!r})"
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", Path(self.path))
 
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, SeedDir) and other.path == self.path
-
-    def __hash__(self) -> int:
-        return hash(self.path)
+    config_file = _file(CONFIG)
+    metrics_file = _file(METRICS)
+    train_log_file = _file(TRAIN_LOG)
+    cost_net = _file(COST_NET)  # the learned cost network (icrl_bench.nets.save_cost / load_cost)
+    checkpoints = _file(CHECKPOINTS)
+    cost_map_figure = _file(COST_MAP_FIGURE)
+    support_figure = _file(SUPPORT_FIGURE)
 
     @property
     def name(self) -> str:
@@ -110,35 +118,6 @@ class SeedDir:
     @property
     def parent(self) -> "RunDir":
         return RunDir(self.path.parent)
-
-    @property
-    def config_file(self) -> Path:
-        return self.path / CONFIG
-
-    @property
-    def metrics_file(self) -> Path:
-        return self.path / METRICS
-
-    @property
-    def train_log_file(self) -> Path:
-        return self.path / TRAIN_LOG
-
-    @property
-    def cost_net(self) -> Path:
-        """The learned cost network (icrl_bench.nets.save_cost / load_cost)."""
-        return self.path / COST_NET
-
-    @property
-    def checkpoints(self) -> Path:
-        return self.path / CHECKPOINTS
-
-    @property
-    def cost_map_figure(self) -> Path:
-        return self.path / COST_MAP_FIGURE
-
-    @property
-    def support_figure(self) -> Path:
-        return self.path / SUPPORT_FIGURE
 
     def array_file(self, name: str) -> Path:
         return self.path / f"{name}.npy"
@@ -193,14 +172,16 @@ class SeedDir:
         write_json_atomic(self.metrics_file, metrics)  # written last: its presence marks the seed as finished
 
 
+@dataclass(frozen=True)
 class RunDir:
     """A parent run directory: the aggregate metrics.json and one :class:`SeedDir` per seed."""
 
-    def __init__(self, path: Path):
-        self.path = Path(path)
+    path: Path
 
-    def __repr__(self) -> str:
-        return f"RunDir({str(self.path)!r})"
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", Path(self.path))
+
+    metrics_file = _file(METRICS)
 
     @classmethod
     def at(cls, out: Path, task: str, name: str) -> "RunDir":
@@ -210,10 +191,6 @@ class RunDir:
     @property
     def name(self) -> str:
         return self.path.name
-
-    @property
-    def metrics_file(self) -> Path:
-        return self.path / METRICS
 
     def seed(self, seed: int) -> SeedDir:
         return SeedDir(self.path / f"{SEED_PREFIX}{seed}")
