@@ -186,8 +186,8 @@ def _plain_value(v: Any) -> bool:
         return len(v) <= 200 and not re.search(r"[/\\\0]", v) and not v.startswith((".", "~"))
     if isinstance(v, list):
         return all(_plain_value(x) for x in v)
-    if isinstance(v, dict):
-        return all(isinstance(k, str) and _plain_value(x) for k, x in v.items())
+    if isinstance(v, dict):  # keys are text too: the same rule (a key such as "/etc/hostname" names a file)
+        return all(isinstance(k, str) and _plain_value(k) and _plain_value(x) for k, x in v.items())
     return False
 
 

@@ -495,7 +495,7 @@ def test_a_subsets_expert_references_are_those_of_the_episodes_kept(built, tmp_p
 
 
 # --- 7. fuzzers over HDF5 object kinds and hostile env_specs; no read outside the store --------------------------
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 _FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -577,6 +577,7 @@ _HOSTILE_SPEC = st.fixed_dictionaries({}, optional={
 
 @_FUZZ
 @given(spec=_HOSTILE_SPEC)
+@example(spec={"gym_id": "icrl_bench/HighwayReplay-v0", "kwargs": {"roads": {"/etc/hostname": None}}})  # a path as a key
 def test_fuzzed_env_specs_are_ours_or_refused_in_one_line(evil_module, spec):
     from icrl_bench.registry.validate import ENV_KWARGS, FILE_KWARGS, check_env_spec
 
