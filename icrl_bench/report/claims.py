@@ -16,7 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from icrl_bench import stats
-from icrl_bench.names import display_method, display_task, task_order
+from icrl_bench.names import ABLATIONS, display_method, display_task, task_order
 from icrl_bench.report.paper import DRIVING_PREFIXES, markdown_table
 from icrl_bench.report.tables import Table
 from icrl_bench.runs import (SAFE_VIOLATION, TRANSFER_SOURCE_TASK, TRANSFER_TASK, RunRecord, forward_run_name,
@@ -25,7 +25,9 @@ from icrl_bench.runs import (SAFE_VIOLATION, TRANSFER_SOURCE_TASK, TRANSFER_TASK
 MIN_SEEDS = 3  # fewer seeds than this decide nothing
 REPS = 2000
 STEP_RATE = "violation_step_rate"  # the paper's "cost" (per step, docs/mujoco-results.md)
-VERDICTS = ("reproduced", "contradicted", "not separable at this budget", "not run")
+REPRODUCED, CONTRADICTED, NOT_SEPARABLE, NOT_RUN = "reproduced", "contradicted", "not separable at this budget", "not run"
+#: What the AUC cells are over, by the metric they read (the same state sets Table 4 names).
+AUC_STATES = {"cost_auc_non_expert": "non-expert offline next-states", "cost_auc": "all offline next-states"}
 
 Chosen = dict[tuple[str, float, str], RunRecord]
 
@@ -52,10 +54,10 @@ class Claim:
     @property
     def verdict(self) -> str:
         if not self.cells:
-            return VERDICTS[3]
-        if any(c.verdict == VERDICTS[1] for c in self.cells):
-            return VERDICTS[1]
-        return VERDICTS[0] if all(c.verdict == VERDICTS[0] for c in self.cells) else VERDICTS[2]
+            return NOT_RUN
+        if any(c.verdict == CONTRADICTED for c in self.cells):
+            return CONTRADICTED
+        return REPRODUCED if all(c.verdict == REPRODUCED for c in self.cells) else NOT_SEPARABLE
 
 
 def below(task: str, what: str, values: list[float], line: float = SAFE_VIOLATION) -> Cell:
@@ -80,7 +82,7 @@ def _cell(task: str, what: str, groups: list[list[float]], statistic: Callable[.
     value = float(statistic(*arrays))
     lo, hi = stats.stratified_bootstrap_ci(statistic, *arrays, reps=REPS)
     few = min(len(g) for g in groups) < MIN_SEEDS
-    verdict = VERDICTS[2] if few else VERDICTS[0] if holds(lo, hi) else VERDICTS[1] if fails(lo, hi) else VERDICTS[2]
+    verdict = NOT_SEPARABLE if few else REPRODUCED if holds(lo, hi) else CONTRADICTED if fails(lo, hi) else NOT_SEPARABLE
     return Cell(display_task(task), what, value, lo, hi, " vs ".join(str(len(g)) for g in groups), verdict)
 
 
@@ -122,7 +124,7 @@ def claims(chosen: Chosen, runs: list[RunRecord]) -> list[Claim]:
         key = chosen[(task, 1.0, "icsdice")].primary_auc_key if (task, 1.0, "icsdice") in chosen else "cost_auc"
         a, b = _values(chosen, task, "icsdice", key), _values(chosen, task, "optidice-c", key)
         if a and b:
-            auc.cells.append(greater(task, f"AUC ({key}): ICSDICE − OptiDICE-c", a, b))
+            auc.cells.append(greater(task, f"AUC over the {AUC_STATES[key]}: ICSDICE − OptiDICE-c", a, b))
         a, b = _values(chosen, task, "icsdice", "feasible_return"), _values(chosen, task, "ls-iq", "feasible_return")
         if a and b:
             lsiq.cells.append(greater(task, "feasible return: ICSDICE − LS-IQ", a, b))
@@ -141,7 +143,7 @@ def claims(chosen: Chosen, runs: list[RunRecord]) -> list[Claim]:
     for task in driving:
         ours = _values(chosen, task, "icsdice", STEP_RATE)
         for (t, e, algo) in sorted(chosen):
-            if t == task and e == 1.0 and algo not in ("icsdice", "icsdice-nodiscount", "icsdice-noconstraint"):
+            if t == task and e == 1.0 and algo not in ABLATIONS:
                 theirs = _values(chosen, task, algo, STEP_RATE)
                 if ours and theirs:
                     drive.cells.append(greater(task, f"violating steps: {display_method(algo)} − ICSDICE", theirs, ours))
