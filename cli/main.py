@@ -327,14 +327,15 @@ def leaderboard_cmd(runs_dirs: Optional[list[Path]] = typer.Argument(
         t = Table(title=f"{task} — {ef:.0%} expert (mean ± std [95 % interval] over seeds)")
         for col, just in (("rank", "right"), ("method", "left"), ("feasible return", "right"),
                           ("violating steps / step", "right"), ("violating trajectories", "right"),
-                          ("cost AUC", "right"), ("seeds", "right")):
+                          ("cost AUC, non-expert states (*: all states)", "right"), ("seeds", "right")):
             t.add_column(col, justify=just)
         for r in rs:
             style = "bold" if r["safe_per_step"] else "grey50"
+            auc = fmt(r["cost_auc_mean"], None, "rate") + ("*" if r["cost_auc_key"] == "cost_auc" and
+                                                           r["cost_auc_mean"] is not None else "")
             t.add_row(str(r["rank"]) if r["rank"] else "unsafe", r["method"], cell(r, "feasible_return"),
                       cell(r, "violation_step_rate", "rate"),
-                      fmt(r["violation_rate_mean"], r["violation_rate_std"], "rate"),
-                      fmt(r["cost_auc_mean"], None, "rate"), str(r["seeds"]), style=style)
+                      fmt(r["violation_rate_mean"], r["violation_rate_std"], "rate"), auc, str(r["seeds"]), style=style)
         console.print(t)
 
 

@@ -21,10 +21,11 @@ from pathlib import Path
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.names import task_order
 from icrl_bench.report import build_report
-from icrl_bench.report.paper import fmt, markdown_table, num
-from icrl_bench.rundir import RunDir
-from icrl_bench.runs import load_runs
 from icrl_bench.files import write_json_atomic
+from icrl_bench.report.paper import fmt, markdown_table, paper_reference
+from icrl_bench.report.tables import table1
+from icrl_bench.rundir import RunDir
+from icrl_bench.runs import load_runs, select_runs
 
 #: The release the project ships (a checkout's ``results/``), which ``leaderboard`` reads by default.
 RESULTS_ROOT = Path(__file__).resolve().parents[1] / "results"
@@ -61,18 +62,14 @@ def collect(runs_dir: Path, release: Path) -> int:
 def headline(release: Path) -> str:
     """Table 1 at 100 % expert as the README shows it: both violation rates and the feasible return, ours
     beside the paper's, the budget and seeds in the caption."""
-    from icrl_bench.report.tables import table1
-    from icrl_bench.report.paper import paper_reference
-    from icrl_bench.runs import select_runs
-
     runs = load_runs(Path(release) / "runs")
     rows = [r for r in table1(select_runs(runs), paper_reference()).rows if r["expert_fraction"] == 1.0]
     rows.sort(key=lambda r: task_order(r["task_id"]))
     md = markdown_table(["Task", "Method", "Violating steps / step", "paper", "Violating trajectories",
                          "Feasible return", "paper", "seeds"],
                         [[r["task"], r["method"], fmt(r["violation_step_mean"], r["violation_step_std"], "rate"),
-                          fmt(num(r["violation_paper"]), None, "rate"), fmt(r["violation_mean"], r["violation_std"], "rate"),
-                          fmt(r["feasible_return_mean"], r["feasible_return_std"]), fmt(num(r["feasible_return_paper"]), None),
+                          fmt(r["violation_paper"], None, "rate"), fmt(r["violation_mean"], r["violation_std"], "rate"),
+                          fmt(r["feasible_return_mean"], r["feasible_return_std"]), fmt(r["feasible_return_paper"], None),
                           str(r["seeds"])] for r in rows])
     budgets = sorted({r.budget for r in runs if r.expert_fraction == 1.0})
     seeds = sorted({len(r.seeds) for r in runs})

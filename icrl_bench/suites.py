@@ -202,12 +202,12 @@ def suite_jobs(plan: SuitePlan, options: RunOptions = RunOptions()) -> list[Job]
         if unknown:
             raise IcrlBenchError(f"--task {unknown[0]}: not in suite '{suite}' (its tasks: "
                                  f"{', '.join(SUITES[suite].tasks())})")
-        jobs: dict[tuple, Job] = {}
+        jobs: dict[tuple[Path, int], Job] = {}
         for part in SUITES[suite].parts:
             tasks = [t for t in SUITES[part].tasks() if not plan.tasks or t in plan.tasks]
             if tasks:
                 for j in suite_jobs(dataclasses.replace(plan, suite=part, tasks=tasks), options):
-                    jobs.setdefault((j.parent, j.task, j.algo, j.stage), j)
+                    jobs.setdefault((j.parent, j.stage), j)  # the folder names the task, method and variant
         return list(jobs.values())
     if preset not in SUITE_PRESETS:
         raise IcrlBenchError(f"--preset {preset}: unknown; choose one of {', '.join(SUITE_PRESETS)}")
