@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.errors import IcrlBenchError
 from icrl_bench.icsdice.tabular import TabularConfig
 from icrl_bench.icsdice.tabular import train as train_tabular
 
@@ -29,7 +30,7 @@ def _train_batched(datas, env: EnvSpec, configs, seeds, ctxs) -> list[TrainResul
     from icrl_bench.icsdice.neural import train_members
 
     if any(dataclasses.replace(c, xi_r=configs[0].xi_r) != configs[0] for c in configs):
-        raise ValueError("ICSDICE's batched members may differ in xi_r only")
+        raise IcrlBenchError("ICSDICE's batched members may differ in xi_r only")
     return train_members(datas, env, configs[0], seeds, ctxs, xi=[c.xi_r for c in configs])
 
 
