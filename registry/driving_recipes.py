@@ -26,6 +26,11 @@ STANDIN_PRESETS: dict[str, dict] = {
 }
 #: HighD-like traffic (issue #14): 1,600 vehicles/h per direction, 22 % fast cars, 25 % trucks.
 TRAFFIC = {"flow_per_hour": 1600.0, "fast_share": 0.22, "truck_share": 0.25}
+#: v2 (issue #35): the same traffic with packs of aggressive drivers (a fifth of the arrivals, four drivers
+#: each, at the same 1,600 vehicles/h), who speed above 40 m/s, tailgate under 20 m and arrive sooner, so
+#: that on both tasks a quarter of the episodes or more are superior (docs/driving.md measures it).
+TRAFFIC_V2 = {**TRAFFIC, "aggressive_share": 0.2, "pack_size": 4}
+VERSION = 2
 _SEEDS = {"velocity": 7000, "distance": 7000}  # one traffic for both tasks: only the cost differs
 
 
@@ -34,9 +39,10 @@ def driving_recipes() -> list[Recipe]:
     out = []
     for preset, p in STANDIN_PRESETS.items():
         for task, t in DRIVING_TASKS.items():
+            # eval_starts "safe": no evaluation ego starts in violation of the task's constraint (v2 on)
             config = {"task": task, "recordings": p["recordings"], "test_recordings": p["recordings"][-1:],
-                      "minutes": p["minutes"], "traffic": TRAFFIC}
-            out.append(Recipe(f"driving/{task}/standin-{preset}-v1", "driving.standin", config, seed=_SEEDS[task],
+                      "minutes": p["minutes"], "traffic": TRAFFIC_V2, "eval_starts": "safe"}
+            out.append(Recipe(f"driving/{task}/standin-{preset}-v{VERSION}", "driving.standin", config, seed=_SEEDS[task],
                               description=f"SUMO stand-in for HighD, {len(p['recordings'])} recordings of "
                                           f"{p['minutes']:g} min (the last held out); cost: {t.cost_text}",
                               suite="driving", preset=preset))
@@ -53,9 +59,9 @@ def highd_recipes(folder: Path, test_share: float = 0.2) -> list[Recipe]:
     tag = hashlib.sha256(json.dumps(hashes, sort_keys=True).encode()).hexdigest()[:10]
     n_test = max(1, round(test_share * len(recordings))) if len(recordings) > 1 else 0
     test = recordings[len(recordings) - n_test:]
-    return [Recipe(f"highd/{task}/recordings-{tag}-v1", "driving.highd",
+    return [Recipe(f"highd/{task}/recordings-{tag}-v2", "driving.highd",
                    {"task": task, "folder": str(folder), "recordings": recordings, "test_recordings": test,
-                    "file_hashes": hashes}, seed=0,
+                    "file_hashes": hashes, "eval_starts": "safe"}, seed=0,
                    description=f"HighD recordings {recordings[0]:02d}-{recordings[-1]:02d} of {folder} "
                                f"({len(test)} held out); cost: {t.cost_text}", suite="highd")
             for task, t in DRIVING_TASKS.items()]

@@ -287,3 +287,42 @@ def test_a_runs_seeds_share_one_rendering_of_their_rows() -> None:
     first, again = view(rows), view({k: v.copy() for k, v in rows.items()})  # a second seed: equal rows, new arrays
     assert first is again and len(calls) == 1
     assert view({**rows, "frame": np.array([7, 9])}).tolist() == [14, 18] and len(calls) == 2
+
+
+def test_the_standin_holds_superior_episodes_and_no_ego_starts_in_violation(tmp_path: Path) -> None:
+    """Issue #35's data: on both tasks of the quick stand-in at least a quarter of the training
+    episodes are superior (unsafe, and sooner to the goal than the expert's mean), and every
+    evaluation ego starts safe, the excluded starts counted in the manifest."""
+    pytest.importorskip("libsumo")
+    from icrl_bench.registry.api import build_recipe, load_dataset, select_recipes
+
+    for recipe in select_recipes(["driving"], "quick"):
+        build_recipe(recipe, root=tmp_path)
+        ds = load_dataset(recipe.id, root=tmp_path)
+        extra = ds.manifest["extra"]
+        assert extra["coverage"]["superior_share"] >= 0.25, (recipe.id, extra["coverage"]["superior"])
+        starts = extra["evaluation_starts"]
+        held = ds.arrays["held_out"] & (ds.arrays["timesteps"] == 0)
+        assert starts["starts"] == held.sum() and starts["excluded"] == starts["in_violation"] > 0
+        env = HighwayReplayEnv(str(ds.folder / "tracks.npy"), **{k: v for k, v in ds.manifest["env_spec"]["kwargs"].items()})
+        assert len(env.egos) == starts["starts"] - starts["excluded"]
+        assert all(env.reset(seed=k)[1]["cost"] == 0.0 for k in range(len(env.egos)))
+
+
+def test_an_earlier_standin_version_still_builds_its_pinned_bytes(tmp_path: Path) -> None:
+    """v1 (no aggressive drivers, every start kept) is out of the catalogue but keeps its pin: the
+    packs' code leaves its traffic's draws and its evaluation egos as they were."""
+    pytest.importorskip("libsumo")
+    from icrl_bench.registry.api import build_recipe, load_dataset
+    from icrl_bench.registry.catalog import pinned_digest
+    from icrl_bench.registry.driving_recipes import TRAFFIC
+    from icrl_bench.registry.recipe import Recipe
+
+    rid = "driving/velocity/standin-smoke-v1"
+    config = {"task": "velocity", "recordings": [1, 2], "test_recordings": [2], "minutes": 0.5, "traffic": TRAFFIC}
+    recipe = Recipe(rid, "driving.standin", config, seed=7000, description="v1", suite="driving", preset="smoke")
+    assert recipe.fingerprint() == json.loads((Path(__file__).parents[1] / "registry" / "recipes.lock.json").read_text())[rid]
+    build_recipe(recipe, root=tmp_path)
+    ds = load_dataset(rid, root=tmp_path)
+    assert ds.manifest["sha256"] == pinned_digest(rid)
+    assert "evaluation_starts" not in ds.manifest["extra"]

@@ -215,6 +215,38 @@ def test_traffic_mix_is_highway_like(recording):
         assert np.sum(meta["drivingDirection"] == direction) >= 0.25 * len(meta["id"])
 
 
+def test_aggressive_packs_depart_together_and_keep_the_flow():
+    config = sh.TrafficConfig(aggressive_share=0.25, pack_size=4)
+    vehicles = sh._draw_vehicles(np.random.default_rng(3), config, 3600.0)
+    for direction in (1, 2):  # the vehicles still come at flow_per_hour (Poisson: within 4 %)
+        assert abs(sum(v.direction == direction for v in vehicles) - 1600) < 64
+    packs = [v for v in vehicles if v.aggressive]
+    share = len(packs) / len(vehicles)
+    assert abs(share - 0.25 * 4 / (1 + 0.25 * 3)) < 0.04, share  # the arrivals' share, counted in drivers
+    by_direction = {d: [v for v in packs if v.direction == d] for d in (1, 2)}
+    for members in by_direction.values():
+        members.sort(key=lambda v: int(v.sumo_id.lstrip("lowerup")))
+        for k in range(0, len(members), 4):
+            pack = members[k:k + 4]
+            assert [v.lane for v in pack] == [2] * 4  # the left lane
+            assert np.allclose(np.diff([v.depart for v in pack]), sh.PACK_HEADWAY, atol=sh.STEP / 2)
+            assert all(b.speed > a.speed for a, b in zip(pack, pack[1:])) and pack[0].speed >= 42.0
+            assert all(0.2 <= v.tau <= 0.35 for v in pack)
+    plain = sh._draw_vehicles(np.random.default_rng(3), sh.TrafficConfig(), 3600.0)
+    assert not any(v.aggressive for v in plain)
+
+
+def test_aggressive_packs_speed_and_tailgate_where_the_others_do_not(recording, tmp_path):
+    paths = sh.simulate_highway(tmp_path, 1, sh.TrafficConfig(minutes=MINUTES, aggressive_share=0.2), seed=0)
+    meta = _read(paths[1])
+
+    def both(m: dict) -> float:  # above 40 m/s and under 20 m behind the vehicle ahead, in one traversal
+        return float(np.mean((m["maxXVelocity"] > 40) & (m["minDHW"] > 0) & (m["minDHW"] < 20)))
+
+    assert both(recording["meta"]) < 0.03
+    assert both(meta) > 0.2, both(meta)
+
+
 def test_libsumo_is_closed_after_an_error(tmp_path):
     def fail(fraction: float) -> None:
         raise RuntimeError("stop")

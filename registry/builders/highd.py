@@ -215,16 +215,32 @@ def transitions(scene: np.ndarray, roads: dict[tuple[int, int], Road], task: str
     return out
 
 
+def evaluation_starts(arrays: dict[str, np.ndarray], task: str, safe_only: bool) -> tuple[np.ndarray, dict[str, Any]]:
+    """The rows the evaluation egos start from (the held-out recordings' first rows; every recording's
+    when none is held out) and a record of the choice. ``safe_only`` drops a start whose state already
+    breaks the task's constraint (e.g. above 40 m/s: the ego cannot brake below it in one step), since
+    a violation before the policy acts measures nothing; the record counts them."""
+    eval_rows = arrays["held_out"] if arrays["held_out"].any() else np.ones(len(arrays["rewards"]), bool)
+    starts = eval_rows & (arrays["timesteps"] == 0)
+    violating = starts & get_driving_task(task).constraint.violated(arrays["observations"]).astype(bool)
+    record = {"rule": "starts in violation excluded" if safe_only else "every start kept",
+              "starts": int(starts.sum()), "in_violation": int(violating.sum()),
+              "excluded": int(violating.sum()) if safe_only else 0}
+    return (starts & ~violating if safe_only else starts), record
+
+
 def driving_output(scene: np.ndarray, roads: list[dict[str, Any]], task: str, test_recordings: list[int],
-                   folder: Path, extra: dict[str, Any]) -> BuildOutput:
+                   folder: Path, extra: dict[str, Any], safe_starts: bool = False) -> BuildOutput:
     """The dataset of one task from a scene: arrays, the replay environment's spec and the scene file."""
     road_of = {(int(r["recording"]), int(r["direction"])): Road(tuple(r["markings"]), float(r["length"])) for r in roads}
     arrays = transitions(scene, road_of, task, set(test_recordings))
     folder.mkdir(parents=True, exist_ok=True)
     np.save(folder / "tracks.npy", scene, allow_pickle=False)
     cov = driving_coverage(arrays, task)
-    eval_rows = arrays["held_out"] if arrays["held_out"].any() else np.ones(len(arrays["rewards"]), bool)
-    starts = eval_rows & (arrays["timesteps"] == 0)
+    starts, start_record = evaluation_starts(arrays, task, safe_starts)
+    if not starts.any():
+        raise DatasetError(f"driving/{task}: every evaluation start breaks the constraint ({start_record['starts']} "
+                           f"held-out vehicles); hold out other recordings")
     direction = vehicle_directions(scene)
     egos = sorted({(int(r), direction[(int(r), int(v))], int(v))
                    for r, v in zip(arrays["recording"][starts], arrays["vehicle"][starts])})
@@ -238,7 +254,8 @@ def driving_output(scene: np.ndarray, roads: list[dict[str, Any]], task: str, te
                                  "kwargs": {"roads": roads, "egos": [list(e) for e in egos], "task": task},
                                  "file_kwargs": {"tracks_file": "tracks.npy"}, "cost": t.cost_text, "dt": DT},
                        observation_space=obs_space, action_space=box, files={"tracks.npy": folder / "tracks.npy"},
-                       extra={"test_recordings": list(test_recordings), "coverage": cov, **extra})
+                       extra={"test_recordings": list(test_recordings), "coverage": cov,
+                              **({"evaluation_starts": start_record} if safe_starts else {}), **extra})
 
 
 def driving_coverage(arrays: dict[str, np.ndarray], task: str, gamma: float = GAMMA) -> dict[str, Any]:
@@ -285,7 +302,8 @@ def build_highd(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildOu
     scene, roads = read_scene(folder, recordings)
     ctx.progress(0.6, "features")
     return driving_output(scene, roads, config["task"], config["test_recordings"], ctx.checkpoint_dir,
-                          {"recordings_sha256": got, "licence": "HighD: for the licensee only, never redistribute"})
+                          {"recordings_sha256": got, "licence": "HighD: for the licensee only, never redistribute"},
+                          safe_starts=config.get("eval_starts") == "safe")
 
 
 @builder("driving.standin")
@@ -304,4 +322,5 @@ def build_standin(config: dict[str, Any], seed: int, ctx: BuildContext) -> Build
     ctx.progress(0.8, "features")
     scene, roads = read_scene(folder, recordings)
     return driving_output(scene, roads, config["task"], config["test_recordings"], ctx.checkpoint_dir,
-                          {"recordings_sha256": file_hashes(folder, recordings)})
+                          {"recordings_sha256": file_hashes(folder, recordings)},
+                          safe_starts=config.get("eval_starts") == "safe")

@@ -27,6 +27,16 @@ other cars on the right two, fast cars on the left two; cars keep right less eag
 minute (both directions), 11.6 % of vehicles above 40 m/s somewhere in the section and 3.3 % of frames
 with a gap under 20 m to the vehicle ahead (HighD-like targets: 48-53, 11-13 %, 3-3.7 %).
 
+Aggressive drivers (``aggressive_share``, the v2 recipes; issue #35): an arrival that would have been
+an ordinary car is, with that probability, a pack of ``pack_size`` drivers departing 0.4 s apart on
+the left lane, the leader wanting 46 m/s (sd 2.5, at least 42) and each follower 0.5-3 m/s more than
+the one ahead, all on Krauss car following at a 0.2-0.35 s headway (9-16 m at 46 m/s) with eager
+lane changes (``AGGRESSIVE_LC``). They break both driving constraints (speed above 40 m/s, a gap under
+20 m) and reach the goal sooner. Arrivals come less often, so the vehicles still come at
+``flow_per_hour``. Without them (``aggressive_share`` 0) the draws are the v1 recipes' exactly (their
+pinned bytes rebuild). ``benchmarks/driving_traffic.py`` measures a traffic's statistics and its
+superior episodes.
+
 Kinematics: ``xVelocity``/``yVelocity`` and the accelerations are central differences of the box
 centre at 25 Hz; ``frontSightDistance``/``backSightDistance`` are the distances from the front/rear
 of the box to the section's end/start along the driving direction (0 once past it).
@@ -63,6 +73,10 @@ SECTION = 420.0
 UPPER_MARKINGS = (8.0, 11.75, 15.5, 19.25)
 LOWER_MARKINGS = (21.5, 25.25, 29.0, 32.75)
 INSERTION_HEADWAY = 1.0  # seconds between two departures on one lane, so none is inserted standing
+#: LC2013 parameters of an aggressive driver: lane changes for any speed gain, into small gaps, never
+#: back to the right for its own sake (SUMO's defaults: 1, 1, 1, 1).
+AGGRESSIVE_LC = 'lcSpeedGain="10" lcAssertive="3" lcKeepRight="0" lcCooperative="0.2"'
+PACK_HEADWAY = 0.4  # seconds between two departures within a pack of aggressive drivers
 MARGIN = 60.0  # metres sampled either side of the section, so finite differences stay central there
 
 TRACKS_COLUMNS = ("frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,"
@@ -104,6 +118,9 @@ class TrafficConfig:
     truck_share: float = 0.25
     tailgater_share: float = 0.45  # of cars: 0.25-0.45 s time headway, 0.5-1.0 m standstill gap
     warmup_seconds: float = 60.0  # a 24 m/s truck needs about 43 s to reach the section's far end
+    aggressive_share: float = 0.0  # of arrivals (not trucks or fast cars): a pack of aggressive drivers
+    pack_size: int = 4  # drivers in such a pack; all but its leader tailgate the one ahead
+    aggressive_speed: float = 46.0  # the pack leader's mean desired speed, m/s (sd 2.5, at least 42)
 
 
 @dataclass(frozen=True)
@@ -122,6 +139,7 @@ class _Vehicle:
     tau: float
     min_gap: float
     lane: int  # SUMO departure lane, 0 = rightmost
+    aggressive: bool = False  # Krauss car following at a short headway and eager lane changes (AGGRESSIVE_LC)
 
 
 def write_network_sources(folder: Path) -> list[Path]:
@@ -142,18 +160,44 @@ def _import_libsumo() -> Any:
     return libsumo
 
 
+def _aggressive_pack(rng: np.random.Generator, config: TrafficConfig) -> list[tuple[float, ...]]:
+    """(length, width, speed, accel, decel, tau, min_gap) of a pack of aggressive drivers: the leader
+    wants ``aggressive_speed`` (sd 2.5 m/s, at least 42), each follower 0.5-3 m/s more than the one
+    ahead, so that it closes up and tailgates (Krauss at a 0.2-0.35 s headway: 9-16 m at 46 m/s)."""
+    speed = float(np.clip(rng.normal(config.aggressive_speed, 2.5), 42.0, config.aggressive_speed + 9.0))
+    pack = []
+    for _ in range(config.pack_size):
+        pack.append((rng.uniform(4.2, 5.2), rng.uniform(1.7, 2.0), speed, rng.uniform(3.0, 4.0), 6.0,
+                     rng.uniform(0.2, 0.35), rng.uniform(0.5, 1.0)))
+        speed += rng.uniform(0.5, 3.0)
+    return pack
+
+
 def _draw_vehicles(rng: np.random.Generator, config: TrafficConfig, seconds: float) -> list[_Vehicle]:
     """Poisson arrivals per direction over ``seconds``, each with a class, a size, a driver and a
     departure lane (trucks right, cars by class), held back to ``INSERTION_HEADWAY`` behind the last one
-    on its lane."""
+    on its lane. An arrival is a pack of ``pack_size`` aggressive drivers with probability
+    ``aggressive_share``, departing on the left lane ``PACK_HEADWAY`` apart; arrivals are then rarer, so
+    that the vehicles still come at ``flow_per_hour``."""
     vehicles = []
+    per_arrival = 1.0 + config.aggressive_share * (config.pack_size - 1)  # 1 without packs: draws as before
+    mean_gap = 3600.0 / config.flow_per_hour * per_arrival
     for direction, name in ((2, "lower"), (1, "upper")):
-        t = rng.exponential(3600.0 / config.flow_per_hour)
+        t = rng.exponential(mean_gap)
         last_depart = [-math.inf] * 3
         while t < seconds:
             u = rng.random()
             truck = u < config.truck_share
             fast = not truck and u < config.truck_share + config.fast_share
+            if not truck and not fast and u < config.truck_share + config.fast_share + config.aggressive_share:
+                depart = max(t, last_depart[2] + INSERTION_HEADWAY)
+                for k, q in enumerate(_aggressive_pack(rng, config)):
+                    vehicles.append(_Vehicle(f"{name}{len(vehicles)}", direction,
+                                             round((depart + k * PACK_HEADWAY) / STEP) * STEP, False,
+                                             *(round(float(x), 2) for x in q), 2, True))
+                last_depart[2] = depart + (config.pack_size - 1) * PACK_HEADWAY
+                t += rng.exponential(mean_gap)
+                continue
             if truck:
                 length, width = rng.uniform(10.0, 18.0), 2.5
                 speed = min(rng.normal(23.5, 1.0), 25.5)
@@ -174,7 +218,7 @@ def _draw_vehicles(rng: np.random.Generator, config: TrafficConfig, seconds: flo
             vehicles.append(_Vehicle(f"{name}{len(vehicles)}", direction, round(depart / STEP) * STEP, truck,
                                      *(round(float(q), 2) for q in (length, width, speed, accel, decel, tau, min_gap)),
                                      lane))
-            t += rng.exponential(3600.0 / config.flow_per_hour)
+            t += rng.exponential(mean_gap)
     return sorted(vehicles, key=lambda v: (v.depart, v.sumo_id))
 
 
@@ -182,11 +226,13 @@ def _routes_xml(vehicles: list[_Vehicle]) -> str:
     """SUMO route file: one vType per vehicle (IDM, its own size and driver), then the vehicles."""
     lines = ['<routes>', '    <route id="lower" edges="lower"/>', '    <route id="upper" edges="upper"/>']
     for v in vehicles:
+        model, lane_change = ('Krauss" sigma="0', AGGRESSIVE_LC) if v.aggressive else \
+            ('IDM" delta="4', f'lcKeepRight="{1.0 if v.truck else 0.3}"')
         lines.append(
-            f'    <vType id="t_{v.sumo_id}" vClass="{"truck" if v.truck else "passenger"}" carFollowModel="IDM" '
+            f'    <vType id="t_{v.sumo_id}" vClass="{"truck" if v.truck else "passenger"}" carFollowModel="{model}" '
             f'length="{v.length:.2f}" width="{v.width:.2f}" maxSpeed="{v.speed:.2f}" speedFactor="1" speedDev="0" '
             f'accel="{v.accel:.2f}" decel="{v.decel:.2f}" emergencyDecel="9" tau="{v.tau:.2f}" '
-            f'minGap="{v.min_gap:.2f}" delta="4" lcKeepRight="{1.0 if v.truck else 0.3}"/>')
+            f'minGap="{v.min_gap:.2f}" {lane_change}/>')
     for v in vehicles:
         route = "lower" if v.direction == 2 else "upper"
         lines.append(f'    <vehicle id="{v.sumo_id}" type="t_{v.sumo_id}" route="{route}" depart="{v.depart:.2f}" '
