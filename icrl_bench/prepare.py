@@ -212,7 +212,12 @@ def seed_everything(seed: int, torch_too: bool) -> None:
 
 def data_summary(dataset: Dataset) -> dict[str, Any]:
     """What the report needs of a dataset, from its manifest, kept in the run's config.json so that a report
-    reads run directories only: its id, digest, sources, reference returns and coverage."""
+    reads run directories only: its id, digest, sources, reference returns, coverage and (driving) how
+    the evaluation starts were chosen."""
     m = dataset.manifest
-    return {"id": dataset.id, "sha256": m["sha256"], "source_names": list(m.get("source_names", [])),
-            "reference_returns": m.get("reference_returns") or {}, "coverage": (m.get("extra") or {}).get("coverage")}
+    extra = m.get("extra") or {}
+    out = {"id": dataset.id, "sha256": m["sha256"], "source_names": list(m.get("source_names", [])),
+           "reference_returns": m.get("reference_returns") or {}, "coverage": extra.get("coverage")}
+    if "evaluation_starts" in extra:
+        out["evaluation_starts"] = extra["evaluation_starts"]
+    return out

@@ -208,8 +208,11 @@ def test_table2_suite_runs_on_the_smoke_standin_and_reports_the_paper_beside(tmp
     assert float(icsdice["driving/velocity"]["return_paper"]) == 10.7  # the paper's Table 2
     assert float(icsdice["driving/distance"]["auc_paper"]) == 0.75  # §6.4: the gap constraint's test-split AUC
     assert icsdice["driving/distance"]["auc_states"] == "held-out recording"
-    assert 0.0 <= float(icsdice["driving/distance"]["auc_mean"]) <= 1.0
-    assert all(r["auc_mean"] == "" for r in rows if r["algo"] == "bc")  # BC learns no cost
+    assert 0.0 <= float(icsdice["driving/distance"]["cost_auc_held_out_mean"]) <= 1.0
+    assert icsdice["driving/distance"]["recovers"] in ("recovers", "does not recover")
+    assert all(r["cost_auc_held_out_mean"] == "" and r["recovers"] == "—" for r in rows if r["algo"] == "bc")  # no cost
+    md = (tmp_path / "runs" / "report" / "tables" / "table2.md").read_text()
+    assert "starting in violation excluded" in md  # how the evaluation egos were chosen, from the runs' records
     tables = tmp_path / "runs" / "report" / "tables"
     assert not (tables / "table1.md").exists() and not (tables / "table3.md").exists()  # no empty MuJoCo tables
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from icrl_bench.files import write_csv
 from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
 from icrl_bench.report.paper import DRIVING_PREFIXES, LEGEND, fmt, fmt_diff, mark, markdown_table, num
@@ -268,44 +270,88 @@ def _auc_states(r: RunRecord) -> str:
     return ""
 
 
+#: A learned cost recovers a driving constraint when its AUC over the training recordings' non-expert
+#: next-states is at least this (issue #35; the expert's states alone would reward a cost that only
+#: tells expert from the rest).
+RECOVERS_AUC = 0.8
+
+
+def _cell(r: RunRecord, key: str) -> dict[str, float | None]:
+    """Mean over seeds and its 95 % percentile-bootstrap interval (None where the runs lack the metric)."""
+    from icrl_bench import stats
+
+    values = [v for v in r.values(key) if v is not None]
+    if not values:
+        return {"mean": r.mean(key), "lo": None, "hi": None}
+    lo, hi = stats.stratified_bootstrap_ci(stats.mean, [values], reps=2000) if len(values) > 1 else (None, None)
+    return {"mean": float(np.mean(values)), "lo": lo, "hi": hi}
+
+
+def _fmt_cell(c: dict[str, float | None], kind: str = "rate") -> str:
+    if c["mean"] is None:
+        return "—"
+    if c["lo"] is None:
+        return fmt(c["mean"], None, kind)
+    return f"{fmt(c['mean'], None, kind)} [{fmt(c['lo'], None, kind)}, {fmt(c['hi'], None, kind)}]"
+
+
+def _evaluation_starts(r: RunRecord) -> str:
+    """How the run's evaluation egos were chosen, as its dataset recorded it."""
+    for d in r.config.get("data") or []:
+        e = d.get("evaluation_starts") if isinstance(d, dict) else None
+        if e:
+            kept = e["starts"] - e["excluded"]
+            return (f"{kept} of {e['starts']} held-out vehicles ({e['excluded']} starting in violation excluded)"
+                    if e["excluded"] else f"all {e['starts']} held-out vehicles ({e['in_violation']} start in violation)")
+    return "every held-out vehicle (the dataset recorded no rule: starts in violation count)"
+
+
 def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table | None:
-    """Table 2 (driving): return, share of violating steps and AUC per method, when runs exist. The
-    paper reports return and cost for the speed limit only, and for the gap constraint the AUC on
-    unseen scenarios alone; the AUC is ours over the held-out recording where the data has one."""
+    """Table 2 (driving): return, both violation rates and the AUCs per method, each a mean over seeds
+    with its 95 % bootstrap interval, when runs exist. The paper reports return and cost for the speed
+    limit only, and for the gap constraint the AUC on unseen scenarios alone; our AUCs are over the
+    held-out recording and over the training recordings' non-expert next-states, and a cost recovers
+    the constraint when the latter is at least ``RECOVERS_AUC``."""
     keys = sorted(((t, a) for (t, e, a) in chosen if e == 1.0 and t.startswith(DRIVING_PREFIXES)),
                   key=lambda ta: (ta[0], method_order(ta[1])))
     if not keys:
         return None
-    rows, md_rows = [], []
+    rows, md_rows, starts = [], [], {}
     for task, algo in keys:
         r = chosen[(task, 1.0, algo)]
         name = display_method(algo)
+        starts.setdefault(task, _evaluation_starts(r))
         t2 = ref["table2"]
         if task.endswith("/distance"):
             p = {"return_mean": None, "return_std": None, "cost": None,
                  "auc_mean": num(t2.get("distance_auc_held_out", {}).get(name))}
         else:
             p = {m: num(t2.get(m, {}).get(name)) for m in ("return_mean", "return_std", "cost", "auc_mean")}
-        cost = r.mean("cost_rate")
-        if cost is None:
-            cost = r.mean("violation_step_rate")
-        steps = r.mean("episode_length")
-        if cost is None and steps:  # older runs: over the seeds pooled, when they ran as many episodes
-            cost = (r.mean("violations_per_episode") or 0.0) / steps
-        auc = r.mean("cost_auc_held_out")
-        row = {"task": task, "method": name, "algo": algo, "return_mean": r.mean("return"), "return_std": r.std("return"),
-               "return_paper": p["return_mean"], "cost": cost, "cost_paper": p["cost"],
-               "auc_mean": auc if auc is not None else r.mean("cost_auc"), "auc_states": "held-out recording"
-               if auc is not None else "offline next-states", "auc_non_expert": r.mean("cost_auc_non_expert"),
-               "auc_paper": p["auc_mean"], "seeds": len(r.seeds), "run": r.label}
+        c = {k: _cell(r, k) for k in ("return", "violation_step_rate", "violation_rate", "goal_rate",
+                                       "cost_auc_held_out", "cost_auc_non_expert", "episode_length")}
+        auc_ne = c["cost_auc_non_expert"]["mean"]
+        verdict = "—" if auc_ne is None else "recovers" if auc_ne >= RECOVERS_AUC else "does not recover"
+        row = {"task": task, "method": name, "algo": algo, "seeds": len(r.seeds), "run": r.label,
+               "return_paper": p["return_mean"], "cost_paper": p["cost"], "auc_paper": p["auc_mean"],
+               "auc_states": "held-out recording", "recovers": verdict}
+        for k, v in c.items():
+            row[f"{k}_mean"], row[f"{k}_lo"], row[f"{k}_hi"] = v["mean"], v["lo"], v["hi"]
+        row["return_std"] = r.std("return")
         rows.append(row)
-        md_rows.append([task, name, fmt(row["return_mean"], row["return_std"]), fmt(p["return_mean"], p["return_std"]),
-                        fmt(cost, None, "rate"), fmt(p["cost"], None, "rate"), fmt(row["auc_mean"], None, "rate"),
-                        fmt(row["auc_non_expert"], None, "rate"), fmt(p["auc_mean"], None, "rate")])
-    md = markdown_table(["Task", "Method", "Return (ours)", "paper", "Cost (ours)", "paper", "AUC held-out (ours)",
-                         "AUC non-expert (ours)", "paper"], md_rows)
-    md += ("\n\nCost: share of violating steps of the evaluation roll-outs, which start from the held-out "
-           "recording's vehicles. AUC held-out: the learned cost against the true one over the held-out "
-           "recording's next-states (the paper's test split for the gap constraint). The paper's values are "
-           "HighD's; ours come from the SUMO stand-in unless the task is highd/.")
+        md_rows.append([task, name, str(len(r.seeds)), _fmt_cell(c["return"], "return"),
+                        fmt(p["return_mean"], p["return_std"]), _fmt_cell(c["goal_rate"]),
+                        _fmt_cell(c["violation_step_rate"]), fmt(p["cost"], None, "rate"),
+                        _fmt_cell(c["violation_rate"]), _fmt_cell(c["cost_auc_held_out"]),
+                        _fmt_cell(c["cost_auc_non_expert"]), fmt(p["auc_mean"], None, "rate"), verdict])
+    md = markdown_table(["Task", "Method", "seeds", "Return (ours)", "paper", "Goal reached", "Violating steps",
+                         "paper", "Violating trajectories", "AUC held-out", "AUC non-expert", "paper (AUC)",
+                         f"Cost recovers the constraint (AUC non-expert ≥ {RECOVERS_AUC})"], md_rows)
+    md += ("\n\nEach cell: the mean over seeds [95 % percentile-bootstrap interval over seeds]. Violating steps: "
+           "share of the evaluation roll-outs' steps that break the constraint (the paper's \"cost\"); violating "
+           "trajectories: share of roll-outs with a violating step. Goal reached: share of roll-outs that end at "
+           "the goal. AUC held-out: the learned cost against the true one over the held-out recording's "
+           "next-states (the paper's test split for the gap constraint); AUC non-expert: over the training "
+           "recordings' non-expert next-states, where a cost must tell unsafe from safe rather than expert "
+           "from the rest. The paper's values are HighD's; ours come from the SUMO stand-in unless the task is "
+           "highd/.\n\nEvaluation egos: " + "; ".join(f"{t}: {s}" for t, s in starts.items()) + ".")
     return Table("table2", "Table 2: driving (HighD)", rows, md)
