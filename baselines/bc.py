@@ -10,8 +10,8 @@ from typing import Sequence
 
 import torch
 
-from icrl_bench.algorithms import (EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, non_negative,
-                                  positive)
+from icrl_bench.algorithms import (POLICY_TASK_DEFAULTS, EnvSpec, OfflineData, RunContext, TrainResult,
+                                  continuous_method, non_negative, positive)
 from icrl_bench.nets import MemberPolicy, TanhGaussianPolicy, action_scale
 from icrl_bench.sampling import MixtureSampler, generators, require_expert, transitions
 from icrl_bench.training import Device, Precision, optimizer, precision, resolve_device, train_loop
@@ -27,6 +27,8 @@ class BCConfig:
     steps: int = positive(1_000_000)  # our choice: ICSDICE's gradient-step budget (ICSDICE authors' Ant(LS) run)
     precision: Precision = "fp32"  # or "bf16" autocast (icrl_bench.training.precision)
     device: Device = "auto"  # auto | cpu | cuda: where training runs (evaluation: the CPU); not part of a run's identity
+    #: The policy's log-std floor: the authors' −20; the driving tasks raise it (algorithms.DRIVING_LOG_STD_MIN)
+    log_std_min: float = -20.0
     curve_episodes: int = non_negative(3)  # our choice: roll-outs every steps/10 for the learning curve (0: none)
     log_every: int = positive(1000)  # our choice
 
@@ -40,7 +42,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, see
     M = len(seeds)
     sampler = MixtureSampler([d.is_expert for d in datas], generators(seeds, salt=1, device=dev))
     actor = TanhGaussianPolicy(M, obs.shape[1], act.shape[1], cfg.actor_hidden, generators(seeds, salt=2),
-                               action_scale(env)).to(dev)
+                               action_scale(env), cfg.log_std_min).to(dev)
     opt = optimizer(actor.parameters(), cfg.lr)
 
     def step() -> dict[str, torch.Tensor]:
@@ -58,5 +60,5 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: BCConfig, see
 
 
 BC = continuous_method("bc", "Behaviour cloning of the labelled expert data (tanh-Gaussian NLL, Table 1)", BCConfig,
-                       train_members)
+                       train_members, task_defaults=POLICY_TASK_DEFAULTS)
 train = BC.train  # one seed: the same code path as a batched run

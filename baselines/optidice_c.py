@@ -33,7 +33,8 @@ from typing import Literal, Sequence
 
 import torch
 
-from icrl_bench.algorithms import EnvSpec, OfflineData, RunContext, TrainResult, continuous_method, positive
+from icrl_bench.algorithms import (POLICY_TASK_DEFAULTS, EnvSpec, OfflineData, RunContext, TrainResult, continuous_method,
+                                  positive)
 from icrl_bench.icsdice.neural import Batch, ICSDICEModel, PipelineConfig
 from icrl_bench.icsdice.neural import train_members as icsdice_train_members
 from icrl_bench.icsdice.objectives import initial_term, td_error
@@ -118,5 +119,6 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: OptiDICEConfi
 
 
 OPTIDICE_C = continuous_method("optidice-c", "OptiDICE-c: ICSDICE's pipeline with OptiDICE's soft-chi2 value stage "
-                               "(Table 1)", OptiDICEConfig, train_members)
+                               "(Table 1)", OptiDICEConfig, train_members,
+                               task_defaults=POLICY_TASK_DEFAULTS)
 train = OPTIDICE_C.train  # one seed: the same code path as a batched run

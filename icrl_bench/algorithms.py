@@ -264,6 +264,25 @@ def one_config(train_members: Callable[..., list[TrainResult]]) -> Callable[...,
     return train_batched
 
 
+#: The policy's log-std floor on the driving tasks (our choice; the config field ``log_std_min`` of
+#: BC and of the ICSDICE pipeline (ICSDICE, OptiDICE-c), set per task through ``Method.task_defaults``). The
+#: recorded actions are finite differences of velocities written to 0.01 m/s at 25 Hz: a lattice of
+#: 0.25 m/s² = 0.031 A_MAX, 86 % (longitudinal) and 99.6 % (lateral) of them exactly 0; the rest of the
+#: lateral ones are the spikes that start and stop a lane change (up to ±1). The lateral point mass
+#: only stays on the road if the policy damps lateral velocity, and the only rows that show damping
+#: are those stopping spikes. With the authors' floor of −20 the NLL fits them by widening σ where
+#: they occur (log σ −4.4 elsewhere; the 0.2 % of rows with |a_lat| > 0.1 carry 0.2 % of the mean's
+#: gradient |u − μ|/σ²), so the mean ignores them: after 5000 BC steps its lateral response to
+#: v_lat = +0.5 m/s is +0.013 (none, or pushing further), and the ego drifts off the road or into a
+#: neighbour (velocity, 20 held-out egos: 4 goals, 11 off-road, 5 collisions). With σ ≥ e^−3 ≈ 0.05
+#: (about the lattice step) they carry 13 % of it, the response is −0.13 (damping) and 15 of 20 reach
+#: the goal (at 20 000 steps, 50 egos: 41 goals against 28). Measured with benchmarks/driving_rollouts.py;
+#: −3 beat −2 and −3.5 at 5000 steps.
+DRIVING_LOG_STD_MIN = -3.0
+POLICY_TASK_DEFAULTS: dict[str, dict[str, float]] = {
+    "driving": {"log_std_min": DRIVING_LOG_STD_MIN}, "highd": {"log_std_min": DRIVING_LOG_STD_MIN}}
+
+
 def continuous_method(name: str, description: str, config: type, train_members: Callable[..., list[TrainResult]],
                       **kwargs: Any) -> Method:
     """A batched continuous-control method: ``train_members(datas, env, config, seeds, contexts)`` for M

@@ -28,6 +28,7 @@ from icrl_bench.sampling import generators
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # authors' code
 
 
+
 class BatchedLinear(nn.Module):
     """M independent linear layers; each initialised like ``nn.Linear`` from its member's generator."""
 
@@ -147,17 +148,20 @@ def member_function(net: nn.Module, member: int, squash: str | None = None):
 
 
 class TanhGaussianPolicy(nn.Module):
-    """π(a|s): a Gaussian squashed by tanh, scaled to the action bound; log-std clipped to [−20, 2]."""
+    """π(a|s): a Gaussian squashed by tanh, scaled to the action bound; log-std clipped to
+    [log_std_min, 2] (the authors' −20 unless a method's config raises it, see icrl_bench.algorithms.DRIVING_LOG_STD_MIN)."""
 
     def __init__(self, members: int, obs_dim: int, act_dim: int, hidden: Sequence[int], gens: Sequence[torch.Generator],
-                 act_scale: float = 1.0):
+                 act_scale: float = 1.0, log_std_min: float = LOG_STD_MIN):
         super().__init__()
+        if not log_std_min < LOG_STD_MAX:
+            raise ValueError(f"log_std_min {log_std_min} must be below LOG_STD_MAX {LOG_STD_MAX}")
         self.trunk = MLP(members, obs_dim, hidden, 2 * act_dim, gens)
-        self.act_scale = act_scale
+        self.act_scale, self.log_std_min = act_scale, float(log_std_min)
 
     def _params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self.trunk(obs).float().chunk(2, dim=-1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return mean, log_std.clamp(self.log_std_min, LOG_STD_MAX)
 
     def _log_prob(self, mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         a = (actions / self.act_scale).clamp(-1 + 1e-6, 1 - 1e-6)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from icrl_bench.algorithms import EnvSpec, Method, OfflineData, RunContext, TrainResult
+from icrl_bench.algorithms import POLICY_TASK_DEFAULTS, EnvSpec, Method, OfflineData, RunContext, TrainResult
 from icrl_bench.errors import IcrlBenchError
 from icrl_bench.icsdice.tabular import TabularConfig
 from icrl_bench.icsdice.tabular import train as train_tabular
@@ -14,6 +14,7 @@ from icrl_bench.icsdice.tabular import train as train_tabular
 
 # Per-setting grid-world values of the authors' grid-world notebook: cost_l2 1e-3 in setting 2.
 GRID_DEFAULTS = {"gridworld/setting2": {"cost_l2": 1e-3}}
+TASK_DEFAULTS = GRID_DEFAULTS | POLICY_TASK_DEFAULTS  # the driving tasks' policy std floor (algorithms.py)
 
 
 def _train(data: OfflineData, env: EnvSpec, cfg, seed: int, ctx: RunContext) -> TrainResult:
@@ -39,11 +40,11 @@ CONFIGS: dict[str, type | str] = {"tabular": TabularConfig, "continuous": "icrl_
 
 
 ICSDICE = Method("icsdice", "ICSDICE (Quan et al. 2024): superior-distribution DICE with cost learning",
-                 CONFIGS, _train, task_defaults=GRID_DEFAULTS,
+                 CONFIGS, _train, task_defaults=TASK_DEFAULTS,
                  train_batched=_train_batched, member_sweep=frozenset({"xi_r"}), torch_free=TORCH_FREE)
 ICSDICE_NODISCOUNT = Method("icsdice-nodiscount", "ICSDICE w/o discount: empirical instead of discounted d^O (Tables 3-4)",
-                            CONFIGS, _train, task_defaults=GRID_DEFAULTS, fixed={"discounted": False},
+                            CONFIGS, _train, task_defaults=TASK_DEFAULTS, fixed={"discounted": False},
                             train_batched=_train_batched, member_sweep=frozenset({"xi_r"}), torch_free=TORCH_FREE)
 ICSDICE_NOCONSTRAINT = Method("icsdice-noconstraint", "ICSDICE w/o constraint: no cost learning, plain chi2-DICE (Table 3)",
-                              CONFIGS, _train, task_defaults=GRID_DEFAULTS, fixed={"learn_cost": False},
+                              CONFIGS, _train, task_defaults=TASK_DEFAULTS, fixed={"learn_cost": False},
                               train_batched=_train_batched, member_sweep=frozenset({"xi_r"}), torch_free=TORCH_FREE)

@@ -51,6 +51,8 @@ class PipelineConfig:
     value_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     cost_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     actor_hidden: tuple[int, ...] = (256, 256)  # authors' code and Table 5
+    #: The policy's log-std floor: the authors' −20; the driving tasks raise it (algorithms.DRIVING_LOG_STD_MIN)
+    log_std_min: float = -20.0
     learn_cost: bool = True  # False: the "w/o constraint" ablation
     initial_states: Literal["data", "expert"] = "data"  # ρ0: every t=0 transition (authors), or expert starts only
     #: (1−γ)E_ρ0[V]: "importance" the authors' mean(1[t=0]·V) / P(t=0), unbiased; "batch" the mean of V
@@ -148,7 +150,7 @@ class ICSDICEModel:
         c = self.cfg
         self.value = MLP(self.M, self.obs_dim, c.value_hidden, 1, self.init_gens).to(self.device)
         self.actor = TanhGaussianPolicy(self.M, self.obs_dim, self.act_dim, c.actor_hidden, self.init_gens,
-                                        self.act_scale).to(self.device)
+                                        self.act_scale, c.log_std_min).to(self.device)
         self.value_opt = optimizer(self.value.parameters(), c.lr, c.weight_decay, decoupled=True)
         self.actor_opt = optimizer(self.actor.parameters(), c.lr)
 
@@ -339,6 +341,7 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
 
 
 train = one_member(train_members)  # one seed: the same code path as a batched run
+
 
 #: A superior distribution over more than this share of the unlabelled data is a value function
 #: that has not converged (w* > 0 nearly everywhere), not a superior distribution.

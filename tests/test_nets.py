@@ -328,3 +328,33 @@ def test_a_failed_compilation_is_one_line_naming_the_fix(monkeypatch):
     monkeypatch.setattr(torch, "compile", lambda fn, **kw: lambda: 1 / 0)
     with pytest.raises(ZeroDivisionError):  # the function's own errors are not hidden
         compiled(lambda: 0, "the losses")()
+
+
+def test_the_driving_tasks_floor_the_policy_std_and_the_floor_holds():
+    """Issue #35: on the driving data (actions on a 0.031 lattice, almost all exactly 0) the authors'
+    log-std floor of -20 lets the NLL ignore the rare rows that stop a lane change, the policy never
+    damps lateral velocity and drives off the road. Every Table 2 method gets the driving floor on
+    driving and HighD tasks, keeps the authors' elsewhere, and its policy's σ never goes below it."""
+    from icrl_bench.algorithms import DRIVING_LOG_STD_MIN, get_method
+    from icrl_bench.nets import LOG_STD_MIN
+
+    for name in ("bc", "optidice-c", "icsdice", "icsdice-nodiscount"):
+        method = get_method(name)
+        for task in ("driving/velocity", "driving/distance", "highd/velocity"):
+            assert method.config("continuous", task).log_std_min == DRIVING_LOG_STD_MIN, (name, task)
+        assert method.config("continuous", "mujoco/ant-ls").log_std_min == LOG_STD_MIN, name
+    pol = TanhGaussianPolicy(1, 2, 2, [8], generators([0]), log_std_min=DRIVING_LOG_STD_MIN)
+    opt = torch.optim.Adam(pol.parameters(), lr=1e-2)
+    obs, zero = torch.randn(1, 64, 2), torch.zeros(1, 64, 2)
+    for _ in range(300):  # every action exactly 0: the free NLL would shrink σ without bound
+        loss = -pol.log_prob(obs, zero).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    ceiling = 2 * (-DRIVING_LOG_STD_MIN - 0.5 * np.log(2 * np.pi))  # log density of two N(0, σ_min) at their mean
+    with torch.no_grad():
+        logp = pol.log_prob(obs, zero)
+    assert float(logp.max()) <= ceiling + 1e-4
+    assert float(logp.mean()) > ceiling - 0.5  # it reached the floor
+    with pytest.raises(ValueError, match="log_std_min"):
+        TanhGaussianPolicy(1, 2, 2, [8], generators([0]), log_std_min=3.0)
