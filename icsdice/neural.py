@@ -311,6 +311,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
             if i % 200 == 0:
                 ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
         done_steps += per_period
+        if policy:
+            log_rows(ctxs, step=done_steps, period=k + 1, **weight_spread(model.extraction_weights()))
         if learn:
             support = model.add_support()
             shares = support_shares(support, model.labelled)
@@ -341,6 +343,18 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
 
 
 train = one_member(train_members)  # one seed: the same code path as a batched run
+
+
+@torch.no_grad()
+def weight_spread(w: torch.Tensor) -> dict[str, torch.Tensor]:
+    """How many transitions the policy extraction's weights w (M, N) rest on, per member: the effective
+    sample size (Σw)²/Σw² as a share of N (1: uniform; AWR collapsing onto a few transitions: near 0),
+    and the share of the total weight on the heaviest 1 % of the transitions."""
+    w = w.float()
+    total = w.sum(1)
+    ess = total ** 2 / (w.pow(2).sum(1) * w.shape[1]).clamp_min(1e-30)
+    top = w.topk(max(1, w.shape[1] // 100), dim=1).values.sum(1) / total.clamp_min(1e-30)
+    return {"policy_weight_ess": ess, "policy_weight_top1pct": top}
 
 
 #: A superior distribution over more than this share of the unlabelled data is a value function
