@@ -110,7 +110,7 @@ def rollout(make_env: Callable[[], Any], policy: Callable[[np.ndarray], np.ndarr
     """
     env = make_env()
     out: dict[str, list] = {"return": [], "feasible_return": [], "violations": [], "length": [], "terminated": [],
-                            "recorded": []}
+                            "recorded": [], "ended": []}
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
         ret, rewards, costs, violations, length, done, term = 0.0, [], [], 0, 0, False, False
@@ -128,7 +128,7 @@ def rollout(make_env: Callable[[], Any], policy: Callable[[np.ndarray], np.ndarr
                 out["recorded"].append(record(obs, info))
             done = term or trunc
         for k, v in (("return", ret), ("feasible_return", feasible_return(rewards, costs)), ("violations", violations),
-                     ("length", length), ("terminated", term)):
+                     ("length", length), ("terminated", term), ("ended", info.get("termination", ""))):
             out[k].append(v)
     env.close()
     return out
@@ -141,10 +141,15 @@ def summarize_rollouts(r: dict[str, Any]) -> dict[str, float]:
     (per trajectory, our stricter reading); ``violation_step_rate``, all violating steps over all
     evaluation steps (per step: the paper's Table 1 "cost"), pooled over the episodes, *not* the mean
     of the per-episode ratios, so a short episode weighs its few steps; ``violations_per_episode``,
-    the mean count of violating steps per episode (what the authors' code logs).
+    the mean count of violating steps per episode (what the authors' code logs). Where the
+    environment says why an episode ended (``info["termination"]``, the highway replay), the share of
+    episodes per reason: ``ended_goal``, ``ended_collision``, ``ended_off_road``, ``ended_time_out``.
     """
     v = np.asarray(r["violations"])
-    return {"return": float(np.mean(r["return"])), "return_std": float(np.std(r["return"])),
+    ended = [e for e in r.get("ended", []) if e]
+    reasons = {f"ended_{k}": float(np.mean([e == k for e in r["ended"]]))
+               for k in ("goal", "collision", "off_road", "time_out")} if ended else {}
+    return reasons | {"return": float(np.mean(r["return"])), "return_std": float(np.std(r["return"])),
             "feasible_return": float(np.mean(r["feasible_return"])),
             "violation_rate": float(np.mean(v > 0)), "violations_per_episode": float(np.mean(v)),
             "violation_step_rate": float(v.sum() / np.sum(r["length"])),

@@ -121,3 +121,15 @@ def test_the_three_violation_readings_of_a_hand_made_roll_out():
     assert m["violation_step_rate"] == pytest.approx(7 / 25)
     assert m["violations_per_episode"] == pytest.approx(7 / 3)
     assert m["episode_length"] == pytest.approx(25 / 3) and m["eval_episodes"] == 3
+
+
+def test_the_evaluation_counts_why_highway_episodes_end() -> None:
+    """metrics.json says per reason (goal / collision / off-road / time-out) how the roll-outs ended
+    (issue #35: 'measure, don't guess'); environments that give no reason add no keys."""
+    from icrl_bench.metrics import summarize_rollouts
+
+    r = {"return": [50.0, -20.0, 50.0, -50.0], "feasible_return": [0.0] * 4, "violations": [0, 0, 1, 0],
+         "length": [300, 40, 310, 90], "terminated": [True] * 4, "ended": ["goal", "off_road", "goal", "collision"]}
+    m = summarize_rollouts(r)
+    assert (m["ended_goal"], m["ended_off_road"], m["ended_collision"], m["ended_time_out"]) == (0.5, 0.25, 0.25, 0.0)
+    assert "ended_goal" not in summarize_rollouts(r | {"ended": ["", "", "", ""]})
