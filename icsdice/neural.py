@@ -51,6 +51,8 @@ class PipelineConfig:
     value_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     cost_hidden: tuple[int, ...] = (256, 256)  # paper Table 5; the authors' code uses 512-512
     actor_hidden: tuple[int, ...] = (256, 256)  # authors' code and Table 5
+    #: The policy's log-std floor: the authors' −20; the driving tasks raise it (algorithms.DRIVING_LOG_STD_MIN)
+    log_std_min: float = -20.0
     learn_cost: bool = True  # False: the "w/o constraint" ablation
     initial_states: Literal["data", "expert"] = "data"  # ρ0: every t=0 transition (authors), or expert starts only
     #: (1−γ)E_ρ0[V]: "importance" the authors' mean(1[t=0]·V) / P(t=0), unbiased; "batch" the mean of V
@@ -148,7 +150,7 @@ class ICSDICEModel:
         c = self.cfg
         self.value = MLP(self.M, self.obs_dim, c.value_hidden, 1, self.init_gens).to(self.device)
         self.actor = TanhGaussianPolicy(self.M, self.obs_dim, self.act_dim, c.actor_hidden, self.init_gens,
-                                        self.act_scale).to(self.device)
+                                        self.act_scale, c.log_std_min).to(self.device)
         self.value_opt = optimizer(self.value.parameters(), c.lr, c.weight_decay, decoupled=True)
         self.actor_opt = optimizer(self.actor.parameters(), c.lr)
 
@@ -309,6 +311,8 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
             if i % 200 == 0:
                 ctxs[0].progress((done_steps + i) / (per_period * cfg.periods), f"period {k + 1}/{cfg.periods} step {i}")
         done_steps += per_period
+        if policy:
+            log_rows(ctxs, step=done_steps, period=k + 1, **weight_spread(model.extraction_weights()))
         if learn:
             support = model.add_support()
             shares = support_shares(support, model.labelled)
@@ -339,6 +343,19 @@ def train_members(datas: Sequence[OfflineData], env: EnvSpec, cfg: PipelineConfi
 
 
 train = one_member(train_members)  # one seed: the same code path as a batched run
+
+
+@torch.no_grad()
+def weight_spread(w: torch.Tensor) -> dict[str, torch.Tensor]:
+    """How many transitions the policy extraction's weights w (M, N) rest on, per member: the effective
+    sample size (Σw)²/Σw² as a share of N (1: uniform; AWR collapsing onto a few transitions: near 0),
+    and the share of the total weight on the heaviest 1 % of the transitions."""
+    w = w.float()
+    total = w.sum(1)
+    ess = total ** 2 / (w.pow(2).sum(1) * w.shape[1]).clamp_min(1e-30)
+    top = w.topk(max(1, w.shape[1] // 100), dim=1).values.sum(1) / total.clamp_min(1e-30)
+    return {"policy_weight_ess": ess, "policy_weight_top1pct": top}
+
 
 #: A superior distribution over more than this share of the unlabelled data is a value function
 #: that has not converged (w* > 0 nearly everywhere), not a superior distribution.
