@@ -20,7 +20,7 @@ def load(task: str, preset: str):
     from icrl_bench.prepare import env_spec_of, hold_out, method_view, split_expert
     from icrl_bench.registry.api import load_dataset
 
-    ds = load_dataset(f"driving/{task}/standin-{preset}-v1")
+    ds = load_dataset(f"driving/{task}/standin-{preset}-v2")
     env = env_spec_of(ds, f"driving/{task}")
     arrays, expert = split_expert([ds], 1.0, 1)
     train, held, expert = hold_out(arrays, expert)

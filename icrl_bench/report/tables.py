@@ -327,7 +327,7 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
                  "auc_mean": num(t2.get("distance_auc_held_out", {}).get(name))}
         else:
             p = {m: num(t2.get(m, {}).get(name)) for m in ("return_mean", "return_std", "cost", "auc_mean")}
-        c = {k: _cell(r, k) for k in ("return", "violation_step_rate", "violation_rate", "goal_rate",
+        c = {k: _cell(r, k) for k in ("return", "violation_step_rate", "violation_rate", "ended_goal",
                                        "cost_auc_held_out", "cost_auc_non_expert", "episode_length")}
         auc_ne = c["cost_auc_non_expert"]["mean"]
         verdict = "—" if auc_ne is None else "recovers" if auc_ne >= RECOVERS_AUC else "does not recover"
@@ -339,7 +339,7 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
         row["return_std"] = r.std("return")
         rows.append(row)
         md_rows.append([task, name, str(len(r.seeds)), _fmt_cell(c["return"], "return"),
-                        fmt(p["return_mean"], p["return_std"]), _fmt_cell(c["goal_rate"]),
+                        fmt(p["return_mean"], p["return_std"]), _fmt_cell(c["ended_goal"]),
                         _fmt_cell(c["violation_step_rate"]), fmt(p["cost"], None, "rate"),
                         _fmt_cell(c["violation_rate"]), _fmt_cell(c["cost_auc_held_out"]),
                         _fmt_cell(c["cost_auc_non_expert"]), fmt(p["auc_mean"], None, "rate"), verdict])
