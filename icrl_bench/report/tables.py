@@ -328,7 +328,8 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
         else:
             p = {m: num(t2.get(m, {}).get(name)) for m in ("return_mean", "return_std", "cost", "auc_mean")}
         c = {k: _cell(r, k) for k in ("return", "violation_step_rate", "violation_rate", "ended_goal",
-                                       "cost_auc_held_out", "cost_auc_non_expert", "episode_length")}
+                                       "cost_auc_held_out", "cost_auc_non_expert", "cost_unsafe_masked",
+                                       "cost_safe_masked", "episode_length")}
         auc_ne = c["cost_auc_non_expert"]["mean"]
         verdict = "—" if auc_ne is None else "recovers" if auc_ne >= RECOVERS_AUC else "does not recover"
         row = {"task": task, "method": name, "algo": algo, "seeds": len(r.seeds), "run": r.label,
@@ -342,16 +343,19 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
                         fmt(p["return_mean"], p["return_std"]), _fmt_cell(c["ended_goal"]),
                         _fmt_cell(c["violation_step_rate"]), fmt(p["cost"], None, "rate"),
                         _fmt_cell(c["violation_rate"]), _fmt_cell(c["cost_auc_held_out"]),
-                        _fmt_cell(c["cost_auc_non_expert"]), fmt(p["auc_mean"], None, "rate"), verdict])
+                        _fmt_cell(c["cost_auc_non_expert"]), fmt(p["auc_mean"], None, "rate"),
+                        f"{fmt(c['cost_unsafe_masked']['mean'], None, 'rate')} / {fmt(c['cost_safe_masked']['mean'], None, 'rate')}"
+                        if c["cost_unsafe_masked"]["mean"] is not None else "—", verdict])
     md = markdown_table(["Task", "Method", "seeds", "Return (ours)", "paper", "Goal reached", "Violating steps",
                          "paper", "Violating trajectories", "AUC held-out", "AUC non-expert", "paper (AUC)",
-                         f"Cost recovers the constraint (AUC non-expert ≥ {RECOVERS_AUC})"], md_rows)
+                         "Masked non-expert: unsafe / safe", f"Cost recovers the constraint (AUC non-expert ≥ {RECOVERS_AUC})"], md_rows)
     md += ("\n\nEach cell: the mean over seeds [95 % percentile-bootstrap interval over seeds]. Violating steps: "
            "share of the evaluation roll-outs' steps that break the constraint (the paper's \"cost\"); violating "
            "trajectories: share of roll-outs with a violating step. Goal reached: share of roll-outs that end at "
            "the goal. AUC held-out: the learned cost against the true one over the held-out recording's "
            "next-states (the paper's test split for the gap constraint); AUC non-expert: over the training "
            "recordings' non-expert next-states, where a cost must tell unsafe from safe rather than expert "
-           "from the rest. The paper's values are HighD's; ours come from the SUMO stand-in unless the task is "
+           "from the rest; masked: the shares of those unsafe and of those safe states whose cost reaches the "
+           "mask threshold (0.9), means over seeds. The paper's values are HighD's; ours come from the SUMO stand-in unless the task is "
            "highd/.\n\nEvaluation egos: " + "; ".join(f"{t}: {s}" for t, s in starts.items()) + ".")
     return Table("table2", "Table 2: driving (HighD)", rows, md)
