@@ -169,6 +169,7 @@ class Prepared:
                  folder: SeedDir, progress: Callable[[float, str], None] | None):
         self.method, self.spec, self.datasets, self.env, self.config = method, spec, datasets, env, config
         self.seed, self.folder, self.run_dir, self.progress = seed, folder, folder.path, progress
+        self.commit = code_commit()  # the code this seed starts with, which its record names when it finishes
         self.inputs = method.inputs(config, seed) if method.inputs else {}
         for name, path in self.inputs.items():
             if not Path(path).is_file():
@@ -181,7 +182,7 @@ class Prepared:
                        "inputs": {n: {"path": str(p), "sha256": file_sha256(p)} for n, p in sorted(self.inputs.items())},
                        "expert_fraction": spec.expert_fraction, "eval_episodes": spec.options.eval_episodes,
                        "map_path": spec.map_path, "preset": spec.preset,
-                       **({"git_commit": code_commit()} if spec.options.same_commit else {})}
+                       **({"git_commit": self.commit} if spec.options.same_commit else {})}
 
     def finished(self) -> bool:
         """True when this seed already ran with the same record (then it is skipped: resumable)."""
@@ -231,7 +232,7 @@ class Prepared:
         extra = {"normalizer": None if norm.mean is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist()},
                  "grid": env.grid.to_dict() if env.grid is not None else None,  # the map travels as content
                  "data": [data_summary(d) for d in self.datasets]}
-        self.folder.write(self.record, extra, result.log, arrays, metrics)  # metrics.json last: finished
+        self.folder.write(self.record, extra, result.log, arrays, metrics, commit=self.commit)  # metrics.json last
         return metrics
 
 

@@ -345,3 +345,21 @@ def test_only_a_backend_declared_torch_free_skips_seeding_torch():
     plug_in = Method("plug-in", "", {"tabular": dict}, lambda *a: None)
     assert uses_torch(plug_in, "tabular") and uses_torch(get_method("offline-il"), "tabular")
     assert not uses_torch(get_method("icsdice"), "tabular") and uses_torch(get_method("icsdice"), "continuous")
+
+
+def test_a_seed_records_the_commit_it_started_with_not_the_one_it_finished_under(tmp_path, monkeypatch):
+    """A long run outlives commits made while it trains: its record names the code it ran."""
+    import icrl_bench.harness as harness
+
+    head = {"commit": "a" * 40}
+    monkeypatch.setattr("icrl_bench.rundir.git_commit", lambda: head["commit"])
+    train = harness._train
+
+    def commit_while_training(*args, **kwargs):
+        head["commit"] = "b" * 40 + "-dirty"  # someone commits, and edits more, while the seed trains
+        return train(*args, **kwargs)
+
+    monkeypatch.setattr(harness, "_train", commit_while_training)
+    parent = run(RunSpec(algo="offline-il", datasets=["gridworld/setting2"], seeds=[1],
+                         options=RunOptions(out=tmp_path / "runs", root=tmp_path / "store")))
+    assert RunDir(parent).seed(1).config()["git_commit"] == "a" * 40
