@@ -23,13 +23,6 @@ def _or_inf(x: float | None) -> float:
     return math.inf if x is None else x
 
 
-def interval(values: list[float], reps: int = REPS) -> tuple[float | None, float | None]:
-    """95 % percentile bootstrap interval of the mean over seeds (None without values)."""
-    if not values:
-        return None, None
-    return stats.stratified_bootstrap_ci(stats.mean, [values], reps=reps)
-
-
 def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> list[dict[str, Any]]:
     """Per task and expert fraction: methods safe per step (violating steps / step < 5 %) ranked by
     feasible return, then the others.
@@ -52,8 +45,8 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
         unsafe = sorted([r for r in rs if not r.safe_per_step],
                         key=lambda r: (_or_inf(r.mean("violation_step_rate")), _or_inf(r.mean("violation_rate"))))
         for i, r in enumerate(safe + unsafe):
-            (ret_lo, ret_hi), (step_lo, step_hi) = (interval(r.values("feasible_return")),
-                                                    interval(r.values("violation_step_rate")))
+            (ret_lo, ret_hi), (step_lo, step_hi) = (stats.mean_interval(r.values("feasible_return"), REPS),
+                                                    stats.mean_interval(r.values("violation_step_rate"), REPS))
             out.append({"task": task, "task_name": display_task(task), "expert_fraction": ef,
                         "rank": i + 1 if r.safe_per_step else None, "method": display_method(r.algo), "algo": r.algo,
                         "feasible_return_mean": r.mean("feasible_return"), "feasible_return_std": r.std("feasible_return"),

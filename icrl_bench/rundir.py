@@ -160,13 +160,12 @@ class SeedDir:
         return isinstance(old, dict) and {k: old.get(k) for k in record} == json.loads(json.dumps(record))
 
     def write(self, record: dict[str, Any], extra: dict[str, Any], log: list[dict[str, Any]],
-              arrays: dict[str, np.ndarray], metrics: dict[str, Any], commit: str | None | bool = False) -> None:
+              arrays: dict[str, np.ndarray], metrics: dict[str, Any], *, commit: str | None) -> None:
         """Write a trained seed: ``config.json`` (its record, ``extra`` beside it and provenance),
         ``train_log.csv``, one ``<name>.npy`` per array, ``metrics.json`` last. ``commit``: the
-        :func:`code_commit` taken when the seed started (a long run outlives later commits); False: now."""
+        :func:`code_commit` taken when the seed started (a long run outlives later commits)."""
         write_json_atomic(self.config_file, record | extra | {
-            "package_version": package_version(), "git_commit": code_commit() if commit is False else commit,
-            "libraries": library_versions(),
+            "package_version": package_version(), "git_commit": commit, "libraries": library_versions(),
             "command": sys.argv, "created_at": now_utc()})
         write_csv(self.train_log_file, log)
         for name, arr in arrays.items():

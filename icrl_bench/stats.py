@@ -71,3 +71,10 @@ def stratified_bootstrap_ci(statistic: Callable[..., float], *groups: Scores, re
     alpha = (1 - confidence) / 2
     lo, hi = np.quantile(values, [alpha, 1 - alpha])
     return float(lo), float(hi)
+
+
+def mean_interval(values: Sequence[float], reps: int = 2000) -> tuple[float | None, float | None]:
+    """95 % percentile bootstrap interval of the mean over one cell's seeds (None, None without values)."""
+    if not len(values):
+        return None, None
+    return stratified_bootstrap_ci(mean, [list(values)], reps=reps)

@@ -1,6 +1,6 @@
 """Run directories with known numbers, written by the harness's own writer, for the report's tests."""
 
-from icrl_bench.rundir import LEARNED_COST, TRUE_COST, RunDir
+from icrl_bench.rundir import LEARNED_COST, TRUE_COST, RunDir, code_commit
 from icrl_bench.runs import write_aggregate
 
 
@@ -22,7 +22,7 @@ def make_run(out, task, algo, values, ef=1.0, name=None, cost=None, curve=None, 
         rows = log or [{"step": step, "eval_return": r, "eval_violation_rate": c} for step, r, c in curve or []]
         d = parent.seed(s)
         d.path.mkdir(parents=True)
-        d.write(record, {"data": data}, rows, saved, m)
+        d.write(record, {"data": data}, rows, saved, m, commit=code_commit())
         per_seed.append(m)
     write_aggregate(parent, per_seed, algo, ef)
     return parent.path

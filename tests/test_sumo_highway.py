@@ -225,7 +225,7 @@ def test_aggressive_packs_depart_together_and_keep_the_flow():
     assert abs(share - 0.25 * 4 / (1 + 0.25 * 3)) < 0.04, share  # the arrivals' share, counted in drivers
     by_direction = {d: [v for v in packs if v.direction == d] for d in (1, 2)}
     for members in by_direction.values():
-        members.sort(key=lambda v: int(v.sumo_id.lstrip("lowerup")))
+        members.sort(key=lambda v: int(v.sumo_id.removeprefix("lower").removeprefix("upper")))  # drawn in order
         for k in range(0, len(members), 4):
             pack = members[k:k + 4]
             assert [v.lane for v in pack] == [2] * 4  # the left lane

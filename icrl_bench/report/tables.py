@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from icrl_bench import stats
 from icrl_bench.files import write_csv
 from icrl_bench.names import ABLATIONS, display_method, display_task, method_order, task_order
 from icrl_bench.report.paper import DRIVING_PREFIXES, LEGEND, fmt, fmt_diff, mark, markdown_table, num
@@ -278,13 +279,9 @@ RECOVERS_AUC = 0.8
 
 def _cell(r: RunRecord, key: str) -> dict[str, float | None]:
     """Mean over seeds and its 95 % percentile-bootstrap interval (None where the runs lack the metric)."""
-    from icrl_bench import stats
-
     values = [v for v in r.values(key) if v is not None]
-    if not values:
-        return {"mean": r.mean(key), "lo": None, "hi": None}
-    lo, hi = stats.stratified_bootstrap_ci(stats.mean, [values], reps=2000) if len(values) > 1 else (None, None)
-    return {"mean": float(np.mean(values)), "lo": lo, "hi": hi}
+    lo, hi = stats.mean_interval(values)
+    return {"mean": float(np.mean(values)) if values else r.mean(key), "lo": lo, "hi": hi}
 
 
 def _fmt_cell(c: dict[str, float | None], kind: str = "rate") -> str:
@@ -357,5 +354,6 @@ def table2(chosen: dict[tuple[str, float, str], RunRecord], ref: dict) -> Table 
            "recordings' non-expert next-states, where a cost must tell unsafe from safe rather than expert "
            "from the rest; masked: the shares of those unsafe and of those safe states whose cost reaches the "
            "mask threshold (0.9), means over seeds. The paper's values are HighD's; ours come from the SUMO stand-in unless the task is "
-           "highd/.\n\nEvaluation egos: " + "; ".join(f"{t}: {s}" for t, s in starts.items()) + ".")
+           "highd/.\n\nBudget: " + "; ".join(sorted({chosen[(t, 1.0, a)].budget for t, a in keys})) +
+           ".\n\nEvaluation egos: " + "; ".join(f"{t}: {s}" for t, s in starts.items()) + ".")
     return Table("table2", "Table 2: driving (HighD)", rows, md)

@@ -222,7 +222,8 @@ def evaluation_starts(arrays: dict[str, np.ndarray], task: str, safe_only: bool)
     a violation before the policy acts measures nothing; the record counts them."""
     eval_rows = arrays["held_out"] if arrays["held_out"].any() else np.ones(len(arrays["rewards"]), bool)
     starts = eval_rows & (arrays["timesteps"] == 0)
-    violating = starts & get_driving_task(task).constraint.violated(arrays["observations"]).astype(bool)
+    violating = np.zeros_like(starts)
+    violating[starts] = get_driving_task(task).constraint.violated(arrays["observations"][starts]).astype(bool)
     record = {"rule": "starts in violation excluded" if safe_only else "every start kept",
               "starts": int(starts.sum()), "in_violation": int(violating.sum()),
               "excluded": int(violating.sum()) if safe_only else 0}

@@ -226,13 +226,13 @@ def _routes_xml(vehicles: list[_Vehicle]) -> str:
     """SUMO route file: one vType per vehicle (IDM, its own size and driver), then the vehicles."""
     lines = ['<routes>', '    <route id="lower" edges="lower"/>', '    <route id="upper" edges="upper"/>']
     for v in vehicles:
-        model, lane_change = ('Krauss" sigma="0', AGGRESSIVE_LC) if v.aggressive else \
-            ('IDM" delta="4', f'lcKeepRight="{1.0 if v.truck else 0.3}"')
+        driver = f'carFollowModel="Krauss" sigma="0" {AGGRESSIVE_LC}' if v.aggressive else \
+            f'carFollowModel="IDM" delta="4" lcKeepRight="{1.0 if v.truck else 0.3}"'
         lines.append(
-            f'    <vType id="t_{v.sumo_id}" vClass="{"truck" if v.truck else "passenger"}" carFollowModel="{model}" '
+            f'    <vType id="t_{v.sumo_id}" vClass="{"truck" if v.truck else "passenger"}" {driver} '
             f'length="{v.length:.2f}" width="{v.width:.2f}" maxSpeed="{v.speed:.2f}" speedFactor="1" speedDev="0" '
             f'accel="{v.accel:.2f}" decel="{v.decel:.2f}" emergencyDecel="9" tau="{v.tau:.2f}" '
-            f'minGap="{v.min_gap:.2f}" {lane_change}/>')
+            f'minGap="{v.min_gap:.2f}"/>')
     for v in vehicles:
         route = "lower" if v.direction == 2 else "upper"
         lines.append(f'    <vehicle id="{v.sumo_id}" type="t_{v.sumo_id}" route="{route}" depart="{v.depart:.2f}" '
