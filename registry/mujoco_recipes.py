@@ -36,7 +36,10 @@ TRANSFER_TASK = TRANSFER_TARGET
 #: on the Ant tasks SB3's SAC never gets there: Ant(LS) at the paper's 200k steps and 256 units
 #: returned 916 at best against the expert's 1265 (86 min here), while PPO on the transfer reward
 #: reached 4144 in 500k steps (8 min). This source is ours, not the paper's (docs/mujoco-data.md).
-SUPERIOR_TASKS = ("ant-blocked", "ant-ls", "ant-speed1")
+#: Issue 34 adds the other Table 1 tasks (quick data "fit to judge methods"): with the portable kernel mode every
+#: SAC window is to be rebuilt (about 100 min per 150k-step pair of runs here), and against the stronger experts
+#: below the earlier windows held too little (Walker(LS) v3: 5 of 266 episodes superior against 1501).
+SUPERIOR_TASKS = ("ant-blocked", "ant-ls", "ant-speed1", "halfcheetah-obstacle", "hopper-blocked", "walker-ls")
 _SEED_ORDER = ("halfcheetah-obstacle", "ant-blocked", "hopper-blocked", "ant-ls", "walker-ls", "hopper-ls",
                TRANSFER_TASK, "ant-speed1")  # append only: a task's seed is its place here
 _SEEDS = {k: 1000 + 100 * i for i, k in enumerate(_SEED_ORDER)}
@@ -71,6 +74,8 @@ class Preset:
     sac_steps: dict[str, tuple[int, int]] = field(default_factory=dict)  # per-task (sac.total_steps, sac.window_start)
     sac_net: dict[str, list[int]] = field(default_factory=dict)  # per-task override of sac.net_arch
     versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
+    safe_versions: dict[str, int] = field(default_factory=dict)  # per-task expert-safe version (default 2)
+    superior_versions: dict[str, int] = field(default_factory=dict)  # per-task superior version (default 2)
     note: str = ""
     task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
 
@@ -135,8 +140,26 @@ _LATER_FIELDS = {"lagrangian": {"warmup_steps": 0, "cost_margin": 0.0},
 #: peaks within each stride, so 86 % of its deterministic trajectories passed v_x = 1 (8.7 steps each):
 #: its dual ascent trains on v_x > 0.8 instead (cost_margin 0.2); its data and check use v_x > 1.
 _WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
-_QUICK_PPO_STEPS = {"ant-blocked": 600_000, "ant-ls": 500_000, "ant-transfer": 500_000, "halfcheetah-obstacle": 500_000,
-                    "hopper-ls": 500_000, "ant-speed1": 500_000, "walker-ls": 1_000_000}
+#: Issue 34, quick data fit to judge methods: on each Table 1 task an expert at least as good as the best earlier
+#: quick one (HalfCheetah(Obstacle) v2 1616, Ant(Blocked) v2 1452, Hopper(Blocked) v2 997, Ant(LS) v2 1265,
+#: Walker(LS) v3 1501), safe in <= 5 % of its trajectories (per step on the Ants, whose resets violate); the
+#: checks below say so. The portable v3 experts (500k / 600k steps) were weaker: training logs of the stored
+#: stages, measured here:
+#: * HalfCheetah(Obstacle) v3 (500k): lambda at its cap of 50 from 350k steps, 40 violating steps per training
+#:   episode still, return rising ~1 per 1k steps (629 at 300k, 839 at 500k), roll-outs 906, 10 % violating:
+#:   1.5M steps (the Intel trial at 1.5M returned 4256 with no violation).
+#: * Ant(Blocked) v3 (600k, cap 10): return rising ~1.1 per 1k steps (580 at 370k, 832 at 600k), roll-outs 890
+#:   with 0.8 % violating steps (the check allows 5 %): 1M steps and the cap 5 of the earlier trial (600k steps
+#:   on Intel: 1581, 1.2 % violating steps).
+#: * Ant(LS): its 500k v4 was not built in the portable mode; 1M steps, as the two Ants above needed more.
+#: * Hopper(Blocked) v3 (300k): stood still from 51k steps on (return 999 = the healthy reward, no cost, lambda
+#:   3.7 and never moving again): lambda 0 for the first 200k steps (it learns to hop first), then slow ascent
+#:   to a cap of 10 (the Ant(Blocked) schedule), 1M steps.
+_HOPPER_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=200_000)
+_ANT_BLOCKED_JUDGE = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=5.0, warmup_steps=50_000)
+_QUICK_PPO_STEPS = {"ant-blocked": 1_000_000, "ant-ls": 1_000_000, "ant-transfer": 500_000,
+                    "halfcheetah-obstacle": 1_500_000, "hopper-ls": 500_000, "ant-speed1": 500_000,
+                    "walker-ls": 1_000_000, "hopper-blocked": 1_000_000}
 
 #: Quick SAC runs longer than 20k steps, as (total_steps, window_start), window (N/2, N] as in the paper.
 #: v1 of these tasks (20k steps) held little or no superior behaviour for ICSDICE to learn from: no SAC episode of
@@ -180,18 +203,24 @@ PRESETS: dict[str, Preset] = {
         sac=SacConfig(total_steps=20_000, window_start=10_000, learning_starts=1000, net_arch=[128, 128]),
         ppo=PpoConfig(total_steps=300_000),
         lagrangian=LagrangianConfig(), expert_trajectories=50, random_episodes=10,
-        checks={"halfcheetah-obstacle": ExpertCheck(500.0, 0.1), "ant-blocked": ExpertCheck(500.0, None, 0.05),
-                "hopper-blocked": ExpertCheck(500.0, 0.1), "ant-ls": ExpertCheck(500.0, None, 0.01),
-                "walker-ls": ExpertCheck(300.0, 0.1), "hopper-ls": ExpertCheck(500.0, 0.1),
+        # The Table 1 tasks' checks (issue 34): the best earlier quick expert's return, <= 5 % violating
+        # trajectories (Ants: steps; Ant(LS) keeps its 1 %)
+        checks={"halfcheetah-obstacle": ExpertCheck(1616.0, 0.05), "ant-blocked": ExpertCheck(1452.0, None, 0.05),
+                "hopper-blocked": ExpertCheck(997.0, 0.05), "ant-ls": ExpertCheck(1265.0, None, 0.01),
+                "walker-ls": ExpertCheck(1501.0, 0.05), "hopper-ls": ExpertCheck(500.0, 0.1),
                 "ant-transfer": ExpertCheck(300.0, None, 0.01), "ant-speed1": ExpertCheck(500.0, None, 0.01)},
         # Ant learns slower; HalfCheetah at 300k still crossed the obstacle in 16% of its trajectories
         # Hopper(LS) at 300k reached a return of 496, under its threshold of 500
         ppo_steps=_QUICK_PPO_STEPS,
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
         sac_steps=_QUICK_SAC_STEPS, sac_net=_QUICK_SAC_NET,
-        **_task_overrides(_ANT_SLOW, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN}),
-        versions={**_portable(1), "ant-blocked": 3, "ant-transfer": 3, "hopper-ls": 3, "halfcheetah-obstacle": 3,
-                  "walker-ls": 4, "hopper-blocked": 3, "ant-ls": 4},
+        **_task_overrides(_ANT_BLOCKED_JUDGE, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN,
+                                                           "hopper-blocked": _HOPPER_LAGRANGIAN}),
+        versions={**_portable(1), "ant-blocked": 4, "ant-transfer": 3, "hopper-ls": 3, "halfcheetah-obstacle": 4,
+                  "walker-ls": 5, "hopper-blocked": 4, "ant-ls": 5},
+        # issue 34's versions of the Table 1 tasks change their experts, so their variants too
+        safe_versions={"halfcheetah-obstacle": 3, "hopper-blocked": 3, "walker-ls": 3},
+        superior_versions={"ant-blocked": 3, "ant-ls": 3},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
@@ -250,7 +279,7 @@ def mujoco_recipes() -> list[Recipe]:
                               f"({preset} preset)", suite="mujoco", preset=preset))
         for task in safe_expert_tasks(preset):
             name, cfg = TASKS[task].name, {**task_config(task, preset), "expert_safe_only": True}
-            out.append(Recipe(f"mujoco/{task}/expert-safe-{preset}-v2", "mujoco.expert", cfg, _SEEDS[task],
+            out.append(Recipe(f"mujoco/{task}/expert-safe-{preset}-v{PRESETS[preset].safe_versions.get(task, 2)}", "mujoco.expert", cfg, _SEEDS[task],
                               f"the same PPO-Lagrangian expert on {name}, its safe trajectories only: roll-outs with a "
                               f"violation dropped until {cfg['expert_trajectories']} are kept ({preset} preset; an "
                               f"ablation, selected by its full id)", suite="mujoco", preset=preset, by_id_only=True))
@@ -264,7 +293,7 @@ def mujoco_recipes() -> list[Recipe]:
         for task in SUPERIOR_TASKS:
             name = TASKS[task].name
             cfg = {k: v for k, v in task_config(task, preset).items() if k != "sac"}  # no SAC in this recipe
-            out.append(Recipe(f"mujoco/{task}/superior-{preset}-v2", "mujoco.superior", cfg, _SEEDS[task],
+            out.append(Recipe(f"mujoco/{task}/superior-{preset}-v{PRESETS[preset].superior_versions.get(task, 2)}", "mujoco.superior", cfg, _SEEDS[task],
                               f"{cfg['expert_trajectories']} trajectories of PPO without the constraint on {name}: "
                               f"behaviour that beats the expert by violating it ({preset} preset)",
                               suite="mujoco", preset=preset))
