@@ -155,6 +155,12 @@ _WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
 #: * Hopper(Blocked) v3 (300k): stood still from 51k steps on (return 999 = the healthy reward, no cost, lambda
 #:   3.7 and never moving again): lambda 0 for the first 200k steps (it learns to hop first), then slow ascent
 #:   to a cap of 10 (the Ant(Blocked) schedule), 1M steps.
+#: Measured (this session, portable mode): HalfCheetah(Obstacle) v4 at 1.5M steps failed its check, 1175 +- 96 with
+#: no violating trajectory (training return flat at 1080-1170 from 1.1M steps on, lambda at 50 from 350k): a lower
+#: cap or more steps is next. Walker(LS) v5 failed too: training return 1547 (stochastic policy), but its
+#: deterministic roll-outs fell after 341 steps (return 504, 92 % violating); the same policy rolled out
+#: stochastically returned 1552 +- 8 with no violation in 20 episodes (expert_deterministic: false needs the
+#: builder to seed the roll-out's sampling first).
 _HOPPER_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=200_000)
 _ANT_BLOCKED_JUDGE = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=5.0, warmup_steps=50_000)
 _QUICK_PPO_STEPS = {"ant-blocked": 1_000_000, "ant-ls": 1_000_000, "ant-transfer": 500_000,
