@@ -161,6 +161,11 @@ _WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
 #: deterministic roll-outs fell after 341 steps (return 504, 92 % violating); the same policy rolled out
 #: stochastically returned 1552 +- 8 with no violation in 20 episodes (expert_deterministic: false needs the
 #: builder to seed the roll-out's sampling first).
+#: Hopper(Blocked) v4 (the warm-up schedule below, with the fall termination) hopped at the end of its warm-up
+#: (training return 1485 at 163k steps, 366 violating steps per episode), then, with lambda at its cap of 10 and
+#: ~150 violating steps per episode, learned to fall at once at ~400k steps (return 4-9): ending the episode
+#: beat living while a violation cost lambda, as on Ant(Blocked) v1. v5 trains without the fall termination
+#: (a fallen Hopper earns no healthy reward in v5), as Ant(Blocked) does; its data keeps the termination.
 _HOPPER_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=200_000)
 _ANT_BLOCKED_JUDGE = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=5.0, warmup_steps=50_000)
 _QUICK_PPO_STEPS = {"ant-blocked": 1_000_000, "ant-ls": 1_000_000, "ant-transfer": 500_000,
@@ -220,13 +225,14 @@ PRESETS: dict[str, Preset] = {
         ppo_steps=_QUICK_PPO_STEPS,
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
         sac_steps=_QUICK_SAC_STEPS, sac_net=_QUICK_SAC_NET,
-        **_task_overrides(_ANT_BLOCKED_JUDGE, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN,
-                                                           "hopper-blocked": _HOPPER_LAGRANGIAN}),
+        **{**_task_overrides(_ANT_BLOCKED_JUDGE, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN,
+                                                              "hopper-blocked": _HOPPER_LAGRANGIAN}),
+           "ppo_no_termination": ("ant-blocked", "hopper-blocked")},
         versions={**_portable(1), "ant-blocked": 4, "ant-transfer": 3, "hopper-ls": 3, "halfcheetah-obstacle": 4,
-                  "walker-ls": 5, "hopper-blocked": 4, "ant-ls": 5},
+                  "walker-ls": 5, "hopper-blocked": 5, "ant-ls": 5},
         # issue 34's versions of the Table 1 tasks change their experts, so their variants too
-        safe_versions={"halfcheetah-obstacle": 3, "hopper-blocked": 3, "walker-ls": 3},
-        superior_versions={"ant-blocked": 3, "ant-ls": 3},
+        safe_versions={"halfcheetah-obstacle": 3, "hopper-blocked": 4, "walker-ls": 3},
+        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 3},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
