@@ -166,6 +166,8 @@ _WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
 #: ~150 violating steps per episode, learned to fall at once at ~400k steps (return 4-9): ending the episode
 #: beat living while a violation cost lambda, as on Ant(Blocked) v1. v5 trains without the fall termination
 #: (a fallen Hopper earns no healthy reward in v5), as Ant(Blocked) does; its data keeps the termination.
+#: v5 failed too: it hopped with its foot past 0.3 rad on 650-775 steps per episode at lambda 10, then collapsed
+#: (deterministic expert: return 70 in 41 steps, every trajectory violating): the cap does not bind here.
 _HOPPER_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=10.0, warmup_steps=200_000)
 _ANT_BLOCKED_JUDGE = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=5.0, warmup_steps=50_000)
 _QUICK_PPO_STEPS = {"ant-blocked": 1_000_000, "ant-ls": 1_000_000, "ant-transfer": 500_000,
