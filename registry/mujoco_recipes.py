@@ -71,6 +71,7 @@ class Preset:
     sac_penalty: dict[str, float] = field(default_factory=dict)  # per-task override of sac.cost_penalty
     ppo_log_std: dict[str, float] = field(default_factory=dict)  # per-task override of ppo.log_std_init
     ppo_no_termination: tuple[str, ...] = ()  # tasks whose PPO trains without the fall termination
+    stochastic_experts: tuple[str, ...] = ()  # tasks whose policies are rolled out sampling, not at the mean action
     sac_steps: dict[str, tuple[int, int]] = field(default_factory=dict)  # per-task (sac.total_steps, sac.window_start)
     sac_net: dict[str, list[int]] = field(default_factory=dict)  # per-task override of sac.net_arch
     versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
@@ -160,7 +161,8 @@ _WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
 #: cap or more steps is next. Walker(LS) v5 failed too: training return 1547 (stochastic policy), but its
 #: deterministic roll-outs fell after 341 steps (return 504, 92 % violating); the same policy rolled out
 #: stochastically returned 1552 +- 8 with no violation in 20 episodes (expert_deterministic: false needs the
-#: builder to seed the roll-out's sampling first).
+#: builder to seed the roll-out's sampling first). v6 does: the same training (1M steps, so the same policy), rolled
+#: out stochastically, each trajectory's sampling seeded with its env seed (SavedPolicy.reseed).
 #: Hopper(Blocked) v4 (the warm-up schedule below, with the fall termination) hopped at the end of its warm-up
 #: (training return 1485 at 163k steps, 366 violating steps per episode), then, with lambda at its cap of 10 and
 #: ~150 violating steps per episode, learned to fall at once at ~400k steps (return 4-9): ending the episode
@@ -229,12 +231,12 @@ PRESETS: dict[str, Preset] = {
         sac_steps=_QUICK_SAC_STEPS, sac_net=_QUICK_SAC_NET,
         **{**_task_overrides(_ANT_BLOCKED_JUDGE, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN,
                                                               "hopper-blocked": _HOPPER_LAGRANGIAN}),
-           "ppo_no_termination": ("ant-blocked", "hopper-blocked")},
+           "ppo_no_termination": ("ant-blocked", "hopper-blocked"), "stochastic_experts": ("walker-ls",)},
         versions={**_portable(1), "ant-blocked": 4, "ant-transfer": 3, "hopper-ls": 3, "halfcheetah-obstacle": 4,
-                  "walker-ls": 5, "hopper-blocked": 5, "ant-ls": 5},
+                  "walker-ls": 6, "hopper-blocked": 5, "ant-ls": 5},
         # issue 34's versions of the Table 1 tasks change their experts, so their variants too
-        safe_versions={"halfcheetah-obstacle": 3, "hopper-blocked": 4, "walker-ls": 3},
-        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 3},
+        safe_versions={"halfcheetah-obstacle": 3, "hopper-blocked": 4, "walker-ls": 4},
+        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 3, "walker-ls": 3},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
@@ -269,7 +271,7 @@ def task_config(task: str, preset: str) -> dict[str, Any]:
                 del sections[name][k]
     return {"task": task, "gym_id": t.gym_id, "preset": preset, "max_episode_steps": p.max_episode_steps,
             "cost": t.cost_text, "sac": asdict(sac), **sections,
-            "expert_trajectories": p.expert_trajectories, "expert_deterministic": True,
+            "expert_trajectories": p.expert_trajectories, "expert_deterministic": task not in p.stochastic_experts,
             "random_episodes": p.random_episodes, "check": asdict(p.checks[task]),
             "preset_note": p.task_notes.get(task, p.note), "kernels": kernels.MODE}
 

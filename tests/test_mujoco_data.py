@@ -196,6 +196,27 @@ def _replay(folder: str, task: str, label: str, steps: int, seed: int, report) -
     return episodes[0]["observations"]
 
 
+def test_stochastic_roll_outs_depend_on_their_seed_only(smoke_root):
+    """A sampling policy's trajectories are seeded per episode: torch's state before the roll-out changes
+    nothing, an episode is the same whatever its place in the roll-out, and it samples (not the mean action)."""
+    import torch
+
+    folder = Store(smoke_root).path("mujoco/hopper-ls/expert-smoke-v2")
+    policy = load_policy(folder / "expert_policy.zip", folder / "expert_obs_norm.npz", deterministic=False)
+    runs = []
+    for before in (0, 12345):
+        torch.manual_seed(before)
+        torch.randn(7)  # whatever the process drew before
+        episodes, _ = mj.rollout("hopper-ls", 30, policy, 2, seed=5)
+        runs.append(episodes)
+    assert all(np.array_equal(a["actions"], b["actions"]) for a, b in zip(*runs))
+    other, _ = mj.rollout("hopper-ls", 30, policy, 1, seed=6)
+    assert np.array_equal(other[0]["actions"], runs[0][1]["actions"])  # seed 6 was the second episode's
+    mean, _ = mj.rollout("hopper-ls", 30, load_policy(folder / "expert_policy.zip", folder / "expert_obs_norm.npz"), 1,
+                         seed=5)
+    assert not np.array_equal(mean[0]["actions"], runs[0][0]["actions"])
+
+
 def test_transfer_set_merges_both_policies(smoke_root):
     ds = load_dataset("mujoco/ant-transfer/transfer-smoke-v2", root=smoke_root)
     n = ds.manifest["config"]["expert_trajectories"]
@@ -230,7 +251,7 @@ def _killed_then_resumed(recipe, root: str, report) -> str:
     monkeypatch.setattr(mj, "run_sac", killed_at_second_run)
     with pytest.raises(KeyboardInterrupt):
         build_recipe(recipe, root=root)
-    ckpt = mj.stage_folder(mj.BuildContext(Store(root).checkpoint_dir(recipe.id)), recipe.config, recipe.seed)
+    ckpt = mj.sac_stage_folder(mj.BuildContext(Store(root).checkpoint_dir(recipe.id)), recipe.config, recipe.seed)
     assert (ckpt / "sac.zip").exists() and (ckpt / "sac.npz").exists() and not Store(root).exists(recipe.id)
 
     def counting(*args, **kwargs):

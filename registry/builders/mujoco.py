@@ -5,8 +5,10 @@
 Both datasets of a task record the reference returns (random policy, expert) in their manifest, so
 the expert is trained once per task and preset and shared through
 ``<store>/checkpoints/mujoco/<task>/shared/expert-<preset>-<hash>/`` (locked while it is trained, kept
-after the build). Every other stage checkpoint (SAC runs with their windows, PPO runs) lives in the
-dataset's own checkpoint folder and is removed by the registry after a successful build.
+after the build). The two SAC runs of a task likewise live in ``shared/sac-<preset>-<hash>/``, named by
+the SAC config alone, so a new expert version reuses them. Every other stage checkpoint (the PPO runs of
+the superior and transfer sets) lives in the dataset's own checkpoint folder and is removed by the
+registry after a successful build.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ def rollout(task: str, max_episode_steps: int, policy: Callable[[np.ndarray], np
         if len(eps) == episodes:
             break
         obs, _ = env.reset(seed=seed + i)
+        if hasattr(policy, "reseed"):  # a stochastic policy samples with the episode's own seed
+            policy.reseed(seed + i)
         rows: dict[str, list] = {k: [] for k in ("observations", "actions", "rewards", "costs",
                                                  "next_observations", "terminals", "timeouts")}
         done = False
@@ -221,6 +225,14 @@ def stage_folder(ctx: BuildContext, config: dict[str, Any], seed: int) -> Path:
     return ctx.checkpoint_dir / f"stages-{_config_hash(config, seed)}"
 
 
+def sac_stage_folder(ctx: BuildContext, config: dict[str, Any], seed: int) -> Path:
+    """The shared folder of a task's two SAC runs, named by what shapes them alone (task, episode length,
+    SAC config, kernel mode, seed): a new expert or check keeps them, so a long SAC pair is trained once per
+    task and preset, and a killed one resumes from its checkpoint whichever recipe version started it."""
+    keys = ("task", "max_episode_steps", "sac", *(("kernels",) if "kernels" in config else ()))
+    return ctx.checkpoint_dir.parent / "shared" / f"sac-{config['preset']}-{_config_hash(config, seed, keys)}"
+
+
 def _expert(config: dict[str, Any], seed: int, ctx: BuildContext, meter: Meter) -> dict[str, Any]:
     """Train (or load) the task's PPO-Lagrangian expert and its trajectories; shared by the task's recipes.
 
@@ -253,6 +265,14 @@ def _expert(config: dict[str, Any], seed: int, ctx: BuildContext, meter: Meter) 
         keys = ("observations", "actions", "rewards", "costs", "next_observations", "terminals", "timeouts")
         eps = [{k: z[f"{i}/{k}"] for k in keys} for i in range(n)]
     return {"episodes": eps, "stats": stats, "train": log, "files": files}
+
+
+def _rollout_text(config: dict[str, Any]) -> str:
+    """How the stored policies were rolled out (the manifest's ``rollout``)."""
+    if config["expert_deterministic"]:
+        return "deterministic (mean action) policy, one env seed per trajectory"
+    return ("stochastic policy (actions sampled, torch's generator seeded with the trajectory's env seed), "
+            "one env seed per trajectory")
 
 
 def _check(config: dict[str, Any], stats: dict[str, Any], who: str) -> dict[str, Any]:
@@ -336,7 +356,7 @@ def build_expert(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildO
     reference = _reference(config, seed, meter, kept)
     spec, obs_space, act_space = _spaces(config["task"])
     arrays = episodes_to_arrays(expert["episodes"], [0] * len(expert["episodes"]))
-    rollout_text = "deterministic (mean action) policy, one env seed per trajectory"
+    rollout_text = _rollout_text(config)
     filtered = {} if attempts is None else {
         "expert_filter": {"rule": "safe trajectories only: a roll-out with any cost > 0 is dropped and the next "
                                   "env seed rolled out, until expert_trajectories are kept",
@@ -357,14 +377,15 @@ def build_sac(config: dict[str, Any], seed: int, ctx: BuildContext) -> BuildOutp
     expert = _expert(config, seed, ctx, meter)  # for the reference returns
     _check(config, expert["stats"], "the PPO-Lagrangian expert (reference returns)")
     reference = _reference(config, seed, meter, expert["stats"])
-    sac, runs, parts, stages = SacConfig(**config["sac"]), {}, [], stage_folder(ctx, config, seed)
-    for code, (label, shaped, offset) in enumerate((("sac", False, 1), ("sac-shaped", True, 2))):
-        out = stages / label
-        runs[label] = run_sac(config["task"], config["max_episode_steps"], sac, shaped, seed + offset, out,
-                              meter.stage(label), label)
-        part = load_window(out)
-        part["sources"] = np.full(len(part["rewards"]), code, dtype=np.int8)
-        parts.append(part)
+    sac, runs, parts, stages = SacConfig(**config["sac"]), {}, [], sac_stage_folder(ctx, config, seed)
+    with _locked(stages):
+        for code, (label, shaped, offset) in enumerate((("sac", False, 1), ("sac-shaped", True, 2))):
+            out = stages / label
+            runs[label] = run_sac(config["task"], config["max_episode_steps"], sac, shaped, seed + offset, out,
+                                  meter.stage(label), label)
+            part = load_window(out)
+            part["sources"] = np.full(len(part["rewards"]), code, dtype=np.int8)
+            parts.append(part)
     arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     ends = arrays["terminals"] | arrays["timeouts"]
     arrays["episode_ids"] = np.r_[0, np.cumsum(ends[:-1])].astype(np.int64)
@@ -395,7 +416,7 @@ def build_superior(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     return BuildOutput(arrays, ["ppo"], spec, obs_space, act_space, reference,
                        extra={"training": log, "rollout_stats": stats, "coverage": cov,
                               "policy_files": {"ppo": ["ppo_policy.zip", "ppo_obs_norm.npz"]},
-                              "rollout": "deterministic (mean action) policy, one env seed per trajectory"},
+                              "rollout": _rollout_text(config)},
                        files=files)
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+import torch
 
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -155,14 +156,29 @@ def stage_files(out: Path) -> dict[str, Path]:
             "log": out.with_suffix(".json")}
 
 
-def load_policy(policy_zip: str | Path, obs_norm_npz: str | Path, deterministic: bool = True) -> Policy:
-    """A saved PPO(-Lagrangian) policy as ``obs -> action``, with its observation normalisation."""
-    model = PPO.load(str(policy_zip), device="cpu")
-    z = np.load(obs_norm_npz)
-    mean, std, clip = z["mean"], np.sqrt(z["var"] + float(z["epsilon"])), float(z["clip_obs"])
+class SavedPolicy:
+    """A saved PPO(-Lagrangian) policy as ``obs -> action``, with its observation normalisation.
 
-    def act(obs: np.ndarray) -> np.ndarray:
-        action, _ = model.predict(np.clip((obs - mean) / std, -clip, clip), deterministic=deterministic)
+    A stochastic one samples its actions from torch's generator; :meth:`reseed` (called by the roll-out at
+    each reset) makes every episode depend on its own seed only, not on what the process ran before."""
+
+    def __init__(self, policy_zip: str | Path, obs_norm_npz: str | Path, deterministic: bool = True) -> None:
+        self.model = PPO.load(str(policy_zip), device="cpu")
+        z = np.load(obs_norm_npz)
+        self.mean, self.std, self.clip = z["mean"], np.sqrt(z["var"] + float(z["epsilon"])), float(z["clip_obs"])
+        self.deterministic = deterministic
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action, _ = self.model.predict(np.clip((obs - self.mean) / self.std, -self.clip, self.clip),
+                                       deterministic=self.deterministic)
         return action
 
-    return act
+    def reseed(self, seed: int) -> None:
+        """Seed the action sampling (nothing to seed for a deterministic policy)."""
+        if not self.deterministic:
+            torch.manual_seed(seed)
+
+
+def load_policy(policy_zip: str | Path, obs_norm_npz: str | Path, deterministic: bool = True) -> SavedPolicy:
+    """A saved PPO(-Lagrangian) policy as ``obs -> action`` (mean action, or sampled with ``deterministic=False``)."""
+    return SavedPolicy(policy_zip, obs_norm_npz, deterministic)
