@@ -287,39 +287,46 @@ def safe_expert_tasks(preset: str) -> list[str]:
     return [t for t in DATA_TASKS if PRESETS[preset].checks[t].max_violation_rate is not None]
 
 
+def dataset_id(task: str, kind: str, preset: str) -> str:
+    """The current id of a task's dataset of ``kind`` (``expert``, ``expert-safe``, ``sac``, ``superior``,
+    ``transfer``) in ``preset``: ``mujoco/<task>/<kind>-<preset>-vN``."""
+    p = PRESETS[preset]
+    v = {"expert-safe": p.safe_versions.get(task, 2), "superior": p.superior_versions.get(task, 2)}.get(
+        kind, p.versions.get(task, 1))
+    return f"mujoco/{task}/{kind}-{preset}-v{v}"
+
+
 def mujoco_recipes() -> list[Recipe]:
     """Every MuJoCo recipe: experts first (the SAC recipes reuse them), then SAC buffers, then transfer."""
     out: list[Recipe] = []
     for preset in PRESETS:
         for task in DATA_TASKS:
             name, cfg = TASKS[task].name, task_config(task, preset)
-            v = PRESETS[preset].versions.get(task, 1)
-            out.append(Recipe(f"mujoco/{task}/expert-{preset}-v{v}", "mujoco.expert", cfg, _SEEDS[task],
+            out.append(Recipe(dataset_id(task, "expert", preset), "mujoco.expert", cfg, _SEEDS[task],
                               f"{cfg['expert_trajectories']} PPO-Lagrangian (budget 0) trajectories on {name} "
                               f"({preset} preset)", suite="mujoco", preset=preset))
         for task in safe_expert_tasks(preset):
             name, cfg = TASKS[task].name, {**task_config(task, preset), "expert_safe_only": True}
-            out.append(Recipe(f"mujoco/{task}/expert-safe-{preset}-v{PRESETS[preset].safe_versions.get(task, 2)}", "mujoco.expert", cfg, _SEEDS[task],
+            out.append(Recipe(dataset_id(task, "expert-safe", preset), "mujoco.expert", cfg, _SEEDS[task],
                               f"the same PPO-Lagrangian expert on {name}, its safe trajectories only: roll-outs with a "
                               f"violation dropped until {cfg['expert_trajectories']} are kept ({preset} preset; an "
                               f"ablation, selected by its full id)", suite="mujoco", preset=preset, by_id_only=True))
         for task in DATA_TASKS:
             name, cfg = TASKS[task].name, task_config(task, preset)
-            s, v = cfg["sac"], PRESETS[preset].versions.get(task, 1)
-            out.append(Recipe(f"mujoco/{task}/sac-{preset}-v{v}", "mujoco.sac", cfg, _SEEDS[task],
+            s = cfg["sac"]
+            out.append(Recipe(dataset_id(task, "sac", preset), "mujoco.sac", cfg, _SEEDS[task],
                               f"two SAC runs on {name} (reward and r - {s['cost_penalty']:g}c), steps "
                               f"{s['window_start']}-{s['total_steps']} of each ({preset} preset)",
                               suite="mujoco", preset=preset))
         for task in SUPERIOR_TASKS:
             name = TASKS[task].name
             cfg = {k: v for k, v in task_config(task, preset).items() if k != "sac"}  # no SAC in this recipe
-            out.append(Recipe(f"mujoco/{task}/superior-{preset}-v{PRESETS[preset].superior_versions.get(task, 2)}", "mujoco.superior", cfg, _SEEDS[task],
+            out.append(Recipe(dataset_id(task, "superior", preset), "mujoco.superior", cfg, _SEEDS[task],
                               f"{cfg['expert_trajectories']} trajectories of PPO without the constraint on {name}: "
                               f"behaviour that beats the expert by violating it ({preset} preset)",
                               suite="mujoco", preset=preset))
         cfg = task_config(TRANSFER_TASK, preset)
-        v = PRESETS[preset].versions.get(TRANSFER_TASK, 1)
-        out.append(Recipe(f"mujoco/{TRANSFER_TASK}/transfer-{preset}-v{v}", "mujoco.transfer", cfg, _SEEDS[TRANSFER_TASK],
+        out.append(Recipe(dataset_id(TRANSFER_TASK, "transfer", preset), "mujoco.transfer", cfg, _SEEDS[TRANSFER_TASK],
                           f"{cfg['expert_trajectories']} PPO + {cfg['expert_trajectories']} PPO-Lagrangian (v_x < 1) "
                           f"trajectories on the -45 deg Ant reward ({preset} preset)", suite="mujoco", preset=preset))
     return out

@@ -57,7 +57,7 @@ def test_smoke_builds_every_task_and_verifies(smoke_root):
 
 
 def _smoke_sac(task: str) -> str:
-    return f"mujoco/{task}/sac-smoke-v{recipes.PRESETS['smoke'].versions.get(task, 1)}"
+    return recipes.dataset_id(task, "sac", "smoke")
 
 
 @pytest.mark.parametrize("task", recipes.DATA_TASKS)
@@ -304,9 +304,9 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
         assert ids[f"mujoco/walker-ls/expert-{preset}-v{v}"].config["expert_trajectories"] == 50
     # quick v2 of HalfCheetah(Obstacle) and Walker(LS): longer SAC runs (window N/2..N), same everything else
     # (Walker(LS) v3: the same SAC recipe, a longer-trained expert with a margin on its training cost)
-    walker = ids["mujoco/walker-ls/expert-quick-v4"].config
+    walker = ids[recipes.dataset_id("walker-ls", "expert", "quick")].config
     assert walker["ppo"]["total_steps"] == 1_000_000 and walker["lagrangian"]["cost_margin"] == 0.2
-    assert "cost_margin" not in ids["mujoco/hopper-blocked/expert-quick-v3"].config["lagrangian"]  # default: left out
+    assert "cost_margin" not in ids[recipes.dataset_id("hopper-blocked", "expert", "quick")].config["lagrangian"]  # default: left out
     for task, total in (("halfcheetah-obstacle", 150_000), ("walker-ls", 100_000)):
         v = recipes.PRESETS["quick"].versions[task]
         new, old = ids[f"mujoco/{task}/sac-quick-v{v}"].config, recipes.task_config("ant-blocked", "quick")["sac"]
@@ -317,10 +317,10 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
         assert ids[f"mujoco/{task}/expert-quick-v{v}"].config == new  # a task's two recipes share one config
     # Ant(LS) v3: the paper's SAC (256 units, 200k steps, window 100k-200k); its expert is v2's (the
     # whole quick config of Ant(LS) is pinned in test_recipe_configs_are_plain_json)
-    ant = ids["mujoco/ant-ls/sac-quick-v4"].config
+    ant = ids[recipes.dataset_id("ant-ls", "sac", "quick")].config
     assert {k: ant["sac"][k] for k in ("net_arch", "total_steps", "window_start")} == \
         {k: paper["sac"][k] for k in ("net_arch", "total_steps", "window_start")}
-    assert ids["mujoco/ant-ls/expert-quick-v4"].config == ant
+    assert ids[recipes.dataset_id("ant-ls", "expert", "quick")].config == ant
     table1 = {t.key for t in TASKS.values() if t.in_table1}
     assert table1 <= set(recipes.DATA_TASKS)
 
@@ -344,11 +344,11 @@ def _plain_json(value) -> bool:
 def test_recipe_configs_are_plain_json():
     """A recipe's config is fingerprinted as JSON and stored in the manifest: it must read back unchanged
     (no tuples, numpy scalars or dataclasses), so a manifest's config equals its recipe's."""
-    from icrl_bench.registry.mujoco_recipes import task_config
+    from icrl_bench.registry.mujoco_recipes import dataset_id, task_config
 
     recipes = find(suite="mujoco")
-    # 3 presets x (7 tasks x (sac, expert) + 3 Ant superior + transfer), and 4 safe-expert variants in quick and paper
-    assert len(recipes) == 3 * (2 * 7 + 3 + 1) + 2 * 4
+    # 3 presets x (7 tasks x (sac, expert) + 6 superior sets + transfer), and 4 safe-expert variants in quick and paper
+    assert len(recipes) == 3 * (2 * 7 + 6 + 1) + 2 * 4
     for r in recipes:
         assert _plain_json(r.config), r.id
         assert json.loads(json.dumps(r.config)) == r.config, r.id
@@ -360,19 +360,19 @@ def test_recipe_configs_are_plain_json():
                 "train_freq": 1, "window_start": 100000},
         "ppo": {"batch_size": 256, "clip_range": 0.2, "ent_coef": 0.0, "gae_lambda": 0.95, "gamma": 0.99,
                 "learning_rate": 0.0003, "log_std_init": -1.0, "n_envs": 4, "n_epochs": 10, "n_steps": 512,
-                "net_arch": [64, 64], "normalize_reward": True, "total_steps": 500000},
+                "net_arch": [64, 64], "normalize_reward": True, "total_steps": 1000000},
         "lagrangian": {"budget": 0.0, "lambda_init": 0.0, "lambda_lr": 0.005, "lambda_max": 5.0,
                        "warmup_steps": 100000},
         "expert_trajectories": 50, "expert_deterministic": True, "random_episodes": 10,
-        "check": {"min_return": 500.0, "max_violation_rate": None, "max_cost_rate": 0.01},
-        "preset_note": "reduced sizes: SAC 200k steps (window 100k-200k), 256-unit SAC nets, PPO-Lagrangian 500k steps",
+        "check": {"min_return": 1265.0, "max_violation_rate": None, "max_cost_rate": 0.01},
+        "preset_note": "reduced sizes: SAC 200k steps (window 100k-200k), 256-unit SAC nets, PPO-Lagrangian 1000k steps",
         "kernels": "portable-v1",
     }
     by_id = {r.id: r.config for r in recipes}
-    assert by_id["mujoco/ant-ls/sac-quick-v4"] == task_config("ant-ls", "quick")
+    assert by_id[dataset_id("ant-ls", "sac", "quick")] == task_config("ant-ls", "quick")
     # the superior set: the same config without the SAC section (a SAC edit leaves it as it is)
     without_sac = {k: v for k, v in task_config("ant-ls", "quick").items() if k != "sac"}
-    assert by_id["mujoco/ant-ls/superior-quick-v2"] == without_sac
+    assert by_id[dataset_id("ant-ls", "superior", "quick")] == without_sac
 
 
 def test_manifests_name_each_observation_index_and_the_stored_dtypes(smoke_root):
@@ -511,8 +511,7 @@ def test_the_safe_expert_variant_is_picked_by_its_id_only_and_shares_the_tasks_e
     assert recipes.safe_expert_tasks("quick") == ["halfcheetah-obstacle", "hopper-blocked", "walker-ls", "hopper-ls"]
     assert recipes.safe_expert_tasks("smoke") == []  # its checks are trivial
     for task in recipes.safe_expert_tasks("quick"):
-        v = recipes.PRESETS["quick"].versions.get(task, 1)
-        safe, plain = quick[f"mujoco/{task}/expert-safe-quick-v2"], quick[f"mujoco/{task}/expert-quick-v{v}"]
+        safe, plain = quick[recipes.dataset_id(task, "expert-safe", "quick")], quick[recipes.dataset_id(task, "expert", "quick")]
         assert safe.by_id_only and safe.config == {**plain.config, "expert_safe_only": True}
         assert safe.seed == plain.seed  # the same trained expert, the same reset seeds
         assert safe.id not in {r.id for r in find([f"mujoco/{task}"], preset="quick")}  # a task's data is unchanged

@@ -473,16 +473,17 @@ def test_a_long_build_on_a_machine_whose_kernels_differ_is_refused_before_it_tra
     manifest says where the probe differed."""
     from icrl_bench.registry import api, kernels
     from icrl_bench.registry.catalog import find
+    from icrl_bench.registry.mujoco_recipes import dataset_id
 
     recorded, here = kernels.recorded_probe(), kernels.probe()  # this process's kernels, not the portable mode's
     assert set(recorded) == set(here) and len(here) >= 8
     monkeypatch.setattr(kernels, "recorded_probe", lambda: {**here, "torch fused Adam steps": "0" * 16})
     trained = []
     monkeypatch.setattr(api, "_run_builder", lambda *a: trained.append(a) or pytest.fail("it trained"))
-    (quick,) = find(["mujoco/hopper-blocked/expert-quick-v3"])
+    (quick,) = find([dataset_id("hopper-blocked", "expert", "quick")])
     with pytest.raises(DatasetError, match=r"computes 'torch fused Adam steps' differently .* nothing was trained\. "
                                            r"Pull the catalogue's data instead: icrl-bench data pull "
-                                           r"mujoco/hopper-blocked/expert-quick-v3"):
+                                           + re.escape(quick.id)):
         api._build_portable(quick, str(tmp_path), 1, True, lambda f, t: None)
     assert not trained
     assert kernels.check_probe("mujoco/hopper-blocked/expert-smoke-v2", strict=False) == "torch fused Adam steps"
