@@ -5,7 +5,8 @@ kernel mode (registry/kernels.py) on the portable smoke data, so the one file ho
 kernel probe agrees with the catalogue's. A change that is meant to move a number (a fidelity fix, a new
 default) regenerates the file in the same commit and says why; so far: the neural batches and
 initial-state term as the authors draw them, Table 4's new columns and its roll-out mask column, the
-portable smoke data (v2), and the per-step violation columns.
+portable smoke data (v2), the per-step violation columns, and the unconstrained-PPO superior source on
+every Table 1 task (issue 34; BC moves too: the observation statistics cover every source).
 """
 
 import json
