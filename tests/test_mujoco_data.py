@@ -287,11 +287,12 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
             for kind in ("sac", "expert"):
                 assert f"mujoco/{task}/{kind}-{preset}-v{version.get(task, 1)}" in ids
         assert f"mujoco/ant-transfer/transfer-{preset}-v{version.get('ant-transfer', 1)}" in ids
-        # only Ant(Blocked)'s expert trains without the fall termination; every roll-out keeps it
-        blocked = ids[f"mujoco/ant-blocked/expert-{preset}-v{version['ant-blocked']}"].config["ppo"]
-        assert blocked["terminate_when_unhealthy"] is False
-        assert all("terminate_when_unhealthy" not in r.config.get("ppo", {}) for r in ids.values()
-                   if r.config.get("task") != "ant-blocked")
+        # only the preset's listed experts train without the fall termination (a field left out at its default)
+        free = recipes.PRESETS[preset].ppo_no_termination
+        assert "ant-blocked" in free
+        for r in ids.values():
+            if r.config.get("preset") == preset and "ppo" in r.config:
+                assert r.config["ppo"].get("terminate_when_unhealthy", True) is (r.config["task"] not in free), r.id
     fps = [r.fingerprint() for r in ids.values()]
     assert len(set(fps)) == len(fps)
     paper = ids["mujoco/ant-ls/sac-paper-v2"].config
