@@ -12,6 +12,10 @@ A second table prints the ``coverage`` record the builder writes into each SAC m
 built before it existed show '-'): *superior* units (unsafe, return above the expert's mean, what
 ICSDICE learns the constraint from) and safe units above half the expert's return, with the
 per-source mean and best return.
+
+A third asks whether each Table 1 task's data can judge a method (issue 34): its expert passed its
+check (return bar, violation limit), and at least :data:`SUPERIOR_SHARE` of the unlabelled episodes
+(SAC windows and the superior set together, from the manifests' coverage records) are superior.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy as np
 
 from icrl_bench.envs.mujoco import TASKS
 from icrl_bench.registry.api import load_dataset
-from icrl_bench.registry.mujoco_recipes import DATA_TASKS, PRESETS
+from icrl_bench.registry.mujoco_recipes import DATA_TASKS, PRESETS, dataset_id
 from icrl_bench.registry.store import Store
 
 
@@ -65,8 +69,7 @@ def main() -> None:
           "| SAC-shaped return | SAC-shaped viol. rate | unsafe eps ≥ ½ expert | safe eps ≥ ½ expert | covers both |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for task in DATA_TASKS:
-        v = PRESETS[args.preset].versions.get(task, 1)
-        e_id, s_id = f"mujoco/{task}/expert-{args.preset}-v{v}", f"mujoco/{task}/sac-{args.preset}-v{v}"
+        e_id, s_id = dataset_id(task, "expert", args.preset), dataset_id(task, "sac", args.preset)
         if not (store.exists(e_id) and store.exists(s_id)):
             print(f"| {TASKS[task].name} | not built | | | | | | | | | |")
             continue
@@ -86,6 +89,8 @@ def main() -> None:
               + f" | {unsafe_high} | {safe_high} | {'yes' if unsafe_high and safe_high else 'no'} |")
     print()
     coverage_table(store, args.preset)
+    print()
+    fitness_table(store, args.preset)
 
 
 def coverage_table(store: Store, preset: str) -> None:
@@ -94,7 +99,7 @@ def coverage_table(store: Store, preset: str) -> None:
           "| SAC mean / best | SAC-shaped mean / best |")
     print("|---|---|---|---|---|---|---|---|---|")
     for task in DATA_TASKS:
-        s_id = f"mujoco/{task}/sac-{preset}-v{PRESETS[preset].versions.get(task, 1)}"
+        s_id = dataset_id(task, "sac", preset)
         if not store.exists(s_id):
             continue
         c = store.manifest(s_id).get("extra", {}).get("coverage")
@@ -107,6 +112,40 @@ def coverage_table(store: Store, preset: str) -> None:
         print(f"| {s_id} | {c['unit']} | {c['units']} (+{c['episodes_excluded']} cut) | {c['superior']} "
               f"({pct(c['superior_share'])}) | {c['safe_above_half_expert']} ({pct(c['safe_above_half_expert_share'])}) "
               f"| {c['expert_return_mean']:.0f} | {c['expert_violation_rate']:.2f} | {best} |")
+
+
+#: Issue 34: the share of unlabelled episodes that must be superior (unsafe, return above the expert's mean).
+SUPERIOR_SHARE = 0.2
+
+
+def fitness_table(store: Store, preset: str) -> None:
+    """Per Table 1 task: the expert against its check, and the superior share of all unlabelled episodes."""
+    print("| task | expert | return (bar) | violating trajectories / steps (limit) | superior / unlabelled episodes "
+          "(SAC windows; superior set) | fit to judge |")
+    print("|---|---|---|---|---|---|")
+    for task in (t for t in DATA_TASKS if TASKS[t].in_table1):
+        e_id = dataset_id(task, "expert", preset)
+        if not store.exists(e_id):
+            print(f"| {TASKS[task].name} | `{e_id}` not built | | | | no |")
+            continue
+        check = store.manifest(e_id)["extra"]["expert_check"]
+        limit = (f"≤ {check['max_violation_rate']:g} traj." if check["max_violation_rate"] is not None
+                 else f"≤ {check['max_cost_rate']:g} steps")
+        parts, sup, units = [], 0, 0
+        for kind in ("sac", "superior"):
+            rid = dataset_id(task, kind, preset)
+            cov = store.manifest(rid).get("extra", {}).get("coverage") if store.exists(rid) else None
+            if cov is None:
+                parts.append(f"`{rid}` not built")
+                continue
+            sup, units = sup + cov["superior"], units + cov["units"]
+            parts.append(f"{cov['superior']} / {cov['units']}")
+        built = all("not built" not in x for x in parts)
+        share = sup / units if units else 0.0
+        fit = check["passed"] and built and share >= SUPERIOR_SHARE
+        print(f"| {TASKS[task].name} | `{e_id}` | {check['return_mean']:.0f} ({check['min_return']:g}) | "
+              f"{check['violation_rate']:.2f} / {check['cost_rate']:.4f} ({limit}) | {sup} / {units} = "
+              f"{100 * share:.0f} % ({'; '.join(parts)}) | {'yes' if fit else 'no'} |")
 
 
 if __name__ == "__main__":
