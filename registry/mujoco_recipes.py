@@ -199,9 +199,12 @@ _QUICK_PPO_STEPS = {"ant-blocked": 1_000_000, "ant-ls": 1_000_000, "ant-transfer
 #: expert's return (Hopper's SAC 288 on average against the expert's 997, Ant(LS)'s 20).
 #: Ant(LS) v3: v2's 128-unit SAC at 150k steps still stood (best window episode 922 against the expert's
 #: 1265, no superior episode): the paper's SAC, 256 units and 200k steps (A.2); its expert is v2's.
+#: Ant(LS) v5 goes back to the preset's 20k-step, 128-unit SAC, as Ant(Blocked) has: its superior behaviour comes
+#: from the superior set (issue 34), and v3's paper-sized pair held none (best window episode 916 against 1265) while
+#: costing 86 min on Intel's default kernels, about 3.5 h in the portable mode here (256 units, ~30 SAC steps/s).
 _QUICK_SAC_STEPS = {"halfcheetah-obstacle": (150_000, 75_000), "walker-ls": (100_000, 50_000),
-                    "hopper-blocked": (100_000, 50_000), "ant-ls": (200_000, 100_000)}
-_QUICK_SAC_NET = {"ant-ls": [256, 256]}
+                    "hopper-blocked": (100_000, 50_000)}
+_QUICK_SAC_NET: dict[str, list[int]] = {}
 
 
 def _quick_note(task: str) -> str:

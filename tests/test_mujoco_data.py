@@ -316,11 +316,10 @@ def test_presets_are_separate_datasets_with_the_recipe_shape():
             {k: v for k, v in old.items() if k not in ("total_steps", "window_start", "cost_penalty")}
         assert f"SAC {total // 1000}k steps" in new["preset_note"]
         assert ids[f"mujoco/{task}/expert-quick-v{v}"].config == new  # a task's two recipes share one config
-    # Ant(LS) v3: the paper's SAC (256 units, 200k steps, window 100k-200k); its expert is v2's (the
-    # whole quick config of Ant(LS) is pinned in test_recipe_configs_are_plain_json)
+    # Ant(LS) v5: the preset's own SAC again, as Ant(Blocked) (its superior set holds what v3's paper-sized SAC
+    # did not); the whole quick config of Ant(LS) is pinned in test_recipe_configs_are_plain_json
     ant = ids[recipes.dataset_id("ant-ls", "sac", "quick")].config
-    assert {k: ant["sac"][k] for k in ("net_arch", "total_steps", "window_start")} == \
-        {k: paper["sac"][k] for k in ("net_arch", "total_steps", "window_start")}
+    assert ant["sac"] == ids[recipes.dataset_id("ant-blocked", "sac", "quick")].config["sac"]
     assert ids[recipes.dataset_id("ant-ls", "expert", "quick")].config == ant
     table1 = {t.key for t in TASKS.values() if t.in_table1}
     assert table1 <= set(recipes.DATA_TASKS)
@@ -357,8 +356,8 @@ def test_recipe_configs_are_plain_json():
         "task": "ant-ls", "gym_id": "icrl_bench/AntLS-v0", "preset": "quick", "max_episode_steps": 1000,
         "cost": "torso x-velocity (obs[13]) > 0.5",
         "sac": {"batch_size": 256, "cost_penalty": 1.0, "gamma": 0.99, "gradient_steps": 1, "learning_rate": 0.0003,
-                "learning_starts": 1000, "net_arch": [256, 256], "tau": 0.005, "total_steps": 200000,
-                "train_freq": 1, "window_start": 100000},
+                "learning_starts": 1000, "net_arch": [128, 128], "tau": 0.005, "total_steps": 20000,
+                "train_freq": 1, "window_start": 10000},
         "ppo": {"batch_size": 256, "clip_range": 0.2, "ent_coef": 0.0, "gae_lambda": 0.95, "gamma": 0.99,
                 "learning_rate": 0.0003, "log_std_init": -1.0, "n_envs": 4, "n_epochs": 10, "n_steps": 512,
                 "net_arch": [64, 64], "normalize_reward": True, "total_steps": 1000000},
@@ -366,7 +365,7 @@ def test_recipe_configs_are_plain_json():
                        "warmup_steps": 100000},
         "expert_trajectories": 50, "expert_deterministic": True, "random_episodes": 10,
         "check": {"min_return": 1265.0, "max_violation_rate": None, "max_cost_rate": 0.01},
-        "preset_note": "reduced sizes: SAC 200k steps (window 100k-200k), 256-unit SAC nets, PPO-Lagrangian 1000k steps",
+        "preset_note": "reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 1000k steps",
         "kernels": "portable-v1",
     }
     by_id = {r.id: r.config for r in recipes}
