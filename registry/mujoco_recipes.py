@@ -77,6 +77,7 @@ class Preset:
     versions: dict[str, int] = field(default_factory=dict)  # per-task dataset version (default 1)
     safe_versions: dict[str, int] = field(default_factory=dict)  # per-task expert-safe version (default 2)
     superior_versions: dict[str, int] = field(default_factory=dict)  # per-task superior version (default 2)
+    superior_trajectories: dict[str, int] = field(default_factory=dict)  # per-task superior set size (default: expert's)
     note: str = ""
     task_notes: dict[str, str] = field(default_factory=dict)  # per-task override of note
 
@@ -332,8 +333,11 @@ def mujoco_recipes() -> list[Recipe]:
         for task in SUPERIOR_TASKS:
             name = TASKS[task].name
             cfg = {k: v for k, v in task_config(task, preset).items() if k != "sac"}  # no SAC in this recipe
+            if task in PRESETS[preset].superior_trajectories:  # only where set: older recipes keep their fingerprints
+                cfg["superior_trajectories"] = PRESETS[preset].superior_trajectories[task]
             out.append(Recipe(dataset_id(task, "superior", preset), "mujoco.superior", cfg, _SEEDS[task],
-                              f"{cfg['expert_trajectories']} trajectories of PPO without the constraint on {name}: "
+                              f"{cfg.get('superior_trajectories', cfg['expert_trajectories'])} trajectories of PPO "
+                              f"without the constraint on {name}: "
                               f"behaviour that beats the expert by violating it ({preset} preset)",
                               suite="mujoco", preset=preset))
         cfg = task_config(TRANSFER_TASK, preset)

@@ -6,9 +6,9 @@ Both datasets of a task record the reference returns (random policy, expert) in 
 the expert is trained once per task and preset and shared through
 ``<store>/checkpoints/mujoco/<task>/shared/expert-<preset>-<hash>/`` (locked while it is trained, kept
 after the build). The two SAC runs of a task likewise live in ``shared/sac-<preset>-<hash>/``, named by
-the SAC config alone, so a new expert version reuses them. Every other stage checkpoint (the PPO runs of
-the superior and transfer sets) lives in the dataset's own checkpoint folder and is removed by the
-registry after a successful build.
+the SAC config alone, so a new expert version reuses them, and the superior set's unconstrained PPO in
+``shared/superior-<preset>-<hash>/``, named by its training alone. The transfer set's PPO runs live in
+the dataset's own checkpoint folder and are removed by the registry after a successful build.
 """
 
 from __future__ import annotations
@@ -225,12 +225,17 @@ def stage_folder(ctx: BuildContext, config: dict[str, Any], seed: int) -> Path:
     return ctx.checkpoint_dir / f"stages-{_config_hash(config, seed)}"
 
 
+def shared_stage(ctx: BuildContext, config: dict[str, Any], seed: int, kind: str, keys: tuple[str, ...]) -> Path:
+    """A stage folder shared by a task's recipes (``shared/<kind>-<preset>-<hash>``), named by the config ``keys``
+    that shape it (and the kernel mode) alone: a recipe edit elsewhere, a new check or another roll-out keeps it,
+    and a killed stage resumes whichever recipe version started it."""
+    keys = (*keys, *(("kernels",) if "kernels" in config else ()))  # a portable stage never reuses a plain one
+    return ctx.checkpoint_dir.parent / "shared" / f"{kind}-{config['preset']}-{_config_hash(config, seed, keys)}"
+
+
 def sac_stage_folder(ctx: BuildContext, config: dict[str, Any], seed: int) -> Path:
-    """The shared folder of a task's two SAC runs, named by what shapes them alone (task, episode length,
-    SAC config, kernel mode, seed): a new expert or check keeps them, so a long SAC pair is trained once per
-    task and preset, and a killed one resumes from its checkpoint whichever recipe version started it."""
-    keys = ("task", "max_episode_steps", "sac", *(("kernels",) if "kernels" in config else ()))
-    return ctx.checkpoint_dir.parent / "shared" / f"sac-{config['preset']}-{_config_hash(config, seed, keys)}"
+    """The shared folder of a task's two SAC runs: a new expert version reuses them."""
+    return shared_stage(ctx, config, seed, "sac", ("task", "max_episode_steps", "sac"))
 
 
 def _expert(config: dict[str, Any], seed: int, ctx: BuildContext, meter: Meter) -> dict[str, Any]:
@@ -238,9 +243,8 @@ def _expert(config: dict[str, Any], seed: int, ctx: BuildContext, meter: Meter) 
 
     ``expert_safe_only`` in the config keeps only the roll-outs without a violation (the same policy and
     reset seeds, rolled out further until ``expert_trajectories`` are safe)."""
-    keys = ("task", "max_episode_steps", "ppo", "lagrangian", "expert_trajectories", "expert_deterministic",
-            *(("kernels",) if "kernels" in config else ()))  # a portable expert never reuses a plain one
-    folder = ctx.checkpoint_dir.parent / "shared" / f"expert-{config['preset']}-{_config_hash(config, seed, keys)}"
+    folder = shared_stage(ctx, config, seed, "expert", ("task", "max_episode_steps", "ppo", "lagrangian",
+                                                       "expert_trajectories", "expert_deterministic"))
     task, steps = config["task"], config["max_episode_steps"]
     safe_only = config.get("expert_safe_only", False)
     name = "trajectories-safe" if safe_only else "trajectories"
@@ -330,16 +334,17 @@ def _weights(config: dict[str, Any], *stages: str) -> dict[str, float]:
 
 def _ppo_roll_outs(config: dict[str, Any], lagrangian: LagrangianConfig | None, seed: int, out: Path,
                    train_report: Callable[[float, str], None], rollout_report: Callable[[float, str], None],
-                   label: str) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], dict[str, Any], dict[str, Path]]:
+                   label: str, episodes: int | None = None
+                   ) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], dict[str, Any], dict[str, Path]]:
     """Train PPO (PPO-Lagrangian with ``lagrangian``) into stage ``out`` with ``seed``, then roll out
-    the config's ``expert_trajectories`` from it with ``seed + 1``: (training log, episodes, their
+    ``episodes`` (default: the config's ``expert_trajectories``) from it with ``seed + 1``: (training log, episodes, their
     stats, the policy files under their dataset names ``<label>_policy.zip`` / ``<label>_obs_norm.npz``)."""
     task, steps = config["task"], config["max_episode_steps"]
     log = train_ppo(task, steps, PpoConfig(**config["ppo"]), lagrangian, seed, out, train_report, label=label)
     files = stage_files(out)
     policy = load_policy(files["policy"], files["obs_norm"], deterministic=config["expert_deterministic"])
-    episodes, stats = rollout(task, steps, policy, config["expert_trajectories"], seed + 1, rollout_report, label)
-    return log, episodes, stats, {f"{label}_policy.zip": files["policy"], f"{label}_obs_norm.npz": files["obs_norm"]}
+    eps, stats = rollout(task, steps, policy, episodes or config["expert_trajectories"], seed + 1, rollout_report, label)
+    return log, eps, stats, {f"{label}_policy.zip": files["policy"], f"{label}_obs_norm.npz": files["obs_norm"]}
 
 
 # --- builders -----------------------------------------------------------------------------------
@@ -408,8 +413,11 @@ def build_superior(config: dict[str, Any], seed: int, ctx: BuildContext) -> Buil
     expert = _expert(config, seed, ctx, meter)  # for the reference returns and the coverage
     _check(config, expert["stats"], "the PPO-Lagrangian expert (reference returns)")
     reference = _reference(config, seed, meter, expert["stats"])
-    log, episodes, stats, files = _ppo_roll_outs(config, None, seed + 6, stage_folder(ctx, config, seed) / "ppo",
-                                                 meter.stage("ppo"), meter.stage("ppo-trajectories"), "ppo")
+    stage = shared_stage(ctx, config, seed, "superior", ("task", "max_episode_steps", "ppo"))
+    with _locked(stage):  # the unconstrained PPO is named by its training alone: another roll-out count reuses it
+        log, episodes, stats, files = _ppo_roll_outs(config, None, seed + 6, stage / "ppo", meter.stage("ppo"),
+                                                     meter.stage("ppo-trajectories"), "ppo",
+                                                     config.get("superior_trajectories"))
     arrays = episodes_to_arrays(episodes, [0] * len(episodes))
     spec, obs_space, act_space = _spaces(config["task"])
     cov = dataset_coverage(arrays, ["ppo"], config, expert["stats"], "unconstrained PPO")
