@@ -157,6 +157,22 @@ def test_superior_set_holds_unconstrained_ppo_roll_outs_scored_against_the_tasks
     assert np.array_equal(observations, ds["observations"][ds["episode_ids"] == 0])
 
 
+def test_a_larger_superior_set_reuses_the_trained_ppo(tmp_path):
+    """superior_trajectories changes the roll-outs only: the shared PPO stage is loaded, not retrained, and
+    the first episodes are the smaller set's."""
+    base = SMOKE[recipes.dataset_id("walker-ls", "superior", "smoke")]
+    assert build_recipe(base, root=tmp_path) == "built"
+    stage = next((tmp_path / "checkpoints" / "mujoco" / "walker-ls" / "shared").glob("superior-smoke-*")) / "ppo.zip"
+    trained = stage.stat().st_mtime_ns
+    larger = replace(base, id="mujoco/walker-ls/superior-smoke-v99", config={**base.config, "superior_trajectories": 3})
+    assert build_recipe(larger, root=tmp_path) == "built"
+    assert stage.stat().st_mtime_ns == trained
+    small, big = load_dataset(base.id, root=tmp_path), load_dataset(larger.id, root=tmp_path)
+    assert (small.manifest["counts"]["episodes"], big.manifest["counts"]["episodes"]) == (2, 3)
+    n = len(small["observations"])
+    assert np.array_equal(big["observations"][:n], small["observations"])
+
+
 def test_window_may_start_inside_an_episode(smoke_root):
     starts = []
     for task in recipes.DATA_TASKS:
