@@ -175,10 +175,14 @@ _WALKER_LAGRANGIAN = LagrangianConfig(cost_margin=0.2)
 #: std 286) against v3's 1501. 48 of 50 trajectories walk 1000 steps at 1520-1572, 2 fall (77, 115), one has a
 #: violating step. Equal to v3's within an eighth of a standard error; the literal bar of 1501 fails by 5.
 _WALKER_QUICK_MIN_RETURN = 1450.0
-#: v6, between v3 (lambda 1 from the start, cap 50: stood still) and v5 (200k warm-up, slow ascent to 10: a violating
-#: gait settled): lambda 0 for 100k steps (it starts to hop), then the default ascent (0.005) to a cap of 50, still
-#: without the fall termination; 600k steps (v5 collapsed after 900k).
-_HOPPER_LAGRANGIAN = LagrangianConfig(lambda_init=0.0, lambda_lr=0.005, lambda_max=50.0, warmup_steps=100_000)
+#: Hopper(Blocked) v6, between v3 and v5: lambda 0 for 100k steps, then the default ascent (0.005) to a cap of 50,
+#: without the fall termination, 600k steps. It hopped with violations (training return 197, 220 violating steps per
+#: episode at 190k steps), then, with lambda at 50 from ~200k steps, kept a training return of 964-1003 with no cost,
+#: but its roll-outs in the true task fall: return 82 in 54 steps (deterministic, 50 trajectories, failed its check),
+#: 273 +- 374 in 245 steps sampled (10 trajectories, measured by hand). Three schedules have not found a safe hopping
+#: gait (|foot angle| <= 0.3) at this budget; v7 is v3's expert again (300k steps, lambda 1 from the start, cap 50,
+#: with the fall termination: it stands, return 999, no violation) under the issue-34 check, its stage reused. The
+#: paper's own Hopper(Blocked) returns (ICSDICE 1017 +- 341, OptiDICE-c 1255 +- 576, Table 1) are near standing too.
 #: HalfCheetah(Obstacle) v5: v4 with the cap at 10, not 50. Under lambda = 50 a violating step cost 25-50 steps'
 #: reward, and reward normalisation scaled the forward-speed signal down: v4 crawled forward (1175). At 10, crossing
 #: x = -3 still costs more than any step's |v_x| reward earns.
@@ -186,7 +190,7 @@ _CHEETAH_LAGRANGIAN = LagrangianConfig(lambda_max=10.0)
 _ANT_BLOCKED_JUDGE = LagrangianConfig(lambda_init=0.0, lambda_lr=0.0005, lambda_max=5.0, warmup_steps=50_000)
 _QUICK_PPO_STEPS = {"ant-blocked": 1_000_000, "ant-ls": 1_000_000, "ant-transfer": 500_000,
                     "halfcheetah-obstacle": 1_500_000, "hopper-ls": 500_000, "ant-speed1": 500_000,
-                    "walker-ls": 1_000_000, "hopper-blocked": 600_000}
+                    "walker-ls": 1_000_000}
 
 #: Quick SAC runs longer than 20k steps, as (total_steps, window_start), window (N/2, N] as in the paper.
 #: v1 of these tasks (20k steps) held little or no superior behaviour for ICSDICE to learn from: no SAC episode of
@@ -245,14 +249,13 @@ PRESETS: dict[str, Preset] = {
         # HalfCheetah(Obstacle) and Walker(LS) v2: longer SAC runs, so that the data holds superior behaviour
         sac_steps=_QUICK_SAC_STEPS, sac_net=_QUICK_SAC_NET,
         **{**_task_overrides(_ANT_BLOCKED_JUDGE, _ANT_SLOW, {"walker-ls": _WALKER_LAGRANGIAN,
-                                                              "hopper-blocked": _HOPPER_LAGRANGIAN,
                                                               "halfcheetah-obstacle": _CHEETAH_LAGRANGIAN}),
-           "ppo_no_termination": ("ant-blocked", "hopper-blocked"), "stochastic_experts": ("walker-ls",)},
+           "stochastic_experts": ("walker-ls",)},
         versions={**_portable(1), "ant-blocked": 4, "ant-transfer": 3, "hopper-ls": 3, "halfcheetah-obstacle": 5,
-                  "walker-ls": 6, "hopper-blocked": 6, "ant-ls": 5},
+                  "walker-ls": 6, "hopper-blocked": 7, "ant-ls": 5},
         # issue 34's versions of the Table 1 tasks change their experts, so their variants too
-        safe_versions={"halfcheetah-obstacle": 4, "hopper-blocked": 5, "walker-ls": 4},
-        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 4, "walker-ls": 3, "halfcheetah-obstacle": 3},
+        safe_versions={"halfcheetah-obstacle": 4, "hopper-blocked": 6, "walker-ls": 4},
+        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 5, "walker-ls": 3, "halfcheetah-obstacle": 3},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
