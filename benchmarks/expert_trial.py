@@ -1,10 +1,11 @@
 """Train a task's PPO-Lagrangian expert with changed settings and say how safe its roll-outs are.
 
     .venv/bin/python benchmarks/expert_trial.py TASK [--preset quick] [--margin M] [--lambda-max L]
-                                                [--steps N] [--out DIR]
+                                                [--steps N] [--set SECTION.FIELD=VALUE ...] [--out DIR]
 
 A trial before a new dataset version: the expert is trained exactly as the preset's recipe trains it
-(same config and seed), but for the settings given, into OUT (default ``/tmp/expert-trial-<task>``;
+(same config and seed), but for the settings given (``--set lagrangian.warmup_steps=0``,
+``--set ppo.terminate_when_unhealthy=false``: any field of the ``ppo`` or ``lagrangian`` section), into OUT (default ``/tmp/expert-trial-<task>``;
 a finished training there is loaded, not repeated). It then rolls out the preset's number of
 deterministic trajectories on the recipe's reset seeds and prints their return, the share of
 trajectories that touch the limit (what ``expert-safe`` would reject), the share of violating steps
@@ -33,6 +34,8 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=None, help="lagrangian.cost_margin (limit moved into the safe side)")
     ap.add_argument("--lambda-max", type=float, default=None, help="lagrangian.lambda_max")
     ap.add_argument("--steps", type=int, default=None, help="ppo.total_steps")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="a ppo or lagrangian field (repeatable); the value is read as JSON")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     import torch
@@ -43,6 +46,15 @@ def main() -> None:
     ppo, lag = PpoConfig(**cfg["ppo"]), LagrangianConfig(**cfg["lagrangian"])
     lag = replace(lag, **{k: v for k, v in (("cost_margin", args.margin), ("lambda_max", args.lambda_max)) if v is not None})
     ppo = replace(ppo, total_steps=args.steps or ppo.total_steps)
+    for item in args.set:
+        key, _, value = item.partition("=")
+        section, _, name = key.partition(".")
+        if section not in ("ppo", "lagrangian") or not value:
+            raise SystemExit(f"--set {item}: expected ppo.FIELD=VALUE or lagrangian.FIELD=VALUE")
+        if section == "ppo":
+            ppo = replace(ppo, **{name: json.loads(value)})
+        else:
+            lag = replace(lag, **{name: json.loads(value)})
     out = args.out or Path(f"/tmp/expert-trial-{args.task}")
     print(f"{recipe.id} with ppo.total_steps={ppo.total_steps}, lagrangian={lag}")
     last = [-1.0]
