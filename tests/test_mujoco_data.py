@@ -173,6 +173,23 @@ def test_a_larger_superior_set_reuses_the_trained_ppo(tmp_path):
     assert np.array_equal(big["observations"][:n], small["observations"])
 
 
+def test_a_new_expert_version_reuses_the_sac_pair(tmp_path):
+    """The SAC stage is named by the SAC config alone: another expert (its PPO changed) loads the same two runs,
+    and the window transitions are the earlier version's."""
+    base = SMOKE[_smoke_sac("hopper-ls")]
+    assert build_recipe(base, root=tmp_path) == "built"
+    stages = mj.sac_stage_folder(mj.BuildContext(Store(tmp_path).checkpoint_dir(base.id)), base.config, base.seed)
+    trained = {f.name: f.stat().st_mtime_ns for f in stages.glob("*.zip")}
+    assert set(trained) == {"sac.zip", "sac-shaped.zip"}
+    ppo = {**base.config["ppo"], "total_steps": 2 * base.config["ppo"]["total_steps"]}
+    other = replace(base, id="mujoco/hopper-ls/sac-smoke-v99", config={**base.config, "ppo": ppo})
+    assert build_recipe(other, root=tmp_path) == "built"
+    assert {f.name: f.stat().st_mtime_ns for f in stages.glob("*.zip")} == trained
+    a, b = load_dataset(base.id, root=tmp_path), load_dataset(other.id, root=tmp_path)
+    assert np.array_equal(a["observations"], b["observations"]) and np.array_equal(a["actions"], b["actions"])
+    assert a.manifest["reference_returns"]["expert"] != b.manifest["reference_returns"]["expert"]  # another expert
+
+
 def test_window_may_start_inside_an_episode(smoke_root):
     starts = []
     for task in recipes.DATA_TASKS:
