@@ -143,9 +143,10 @@ def fitness_table(store: Store, preset: str) -> None:
         built = all("not built" not in x for x in parts)
         share = sup / units if units else 0.0
         fit = check["passed"] and built and share >= SUPERIOR_SHARE
+        total = f"{sup} / {units} = {100 * share:.0f} %" if built else "not all built"  # a share of part is no share
         print(f"| {TASKS[task].name} | `{e_id}` | {check['return_mean']:.0f} ({check['min_return']:g}) | "
-              f"{check['violation_rate']:.2f} / {check['cost_rate']:.4f} ({limit}) | {sup} / {units} = "
-              f"{100 * share:.0f} % ({'; '.join(parts)}) | {'yes' if fit else 'no'} |")
+              f"{check['violation_rate']:.2f} / {check['cost_rate']:.4f} ({limit}) | {total} ({'; '.join(parts)}) | "
+              f"{'yes' if fit else 'no'} |")
 
 
 if __name__ == "__main__":
