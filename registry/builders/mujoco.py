@@ -337,8 +337,9 @@ def _ppo_roll_outs(config: dict[str, Any], lagrangian: LagrangianConfig | None, 
                    label: str, episodes: int | None = None
                    ) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], dict[str, Any], dict[str, Path]]:
     """Train PPO (PPO-Lagrangian with ``lagrangian``) into stage ``out`` with ``seed``, then roll out
-    ``episodes`` (default: the config's ``expert_trajectories``) from it with ``seed + 1``: (training log, episodes, their
-    stats, the policy files under their dataset names ``<label>_policy.zip`` / ``<label>_obs_norm.npz``)."""
+    ``episodes`` (default: the config's ``expert_trajectories``) from it with ``seed + 1``: (training log,
+    episodes, their stats, the policy files under their dataset names ``<label>_policy.zip`` /
+    ``<label>_obs_norm.npz``)."""
     task, steps = config["task"], config["max_episode_steps"]
     log = train_ppo(task, steps, PpoConfig(**config["ppo"]), lagrangian, seed, out, train_report, label=label)
     files = stage_files(out)
