@@ -257,8 +257,8 @@ PRESETS: dict[str, Preset] = {
         safe_versions={"halfcheetah-obstacle": 4, "hopper-blocked": 6, "walker-ls": 4},
         superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 5, "walker-ls": 4, "halfcheetah-obstacle": 3},
         # Walker(LS) v4's superior set: 200 roll-outs of v3's policy. Its SAC windows hold no superior episode (the
-        # first run's 232 window episodes return at most 1097 against the expert's 1496), so with ~470 window
-        # episodes 50 roll-outs (40 superior) would be 8 %; 200 (~160 superior) are ~24 %, over issue 34's 20 %.
+        # first run's 232 window episodes return at most 1097 against the expert's 1496), so 50 roll-outs (40
+        # superior) would be 10 % of the 348 + 50 unlabelled episodes; 200 (171 superior) are 31 % (built), over 20 %.
         superior_trajectories={"walker-ls": 200},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
