@@ -326,8 +326,10 @@ def _weights(config: dict[str, Any], *stages: str) -> dict[str, float]:
     build. Only the stages named are read, so a recipe without a SAC section names no SAC stage."""
     ppo = lambda: config["ppo"]["total_steps"] / 1500
     roll = lambda: config["expert_trajectories"] * config["max_episode_steps"] / 3000
+    superior = lambda: (config.get("superior_trajectories", config["expert_trajectories"])
+                        * config["max_episode_steps"] / 3000)
     sac = lambda: config["sac"]["total_steps"] / 80
-    table = {"train": ppo, "trajectories": roll, "ppo": ppo, "ppo-trajectories": roll, "sac": sac, "sac-shaped": sac,
+    table = {"train": ppo, "trajectories": roll, "ppo": ppo, "ppo-trajectories": superior, "sac": sac, "sac-shaped": sac,
              "random": lambda: config["random_episodes"] * config["max_episode_steps"] / 3000}
     return {k: table[k]() for k in stages}
 
