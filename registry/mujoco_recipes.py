@@ -255,11 +255,15 @@ PRESETS: dict[str, Preset] = {
                   "walker-ls": 6, "hopper-blocked": 7, "ant-ls": 5},
         # issue 34's versions of the Table 1 tasks change their experts, so their variants too
         safe_versions={"halfcheetah-obstacle": 4, "hopper-blocked": 6, "walker-ls": 4},
-        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 5, "walker-ls": 4, "halfcheetah-obstacle": 3},
+        superior_versions={"ant-blocked": 3, "ant-ls": 3, "hopper-blocked": 6, "walker-ls": 4, "halfcheetah-obstacle": 3},
         # Walker(LS) v4's superior set: 200 roll-outs of v3's policy. Its SAC windows hold no superior episode (the
         # first run's 232 window episodes return at most 1097 against the expert's 1496), so 50 roll-outs (40
         # superior) would be 10 % of the 348 + 50 unlabelled episodes; 200 (171 superior) are 31 % (built), over 20 %.
-        superior_trajectories={"walker-ls": 200},
+        # Hopper(Blocked) v6's superior set: 100 roll-outs of v5's policy (its first 50 are v5's). The first SAC run
+        # held 41 superior of 202 whole window episodes; at 50 roll-outs a second run with none would leave
+        # (41 + 50) / (404 + 50) = 20.0 %, the bar itself, and more (shorter) episodes in it would put the task
+        # under; 100 give 28 % in that case. Chosen before the second run was built (docs/mujoco-data.md).
+        superior_trajectories={"walker-ls": 200, "hopper-blocked": 100},
         note="reduced sizes: SAC 20k steps (window 10k-20k), 128-unit SAC nets, PPO-Lagrangian 300k steps (Ant 400k)",
         task_notes={k: _quick_note(k) for k in (*_QUICK_PPO_STEPS, *_QUICK_SAC_STEPS)}),
     # The paper's sizes (A.2): SAC 200k steps, window 100k-200k, 256-unit nets; 50 expert trajectories.
