@@ -1,7 +1,7 @@
 """The ICSDICE authors' own code beside ours on the known-answer task (icrl_bench.envs.speed_limit).
 
     python benchmarks/authors_known_answer.py --authors CHECKOUT --jax-python PYTHON [--seeds 1,2,3]
-        [--preset quick] [--steps N] [--out docs/reports/authors-vs-ours.md]
+        [--preset quick] [--steps N] [--out results/quick-v1/authors-vs-ours.md]
 
 CHECKOUT: a checkout of https://github.com/quangr/ICSDICE (their ``icrl/benchmark/ICSDICE.py`` is
 imported unmodified by ``benchmarks/authors_train.py``, which replaces only its data layer); PYTHON:
