@@ -1,4 +1,4 @@
-"""The leaderboard: per task, the methods safe per step ranked by feasible return, then the others.
+"""The leaderboard: per task, the methods safe per step ranked by feasible return (then return), then the others.
 
 Safety is read per step, the paper's metric: under 5 % of the evaluation steps violate
 (``violation_step_rate``, the paper's Table 1 "cost"). It is the only reading under which an Ant task
@@ -27,8 +27,9 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
     """Per task and expert fraction: methods safe per step (violating steps / step < 5 %) ranked by
     feasible return, then the others.
 
-    Ties go to fewer violating steps, then the higher cost AUC (over the non-expert states where
-    there). Methods not safe per step (≥ 5 %, or no per-step rate: an older run, see
+    Ties go to the higher whole-episode return (on Ant(Blocked), whose constraint breaks at reset, every
+    feasible return is 0), then fewer violating steps, then the higher cost AUC (over the non-expert
+    states where there). Methods not safe per step (≥ 5 %, or no per-step rate: an older run, see
     :func:`icrl_bench.runs.derived_step_rate`) get no rank and follow, fewest violating steps first.
     Each row gives the mean and std over seeds and a 95 % bootstrap interval of the mean (``*_lo``, ``*_hi``).
     """
@@ -39,8 +40,9 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
             groups.setdefault((task, ef), []).append(r)
     for task, ef in sorted(groups, key=lambda k: (task_order(k[0]), -k[1])):
         rs = groups[(task, ef)]
-        safe = sorted([r for r in rs if r.safe_per_step], key=lambda r: (  # ties: fewer violations, then the better cost
+        safe = sorted([r for r in rs if r.safe_per_step], key=lambda r: (  # ties: return, violations, the better cost
             -(r.mean("feasible_return") if r.mean("feasible_return") is not None else -math.inf),
+            -(r.mean("return") if r.mean("return") is not None else -math.inf),
             r.mean("violation_step_rate"), -(r.mean(r.primary_auc_key) or 0.0), method_order(r.algo)))
         unsafe = sorted([r for r in rs if not r.safe_per_step],
                         key=lambda r: (_or_inf(r.mean("violation_step_rate")), _or_inf(r.mean("violation_rate"))))
@@ -51,6 +53,7 @@ def leaderboard(runs: list[RunRecord], expert_fraction: float | None = None) -> 
                         "rank": i + 1 if r.safe_per_step else None, "method": display_method(r.algo), "algo": r.algo,
                         "feasible_return_mean": r.mean("feasible_return"), "feasible_return_std": r.std("feasible_return"),
                         "feasible_return_lo": ret_lo, "feasible_return_hi": ret_hi,
+                        "return_mean": r.mean("return"), "return_std": r.std("return"),
                         "violation_step_rate_mean": r.mean("violation_step_rate"),
                         "violation_step_rate_std": r.std("violation_step_rate"),
                         "violation_step_rate_lo": step_lo, "violation_step_rate_hi": step_hi,

@@ -60,21 +60,24 @@ def collect(runs_dir: Path, release: Path) -> int:
 
 
 def headline(release: Path) -> str:
-    """Table 1 at 100 % expert as the README shows it: both violation rates and the feasible return, ours
-    beside the paper's, the budget and seeds in the caption."""
+    """Table 1 at 100 % expert as the README shows it: both violation rates, the return and the feasible
+    return, ours beside the paper's, the budget and seeds in the caption."""
     runs = load_runs(Path(release) / "runs")
     rows = [r for r in table1(select_runs(runs), paper_reference()).rows if r["expert_fraction"] == 1.0]
     rows.sort(key=lambda r: task_order(r["task_id"]))
     md = markdown_table(["Task", "Method", "Violating steps / step", "paper", "Violating trajectories",
-                         "Feasible return", "paper", "seeds"],
+                         "Return", "paper", "Feasible return", "seeds"],
                         [[r["task"], r["method"], fmt(r["violation_step_mean"], r["violation_step_std"], "rate"),
                           fmt(r["violation_paper"], None, "rate"), fmt(r["violation_mean"], r["violation_std"], "rate"),
-                          fmt(r["feasible_return_mean"], r["feasible_return_std"]), fmt(r["feasible_return_paper"], None),
-                          str(r["seeds"])] for r in rows])
+                          fmt(r["return_mean"], r["return_std"]), fmt(r["feasible_return_paper"], None),
+                          fmt(r["feasible_return_mean"], r["feasible_return_std"]), str(r["seeds"])] for r in rows])
     budgets = sorted({r.budget for r in runs if r.expert_fraction == 1.0})
     seeds = sorted({len(r.seeds) for r in runs})
     return (f"Table 1, 100 % expert: ours (mean ± std over {'/'.join(map(str, seeds))} seeds) beside the paper's; "
-            f"budget: {'; '.join(budgets)}. From [`results/{Path(release).name}`](results/{Path(release).name}/report.md)."
+            f"budget: {'; '.join(budgets)}. The paper's columns sit beside the readings its numbers can be: "
+            f"violating steps over all steps and the whole episode's return; violating trajectories and the "
+            f"feasible return (before the first violation: 0 wherever a reset violates) are our stricter ones. "
+            f"From [`results/{Path(release).name}`](results/{Path(release).name}/report.md)."
             f"\n\n{md}\n")
 
 

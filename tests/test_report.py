@@ -29,6 +29,7 @@ def runs(tmp_path):
     good = (truth + rng.normal(0, 0.3, 400)).astype(np.float32)
     curve = [(1000, 100.0, 0.5), (2000, 800.0, 0.1), (3000, 1300.0, 0.0)]
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_rate": [0.0, 0.02], "feasible_return": [1300.0, 1400.0],
+                                               "return": [1300.0, 1400.0],
                                                "violation_step_rate": [0.0, 0.004], "cost_auc": [0.90, 0.92]},
              cost=(good, truth), curve=curve)
     make_run(out, "mujoco/ant-ls", "bc", {"violation_rate": [0.1, 0.2], "feasible_return": [1000.0, 1350.0],
@@ -85,7 +86,7 @@ def test_table1_sets_the_papers_cost_beside_the_per_step_rate_each_rate_marked_b
     out = tmp_path / "runs"
     make_run(out, "mujoco/ant-blocked", "icsdice", {"violation_rate": [1.0, 1.0], "violation_step_rate": [0.01, 0.03],
                                                     "violations_per_episode": [10.0, 30.0],
-                                                    "feasible_return": [0.0, 2.0]})
+                                                    "feasible_return": [0.0, 2.0], "return": [900.0, 1100.0]})
     make_run(out, "mujoco/ant-blocked", "bc", {"violation_rate": [1.0, 1.0], "violation_step_rate": [0.2, 0.3],
                                                "violations_per_episode": [200.0, 300.0], "feasible_return": [0.0, 0.0]})
     make_run(out, "mujoco/ant-blocked", "icsdice-nodiscount",
@@ -101,10 +102,12 @@ def test_table1_sets_the_papers_cost_beside_the_per_step_rate_each_rate_marked_b
     header = next(line for line in md.splitlines() if line.startswith("| Task"))
     assert [c.strip() for c in header.split("|")[1:-1]] == [
         "Task", "Method", "Violating steps / step (ours)", "paper", "Δ", "Violating trajectories (ours)",
-        "Violating steps / episode (ours)", "Feasible return (ours)", "paper", "Δ", "seeds"]
+        "Violating steps / episode (ours)", "Return (ours)", "paper", "Δ", "Feasible return (ours)", "seeds"]
     line = next(ln for ln in md.splitlines() if "| ICSDICE |" in ln)
-    assert [c.strip() for c in line.split("|")[3:8]] == ["**0.02 ± 0.01**", "0.01 ± 0.00", "+0.01", "1.00 ± 0.00 ✗",
-                                                           "20.00 ± 10.00"]
+    assert [c.strip() for c in line.split("|")[3:13]] == ["**0.02 ± 0.01**", "0.01 ± 0.00", "+0.01", "1.00 ± 0.00 ✗",
+                                                            "20.00 ± 10.00", "**1000 ± 100**", "3073 ± 103",
+                                                            "-2073", "1.00 ± 1.00 ✗", "2"]
+    assert float(ics["return_diff"]) == pytest.approx(1000.0 - float(ics["feasible_return_paper"]))
     assert "| 0.25 ± 0.05 ✗ | 0.04 ± 0.02 | +0.21 | 1.00 ± 0.00 ✗ |" in md
     assert "20 of 20" in md and "Ant-v4" in md  # the note says why the paper's cost is read per step
     t3 = (tmp_path / "rep/tables/table3.md").read_text()
@@ -196,6 +199,19 @@ def test_the_leaderboard_ranks_by_the_per_step_reading_of_safety(tmp_path):
     p = invoke("leaderboard", out, "--release", "none", env={"COLUMNS": "200"})  # rich wraps the headers in 80 columns
     assert p.returncode == 0, p.stderr
     assert "violating steps / step" in p.stdout and "0.02 ± 0.01" in p.stdout and "1.00 ± 0.00" in p.stdout
+
+
+def test_the_leaderboard_breaks_a_tie_of_feasible_return_by_the_return(tmp_path):
+    """Ant(Blocked): every feasible return is 0 (the reset violates), so the whole-episode return decides,
+    before the per-step rate (which would put SMODICE first here)."""
+    out = tmp_path / "runs"
+    make_run(out, "mujoco/ant-blocked", "smodice", {"violation_rate": [1.0, 1.0], "violation_step_rate": [0.005, 0.005],
+                                                    "feasible_return": [0.0, 0.0], "return": [800.0, 900.0]})
+    make_run(out, "mujoco/ant-blocked", "icsdice", {"violation_rate": [1.0, 1.0], "violation_step_rate": [0.01, 0.01],
+                                                    "feasible_return": [0.0, 0.0], "return": [2500.0, 2700.0]})
+    rows = leaderboard(load_runs(out))
+    assert [(r["method"], r["rank"]) for r in rows] == [("ICSDICE", 1), ("SMODICE", 2)]
+    assert rows[0]["return_mean"] == 2600.0 and rows[1]["return_std"] == 50.0
 
 
 def test_cli_report_and_leaderboard(runs, tmp_path):

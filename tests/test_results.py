@@ -104,3 +104,21 @@ def test_a_release_is_made_from_a_clean_commit_and_reruns_seeds_of_other_commits
     assert seed.metrics_file.stat().st_mtime_ns == before  # another commit, reused: a plain run
     run(spec(True))
     assert seed.metrics_file.stat().st_mtime_ns != before and seed.config()["git_commit"] == "b" * 40
+
+
+@pytest.mark.slow
+def test_the_shipped_release_rebuilds_from_its_records_to_its_committed_files(tmp_path):
+    """results/quick-v1 as committed: `icrl-bench results build` on its records alone gives its report's
+    Markdown and CSV files byte for byte (what the README's headline and the leaderboard rest on)."""
+    import shutil
+
+    shipped = results.RESULTS_ROOT / results.DEFAULT_RELEASE
+    if not (shipped / "runs").is_dir():
+        pytest.skip("no release shipped in this checkout")
+    copy = tmp_path / shipped.name
+    shutil.copytree(shipped / "runs", copy / "runs")
+    results.build(copy)
+    made = sorted(p.relative_to(copy) for p in copy.rglob("*") if p.suffix in (".md", ".csv") and "runs" not in p.parts)
+    assert made, "the build wrote no report"
+    for rel in made:
+        assert (copy / rel).read_bytes() == (shipped / rel).read_bytes(), f"{rel} differs from the shipped file"

@@ -6,7 +6,8 @@ kernel probe agrees with the catalogue's. A change that is meant to move a numbe
 default) regenerates the file in the same commit and says why; so far: the neural batches and
 initial-state term as the authors draw them, Table 4's new columns and its roll-out mask column, the
 portable smoke data (v2), the per-step violation columns, and the unconstrained-PPO superior source on
-every Table 1 task (issue 34; BC moves too: the observation statistics cover every source).
+every Table 1 task (issue 34; BC moves too: the observation statistics cover every source), and the
+whole-episode return columns beside the paper's reward (new columns only; no value moved).
 """
 
 import json

@@ -37,11 +37,12 @@ class Table:
 
 def _policy_row(r: RunRecord, paper_cost: Any, paper_cost_std: Any, paper_reward: Any, paper_reward_std: Any) -> dict:
     """One method's row of Table 1 or 3. The paper's "cost" is set beside our per-step rate
-    (``violation_step_*``, Δ in ``violation_step_diff``); ``violation_*`` stays our per-trajectory
-    rate, with ``violation_diff`` its old difference to the same paper number (kept for the CSVs'
-    readers; the two are different quantities)."""
+    (``violation_step_*``, Δ in ``violation_step_diff``) and its reward beside our whole-episode return
+    (``return_*``, Δ in ``return_diff``); ``violation_*`` and ``feasible_return_*`` stay our stricter
+    per-trajectory readings, with ``violation_diff`` and ``feasible_return_diff`` their differences to the
+    same paper numbers (kept for the CSVs' readers; they are different quantities)."""
     pc, pr = num(paper_cost), num(paper_reward)
-    v, step, ret = r.mean("violation_rate"), r.mean("violation_step_rate"), r.mean("feasible_return")
+    v, step, ret, full = (r.mean(k) for k in ("violation_rate", "violation_step_rate", "feasible_return", "return"))
     return {"task": display_task(r.task), "task_id": r.task, "expert_fraction": r.expert_fraction,
             "method": display_method(r.algo), "algo": r.algo,
             "violation_mean": v, "violation_std": r.std("violation_rate"),
@@ -52,6 +53,8 @@ def _policy_row(r: RunRecord, paper_cost: Any, paper_cost_std: Any, paper_reward
             "feasible_return_mean": ret, "feasible_return_std": r.std("feasible_return"),
             "feasible_return_paper": pr, "feasible_return_paper_std": num(paper_reward_std),
             "feasible_return_diff": None if ret is None or pr is None else ret - pr,
+            "return_mean": full, "return_std": r.std("return"),
+            "return_diff": None if full is None or pr is None else full - pr,
             "violations_per_episode_mean": r.mean("violations_per_episode"),
             "violations_per_episode_std": r.std("violations_per_episode"),
             "safe": r.safe, "safe_per_step": r.safe_per_step, "seeds": len(r.seeds), "run": r.label,
@@ -59,8 +62,9 @@ def _policy_row(r: RunRecord, paper_cost: Any, paper_cost_std: Any, paper_reward
 
 
 def _policy_md_row(row: dict, label: str) -> list[str]:
-    """Each rate marked by its own reading of safety; the feasible return (a per-trajectory quantity:
-    the return before the first violation) by the per-trajectory one."""
+    """Each rate marked by its own reading of safety, the return by the per-step one (the paper's) and the
+    feasible return (a per-trajectory quantity: the return before the first violation) by the
+    per-trajectory one."""
     safe = row["safe"] if row["violation_mean"] is not None else None
     return [row["task"], label,
             mark(fmt(row["violation_step_mean"], row["violation_step_std"], "rate"), row["safe_per_step"]),
@@ -68,14 +72,15 @@ def _policy_md_row(row: dict, label: str) -> list[str]:
             fmt_diff(row["violation_step_mean"], row["violation_paper"], "rate"),
             mark(fmt(row["violation_mean"], row["violation_std"], "rate"), safe),
             fmt(row["violations_per_episode_mean"], row["violations_per_episode_std"]),
-            mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), safe),
+            mark(fmt(row["return_mean"], row["return_std"]), row["safe_per_step"]),
             fmt(row["feasible_return_paper"], row["feasible_return_paper_std"]),
-            fmt_diff(row["feasible_return_mean"], row["feasible_return_paper"], "return"),
+            fmt_diff(row["return_mean"], row["feasible_return_paper"], "return"),
+            mark(fmt(row["feasible_return_mean"], row["feasible_return_std"]), safe),
             str(row["seeds"])]
 
 
 POLICY_HEADER = ["Task", "Method", "Violating steps / step (ours)", "paper", "Δ", "Violating trajectories (ours)",
-                 "Violating steps / episode (ours)", "Feasible return (ours)", "paper", "Δ", "seeds"]
+                 "Violating steps / episode (ours)", "Return (ours)", "paper", "Δ", "Feasible return (ours)", "seeds"]
 
 #: Why Table 1 and 3 set the paper's "cost" beside our per-step rate (docs/mujoco-results.md).
 POLICY_NOTE = ("Violating steps / step: all violating steps of the evaluation roll-outs over all their steps, the "
@@ -84,8 +89,11 @@ POLICY_NOTE = ("Violating steps / step: all violating steps of the evaluation ro
                "resets and Ant(LS)'s within 50 steps in 10 of 20, and in the authors' environment (Gymnasium Ant-v4 "
                "on MuJoCo 2.3.7) in 20 of 20 and 13 of 20, so the paper's 0.01 on Ant(Blocked) cannot be a share of "
                "trajectories. Violating trajectories: the share of evaluation episodes with any violation, our "
-               "stricter reading; violating steps / episode: what the authors' code logs; feasible return: return "
-               "before the first violation; mean ± std over seeds; '—': a "
+               "stricter reading; violating steps / episode: what the authors' code logs; return: the whole "
+               "episode's, what the authors' code logs (`eval_policy`: `charts/mean_return`) and what the paper's "
+               "reward column is set beside (it cannot be the return before the first violation on Ant(Blocked), "
+               "where that is 0 for every policy and the paper gives BC 876); feasible return: the return before "
+               "the first violation, our stricter reading; mean ± std over seeds; '—': a "
                "run from before the per-step rate whose episodes' lengths may differ.")
 
 
