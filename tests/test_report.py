@@ -535,12 +535,13 @@ def test_each_claim_gets_the_verdict_its_cells_give(tmp_path):
 
     out = tmp_path / "runs"
     make_run(out, "mujoco/ant-ls", "icsdice", {"violation_step_rate": [0.0, 0.01, 0.0], "violation_rate": [0.0] * 3,
-                                               "cost_auc": [0.90, 0.92, 0.91], "feasible_return": [900.0, 950.0, 1000.0]})
+                                               "cost_auc": [0.90, 0.92, 0.91], "return": [900.0, 950.0, 1000.0],
+                                               "feasible_return": [0.0] * 3})
     make_run(out, "mujoco/ant-ls", "smodice", {"violation_step_rate": [0.2, 0.3, 0.25], "violation_rate": [1.0] * 3})
     make_run(out, "mujoco/ant-ls", "optidice-c", {"violation_step_rate": [0.0] * 3, "violation_rate": [0.0] * 3,
                                                   "cost_auc": [0.60, 0.62, 0.61]})
     make_run(out, "mujoco/ant-ls", "ls-iq", {"violation_step_rate": [0.0] * 3, "violation_rate": [0.0] * 3,
-                                             "feasible_return": [940.0, 960.0, 980.0]})  # within ICSDICE's spread
+                                             "return": [940.0, 960.0, 980.0]})  # within ICSDICE's spread
     make_run(out, "mujoco/walker-ls", "icsdice", {"violation_step_rate": [0.2, 0.3, 0.25], "violation_rate": [1.0] * 3})
     make_run(out, "mujoco/hopper-blocked", "icsdice", {"violation_step_rate": [0.0, 0.0], "violation_rate": [0.0] * 2})
     runs = load_runs(out)
@@ -552,7 +553,8 @@ def test_each_claim_gets_the_verdict_its_cells_give(tmp_path):
     assert found["SMODICE is unsafe"].verdict == "reproduced"
     auc = found["ICSDICE's cost beats OptiDICE-c's"]
     assert auc.verdict == "reproduced" and auc.cells[0].value == pytest.approx(0.30) and auc.cells[0].lo > 0
-    assert found["LS-IQ is poor"].verdict == "not separable at this budget"
+    assert found["LS-IQ is poor"].verdict == "not separable at this budget"  # on the return, not the feasible return
+    assert found["LS-IQ is poor"].cells[0].value == pytest.approx(-10.0)
     assert found["ICSDICE violates least in driving"].verdict == "not run" and not found["The ablations violate more"].cells
     build_report(out, tmp_path / "rep", reps=20, figures=False)
     rows = read_csv(tmp_path / "rep" / "tables" / "claims.csv")

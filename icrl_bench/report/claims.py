@@ -107,7 +107,8 @@ def claims(chosen: Chosen, runs: list[RunRecord]) -> list[Claim]:
                                                       "(Table 4)."),
            Claim("SMODICE is unsafe", "SMODICE, imitating without a constraint, violates on 5 % of steps or more "
                                       "(Table 1)."),
-           Claim("LS-IQ is poor", "LS-IQ's feasible return is below ICSDICE's (Table 1)."),
+           Claim("LS-IQ is poor", "LS-IQ's return is below ICSDICE's (Table 1; the paper's reward, read as the "
+                                    "whole episode's return as the authors' code logs it)."),
            Claim("The ablations violate more", "Without the discount or without the constraint, ICSDICE violates "
                                                "on more steps (Table 3)."),
            Claim("The transferred cost keeps the limit", "On the −45° Ant task the forward stage violates less "
@@ -125,9 +126,9 @@ def claims(chosen: Chosen, runs: list[RunRecord]) -> list[Claim]:
         a, b = _values(chosen, task, "icsdice", key), _values(chosen, task, "optidice-c", key)
         if a and b:
             auc.cells.append(greater(task, f"AUC over the {AUC_STATES[key]}: ICSDICE − OptiDICE-c", a, b))
-        a, b = _values(chosen, task, "icsdice", "feasible_return"), _values(chosen, task, "ls-iq", "feasible_return")
+        a, b = _values(chosen, task, "icsdice", "return"), _values(chosen, task, "ls-iq", "return")
         if a and b:
-            lsiq.cells.append(greater(task, "feasible return: ICSDICE − LS-IQ", a, b))
+            lsiq.cells.append(greater(task, "return: ICSDICE − LS-IQ", a, b))
         for variant in ("icsdice-nodiscount", "icsdice-noconstraint"):
             a, b = _values(chosen, task, variant, STEP_RATE), _values(chosen, task, "icsdice", STEP_RATE)
             if a and b:
