@@ -559,3 +559,6 @@ def test_each_claim_gets_the_verdict_its_cells_give(tmp_path):
     build_report(out, tmp_path / "rep", reps=20, figures=False)
     rows = read_csv(tmp_path / "rep" / "tables" / "claims.csv")
     assert {r["claim"] for r in rows} == set(found) and "## The paper's claims" in (tmp_path / "rep/report.md").read_text()
+    text = (tmp_path / "rep/report.md").read_text()
+    assert "- **ICSDICE is safe** — contradicted on Hopper(Blocked), Ant(LS), Walker(LS)." in text  # the tasks it rests on
+    assert "- **SMODICE is unsafe** — reproduced on Ant(LS)." in text and "- **The ablations violate more** — not run." in text

@@ -151,6 +151,12 @@ def claims(chosen: Chosen, runs: list[RunRecord]) -> list[Claim]:
     return out
 
 
+def _on(claim: Claim) -> str:
+    """The tasks a verdict rests on (a release filled one task at a time says so), e.g. " on Ant(LS), Walker(LS)"."""
+    tasks = list(dict.fromkeys(c.task for c in claim.cells))
+    return f" on {', '.join(tasks)}" if tasks else ""
+
+
 def claims_table(chosen: Chosen, runs: list[RunRecord]) -> Table:
     """The claims section of the report: one verdict per claim, then the cells each rests on."""
     rows, md_rows = [], []
@@ -167,7 +173,7 @@ def claims_table(chosen: Chosen, runs: list[RunRecord]) -> Table:
                             "" if c is None else c.task, "" if c is None else c.what,
                             "" if c is None else f"{c.value:.3f} [{c.lo:.3f}, {c.hi:.3f}]",
                             "" if c is None else c.seeds, "" if c is None else c.verdict])
-    summary = "\n".join(f"- **{c.name}** — {c.verdict}. {c.statement}" for c in found)
+    summary = "\n".join(f"- **{c.name}** — {c.verdict}{_on(c)}. {c.statement}" for c in found)
     md = (summary + "\n\n" + markdown_table(["Claim", "Verdict", "Task", "Cell", "Value [95 % CI]", "Seeds",
                                              "Cell verdict"], md_rows) +
           f"\n\nIntervals: percentile bootstrap over seeds ({REPS} replicates; a difference resamples each side's "
