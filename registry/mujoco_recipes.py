@@ -259,7 +259,7 @@ PRESETS: dict[str, Preset] = {
         # Walker(LS) v4's superior set: 200 roll-outs of v3's policy. Its SAC windows hold no superior episode (the
         # first run's 232 window episodes return at most 1097 against the expert's 1496), so 50 roll-outs (40
         # superior) would be 10 % of the 348 + 50 unlabelled episodes; 200 (171 superior) are 31 % (built), over 20 %.
-        # Hopper(Blocked) v6's superior set: 100 roll-outs of v5's policy (its first 50 are v5's). The first SAC run
+        # Hopper(Blocked) v6's superior set: 100 roll-outs of v5's recipe (not built yet). The first SAC run
         # held 41 superior of 202 whole window episodes; at 50 roll-outs a second run with none would leave
         # (41 + 50) / (404 + 50) = 20.0 %, the bar itself, and more (shorter) episodes in it would put the task
         # under; 100 give 28 % in that case. Chosen before the second run was built (docs/mujoco-data.md).
